@@ -1,0 +1,101 @@
+"""The `toolchain` command: `toolchain <command> RECIPE [key.sub=value ...] [--out DIR]`.
+
+The recipe's `task` picks the pipeline (toolchain/pipelines/); the command picks the stage.
+Output goes to --out (default exports/<recipe name>). Exit codes: 0 success, 1 a runtime
+failure (or a failed gate), 2 a usage or recipe error; a user's mistake never prints a
+traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from toolchain import __version__, recipe as recipes
+from toolchain.errors import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, RunFailure, UserError
+
+COMMANDS = {
+    "data": "render the synthetic dataset, or check the images of data.path",
+    "train": "pre-process the images and train the network",
+    "eval": "evaluate the trained network on the test split, or on --data DIR",
+    "run": "data, train and eval in one go",
+    "validate": "check a recipe and list every problem in it",
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):             # usage errors: one line and exit 2, as argparse does
+        self.print_usage(sys.stderr)
+        print(f"error: {message}", file=sys.stderr)
+        sys.exit(EXIT_USAGE)
+
+
+def parser() -> argparse.ArgumentParser:
+    top = _Parser(prog="toolchain", description="Small neural networks from training to FPGA hardware files.",
+                  epilog="example: toolchain run recipes/chaincode-mlp.yaml train.epochs=2000 --out exports/try1")
+    top.add_argument("--version", action="version", version=f"toolchain {__version__}")
+    commands = top.add_subparsers(dest="command", metavar="<command>", required=True, parser_class=_Parser)
+    for name, summary in COMMANDS.items():
+        sub = commands.add_parser(name, help=summary, description=summary)
+        sub.add_argument("recipe", metavar="RECIPE", help="recipe YAML file (see recipes/)")
+        sub.add_argument("overrides", metavar="key.sub=value", nargs="*", default=[],
+                         help="override a recipe key, for example train.lr=0.01")
+        if name != "validate":
+            sub.add_argument("--out", metavar="DIR", type=Path,
+                             help="run folder (default: exports/<recipe name>)")
+            sub.add_argument("--device", metavar="DEV", help="torch device, shorthand for device=DEV")
+        if name == "eval":
+            sub.add_argument("--data", metavar="DIR", type=Path,
+                             help="evaluate a folder with one sub-folder of images per class instead of the test split")
+    return top
+
+
+def main(argv: list[str] | None = None) -> int:
+    cli = parser()
+    # Overrides may come after options too (`train r.yaml --out x a.b=1`): argparse leaves
+    # those over, and they are taken here if they look like key=value.
+    args, extra = cli.parse_known_args(argv)
+    strays = [item for item in extra if item.startswith("-") or "=" not in item]
+    if strays:
+        cli.error(f"unrecognized arguments: {' '.join(strays)}")
+    args.overrides = list(args.overrides) + extra
+    try:
+        return _dispatch(args)
+    except UserError as exc:
+        for line in exc.problems or [str(exc)]:
+            print(f"error: {line}", file=sys.stderr)
+        return EXIT_USAGE
+    except RunFailure as exc:
+        print(f"failed: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return EXIT_FAILURE
+
+
+def _dispatch(args) -> int:
+    from toolchain.pipelines import PIPELINES, SCHEMAS
+
+    overrides = list(args.overrides)
+    if getattr(args, "device", None):
+        overrides.append(f"device={args.device}")
+    recipe = recipes.load(args.recipe, overrides, SCHEMAS)
+    if args.command == "validate":
+        given = sum(1 for path in recipes.key_paths(SCHEMAS[recipe.task]))
+        print(f"ok: {args.recipe} is a valid {recipe.task} recipe ({given} keys)")
+        return EXIT_OK
+
+    pipeline = PIPELINES[recipe.task]
+    stage = pipeline.COMMANDS.get(args.command)
+    if stage is None:
+        raise UserError(f"{args.recipe}: task {recipe.task} has no {args.command} command "
+                        f"(it has {', '.join(pipeline.COMMANDS)})")
+    out = args.out or Path("exports") / recipe.name
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    extra = {"data_dir": args.data} if getattr(args, "data", None) else {}
+    headline = stage(recipe, out, **extra)
+    print(f"{headline}  [{time.perf_counter() - started:.1f} s]")
+    return EXIT_OK

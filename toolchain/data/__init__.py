@@ -1,0 +1,1 @@
+"""Datasets: synthetic scene generators and readers for the layouts users have."""

@@ -1,0 +1,86 @@
+"""Image-folder classification datasets: one sub-folder of images per class.
+
+This is the layout `toolchain data` writes and the one a user's own photos come in:
+`<root>/<class>/<any name>.jpg|png|bmp|tif|webp`. Class folders are matched to the recipe's
+class names; folders of other names are reported and left out. An image that cannot be
+decoded (corrupt, empty, not an image) is reported by name and skipped, never used.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from toolchain.errors import UserError
+
+IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
+
+
+@dataclass
+class ImageFolder:
+    root: Path
+    classes: list[str]
+    paths: list[Path] = field(default_factory=list)
+    labels: list[int] = field(default_factory=list)
+    ignored: list[str] = field(default_factory=list)     # folders and files that are not images of a class
+
+
+def scan(root: Path, classes: list[str]) -> ImageFolder:
+    """List the images of each class folder, in class order and then by file name."""
+    root = Path(root)
+    if not root.is_dir():
+        raise UserError(f"{root}: no such dataset folder (expected one sub-folder of images per class)")
+    found = ImageFolder(root, list(classes))
+    for entry in sorted(root.iterdir()):
+        if entry.is_dir() and entry.name not in classes and not entry.name.startswith("."):
+            found.ignored.append(f"{entry}: folder is not one of the classes {', '.join(classes)}")
+    for label, name in enumerate(classes):
+        folder = root / name
+        if not folder.is_dir():
+            continue
+        for path in sorted(folder.iterdir()):
+            if path.is_file() and path.suffix.lower() in IMAGE_SUFFIXES:
+                found.paths.append(path)
+                found.labels.append(label)
+            elif path.is_file() and not path.name.startswith("."):
+                found.ignored.append(f"{path}: not an image file")
+    if not found.paths:
+        raise UserError(f"{root}: no images in class folders {', '.join(classes)}")
+    return found
+
+
+def read_image(path: Path) -> tuple[np.ndarray | None, str | None]:
+    """(BGR image, None), or (None, why it cannot be used)."""
+    try:
+        data = np.fromfile(path, np.uint8)
+    except OSError as exc:
+        return None, f"{path}: cannot read: {exc.strerror}"
+    if data.size == 0:
+        return None, f"{path}: empty file"
+    image = cv2.imdecode(data, cv2.IMREAD_COLOR)
+    if image is None:
+        return None, f"{path}: not a readable image (corrupt or unknown format)"
+    return image, None
+
+
+def split_indices(labels: list[int], fractions, seed: int) -> dict[str, np.ndarray]:
+    """Per-class seeded split into train / val / test index arrays (the paper's 60/20/20).
+
+    Each class is shuffled on its own and cut at round(fraction * count), so every split
+    keeps the class balance and adding images to one class does not move the others.
+    """
+    labels = np.asarray(labels)
+    parts = {"train": [], "val": [], "test": []}
+    total = sum(fractions)
+    for label in np.unique(labels):
+        members = np.flatnonzero(labels == label)
+        order = members[np.random.default_rng([seed, int(label)]).permutation(len(members))]
+        n_train = int(round(fractions[0] / total * len(order)))
+        n_val = int(round(fractions[1] / total * len(order)))
+        parts["train"].append(order[:n_train])
+        parts["val"].append(order[n_train:n_train + n_val])
+        parts["test"].append(order[n_train + n_val:])
+    return {name: np.sort(np.concatenate(chunks)) if chunks else np.zeros(0, int) for name, chunks in parts.items()}

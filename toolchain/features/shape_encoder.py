@@ -1,0 +1,41 @@
+"""Seed 000's whole pre-processing: a camera image becomes the MLP's input codes.
+
+colour filter -> clean-up -> largest blob (the object region) -> crack code from the
+origin -> `parts` slope codes of `levels` values -> absolute or difference encoding.
+`settings` is the recipe's `features` section (or anything with the same attributes).
+An image with no object of the target colour is a miss with its reason, not an error.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from toolchain.features.colour_filter import colour_mask
+from toolchain.features.crack_code import crack_code, largest_region
+from toolchain.features.slope_codes import encode, slope_codes
+
+
+@dataclass
+class ShapeCode:
+    codes: np.ndarray | None          # (parts,) integers in [0, levels), None for a miss
+    miss: str | None = None           # why no object was found
+    region: np.ndarray | None = None  # bool mask of the object region
+    start: tuple | None = None        # origin pixel (x, y)
+    crack: np.ndarray | None = None   # the crack code's steps
+
+
+def encode_image(image_bgr: np.ndarray, settings) -> ShapeCode:
+    colour = settings.colour
+    mask = colour_mask(image_bgr, colour.space, colour.lower, colour.upper,
+                       colour.relative_value, colour.relative_radius, settings.clean_up)
+    region = largest_region(mask, settings.min_area)
+    if region is None:
+        found = int(np.count_nonzero(mask))
+        return ShapeCode(None, f"no {colour.space} colour blob of {settings.min_area}+ pixels ({found} matching pixels)")
+    start, steps = crack_code(region)
+    if len(steps) < settings.parts:
+        return ShapeCode(None, f"contour of {len(steps)} steps is shorter than {settings.parts} parts", region)
+    slopes = slope_codes(start, steps, settings.parts, settings.levels)
+    return ShapeCode(encode(slopes, settings.levels, settings.encoding), None, region, start, steps)

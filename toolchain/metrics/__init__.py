@@ -1,0 +1,1 @@
+"""Figures of merit shared by train, eval and verify, so every stage reports them alike."""

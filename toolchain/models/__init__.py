@@ -1,0 +1,1 @@
+"""Network definitions that every stage (train, quantize, export) builds from plain data."""

@@ -1,0 +1,43 @@
+"""Map a function over items in worker processes, in order, with a progress bar.
+
+Rendering scenes and pre-processing images are independent per item and pure Python/OpenCV,
+so processes (not threads) use the cores. Results come back in input order, so output does
+not depend on the number of workers.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from typing import Callable, Sequence
+
+from tqdm import tqdm
+
+
+def worker_count(requested: int) -> int:
+    """0 means one worker per CPU core this process may use."""
+    if requested > 0:
+        return requested
+    try:
+        return max(len(os.sched_getaffinity(0)), 1)
+    except AttributeError:
+        return max(os.cpu_count() or 1, 1)
+
+
+def ordered_map(fn: Callable, items: Sequence, workers: int, desc: str) -> list:
+    workers = min(worker_count(workers), max(len(items), 1))
+    bar = dict(total=len(items), desc=desc, unit="img", leave=False, dynamic_ncols=True)
+    if workers == 1:
+        return [fn(item) for item in tqdm(items, **bar)]
+    # fork shares the parent's imports; each task is small, so send them in chunks.
+    context = multiprocessing.get_context("fork")
+    chunk = max(1, min(32, len(items) // (workers * 8) or 1))
+    with context.Pool(workers, initializer=_single_threaded) as pool:
+        return list(tqdm(pool.imap(fn, items, chunksize=chunk), **bar))
+
+
+def _single_threaded() -> None:
+    # A forked child must not use thread pools inherited from its parent; one thread each.
+    import cv2
+
+    cv2.setNumThreads(1)

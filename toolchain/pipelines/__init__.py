@@ -1,0 +1,9 @@
+"""One module per network family; a recipe's `task` key picks one.
+
+Each pipeline module has `SCHEMA` (its recipe keys) and `COMMANDS` (CLI command -> stage).
+"""
+
+from toolchain.pipelines import chaincode
+
+PIPELINES = {"chaincode": chaincode}
+SCHEMAS = {task: module.SCHEMA for task, module in PIPELINES.items()}

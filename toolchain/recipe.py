@@ -1,0 +1,305 @@
+"""Recipes: load a YAML recipe, apply `key.sub=value` overrides, check it against its schema.
+
+A schema is a tree of `Section`s whose leaves are `Key`s (type, default, allowed values, what
+the key means). Checking collects every problem before it reports, each as
+`file:line: key.path: what is wrong`, so a user mends a recipe in one pass. Keys a recipe
+leaves out take the schema's default; a key the schema does not know is an error with a
+did-you-mean. YAML is read with `yaml.safe_load` only, and an override's value is parsed
+the same safe way, then must match the key's type.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+import yaml
+
+from toolchain.errors import UserError
+
+
+class Key:
+    """One recipe key: its type, default value, allowed values and meaning.
+
+    `kind` is int, float, bool, str or list (then `of` is the element type and `length`
+    an exact length or a (min, max) pair). `nullable` admits `null`. A float key accepts an
+    int and a numeric string such as `1e-3` (which YAML 1.1 reads as a string).
+    """
+
+    def __init__(self, kind, default, doc: str, *, of=None, length=None, choices=None,
+                 low=None, high=None, nullable: bool = False):
+        self.kind, self.default, self.doc = kind, default, doc
+        self.of, self.length, self.choices = of, length, choices
+        self.low, self.high, self.nullable = low, high, nullable
+
+    def check(self, value: Any) -> tuple[Any, str | None]:
+        """Return (value coerced to the key's type, None) or (None, what is wrong)."""
+        if value is None:
+            return (None, None) if self.nullable else (None, f"must not be null ({self._what()})")
+        if self.kind is list:
+            if not isinstance(value, (list, tuple)):
+                return None, f"expected a list of {self.of.__name__}, got {value!r}"
+            if self.length is not None:
+                lo, hi = self.length if isinstance(self.length, tuple) else (self.length,) * 2
+                if not lo <= len(value) <= hi:
+                    want = f"{lo}" if lo == hi else f"{lo} to {hi}"
+                    return None, f"expected {want} items, got {len(value)}"
+            items = []
+            for i, item in enumerate(value):
+                item, problem = _scalar(self.of, item, self.choices, self.low, self.high)
+                if problem:
+                    return None, f"item {i}: {problem}"
+                items.append(item)
+            return items, None
+        return _scalar(self.kind, value, self.choices, self.low, self.high)
+
+    def _what(self) -> str:
+        if self.kind is list:
+            return f"a list of {self.of.__name__}"
+        return f"one of {', '.join(map(str, self.choices))}" if self.choices else f"a {self.kind.__name__}"
+
+
+def _scalar(kind, value, choices, low, high) -> tuple[Any, str | None]:
+    if kind is float and isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            return None, f"expected a number, got {value!r}"
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if kind is float and isinstance(value, float) and not math.isfinite(value):
+        return None, f"expected a finite number, got {value!r}"
+    if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+        return None, f"expected {_article(kind)}, got {value!r}"
+    if choices is not None and value not in choices:
+        close = difflib.get_close_matches(str(value), [str(c) for c in choices], n=1)
+        hint = f"; did you mean {close[0]}?" if close else ""
+        return None, f"expected one of {', '.join(map(str, choices))}, got {value!r}{hint}"
+    if low is not None and value < low:
+        return None, f"must be at least {low}, got {value!r}"
+    if high is not None and value > high:
+        return None, f"must be at most {high}, got {value!r}"
+    return value, None
+
+
+def _article(kind) -> str:
+    return {int: "an integer", float: "a number", bool: "true or false", str: "a string"}[kind]
+
+
+class Section:
+    """A mapping of named keys and sub-sections, in the order a recipe lists them."""
+
+    def __init__(self, doc: str, **children: "Key | Section | Table"):
+        self.doc, self.children = doc, children
+
+
+class Table:
+    """A mapping from names the user chooses (layer names, say) to sections of one schema."""
+
+    def __init__(self, doc: str, entry: Section):
+        self.doc, self.entry = doc, entry
+
+
+class Node(Mapping):
+    """A read-only resolved recipe section: `recipe.train.lr` or `recipe["train"]["lr"]`."""
+
+    def __init__(self, values: dict):
+        self._values = {k: Node(v) if isinstance(v, dict) else v for k, v in values.items()}
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            return self._values[name]
+        except KeyError:
+            raise AttributeError(name) from None
+
+    def __getitem__(self, name: str) -> Any:
+        return self._values[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._values)
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def to_dict(self) -> dict:
+        return {k: v.to_dict() if isinstance(v, Node) else v for k, v in self._values.items()}
+
+
+class Recipe(Node):
+    """A checked recipe with its source file, name and the overrides applied to it."""
+
+    def __init__(self, values: dict, source: Path, overrides: list[str]):
+        super().__init__(values)
+        self._source, self._overrides = source, overrides
+
+    @property
+    def source(self) -> Path:
+        return self._source
+
+    @property
+    def name(self) -> str:
+        return self._source.stem
+
+    @property
+    def overrides(self) -> list[str]:
+        return list(self._overrides)
+
+    def to_yaml(self) -> str:
+        """The resolved recipe as YAML, with a header saying where it came from."""
+        head = f"# resolved from {self._source}"
+        if self._overrides:
+            head += " with " + " ".join(self._overrides)
+        return head + "\n" + yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None)
+
+
+def load(path: str | Path, overrides: list[str], schemas: Mapping[str, Section]) -> Recipe:
+    """Read, override and check a recipe; raise UserError listing every problem."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{path}: cannot read the recipe: {getattr(exc, 'strerror', None) or exc}")
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"{path}:{mark.line + 1}" if mark else str(path)
+        raise UserError(f"{where}: not valid YAML: {getattr(exc, 'problem', None) or exc}")
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise UserError(f"{path}:1: a recipe must be a mapping of keys, got {type(data).__name__}")
+
+    places: dict[str, str] = {}
+    problems = _duplicate_keys(root, path, places)
+    for item in overrides:
+        problems += _apply_override(data, item, places)
+
+    task = data.get("task")
+    if task not in schemas:
+        where = places.get("task", f"{path}:1")
+        close = difflib.get_close_matches(str(task), list(schemas), n=1)
+        hint = f"; did you mean {close[0]}?" if close else ""
+        problems.append(f"{where}: task: expected one of {', '.join(schemas)}, got {task!r}{hint}")
+        raise UserError(*problems)
+    resolved = check(schemas[task], data, places, path)
+    problems += resolved.problems
+    if problems:
+        raise UserError(*problems)
+    return Recipe(resolved.values, path, list(overrides))
+
+
+class _Checked:
+    def __init__(self):
+        self.values: dict = {}
+        self.problems: list[str] = []
+
+
+def check(schema: Section, data: dict, places: dict[str, str], source: Path) -> _Checked:
+    """Check `data` against `schema`, filling defaults; collect problems with their places."""
+    out = _Checked()
+    out.values = _check_section(schema, data, "", places, source, out.problems, schema)
+    return out
+
+
+def _check_section(section, data, prefix, places, source, problems, root) -> dict:
+    values = {}
+    for name in data:
+        if name not in section.children:
+            full = prefix + str(name)
+            problems.append(f"{places.get(full, source)}: {full}: unknown key{_did_you_mean(str(name), prefix, section, root)}")
+    for name, child in section.children.items():
+        full = prefix + name
+        present = name in data
+        value = data.get(name)
+        if isinstance(child, Key):
+            if not present:
+                values[name] = child.default
+                continue
+            value, problem = child.check(value)
+            if problem:
+                problems.append(f"{places.get(full, source)}: {full}: {problem}")
+            values[name] = value
+        elif isinstance(child, Section):
+            if present and not isinstance(value, dict):
+                problems.append(f"{places.get(full, source)}: {full}: expected a section of keys, got {value!r}")
+                value = {}
+            values[name] = _check_section(child, value or {}, full + ".", places, source, problems, root)
+        else:  # Table
+            if present and value is not None and not isinstance(value, dict):
+                problems.append(f"{places.get(full, source)}: {full}: expected a mapping of names to sections, got {value!r}")
+                value = {}
+            table = {}
+            for entry, entry_data in (value or {}).items():
+                where = f"{full}.{entry}"
+                if not isinstance(entry_data, dict):
+                    problems.append(f"{places.get(where, source)}: {where}: expected a section of keys, got {entry_data!r}")
+                    continue
+                table[str(entry)] = _check_section(child.entry, entry_data, where + ".", places, source, problems, root)
+            values[name] = table
+    return values
+
+
+def _did_you_mean(name: str, prefix: str, section: Section, root: Section) -> str:
+    close = difflib.get_close_matches(name, list(section.children), n=1)
+    if close:
+        return f"; did you mean {prefix}{close[0]}?"
+    elsewhere = [p for p in key_paths(root) if p.rsplit(".", 1)[-1] == name]
+    if elsewhere:
+        return f"; did you mean {elsewhere[0]}?"
+    return f" (known here: {', '.join(section.children)})"
+
+
+def key_paths(section: Section, prefix: str = "") -> list[str]:
+    """Every key path of a schema, for example `train.lr`, in schema order."""
+    paths = []
+    for name, child in section.children.items():
+        if isinstance(child, Section):
+            paths += key_paths(child, prefix + name + ".")
+        else:
+            paths.append(prefix + name)
+    return paths
+
+
+def _duplicate_keys(node, source: Path, places: dict, prefix: str = "") -> list[str]:
+    """Record each key's line in `places`; report keys a mapping lists twice."""
+    problems = []
+    if not isinstance(node, yaml.MappingNode):
+        return problems
+    seen = set()
+    for key_node, value_node in node.value:
+        full = prefix + str(key_node.value)
+        line = f"{source}:{key_node.start_mark.line + 1}"
+        if full in seen:
+            problems.append(f"{line}: {full}: listed twice")
+        seen.add(full)
+        places[full] = line
+        problems += _duplicate_keys(value_node, source, places, full + ".")
+    return problems
+
+
+def _apply_override(data: dict, item: str, places: dict) -> list[str]:
+    key, sep, text = item.partition("=")
+    where = f"override {item!r}"
+    if not sep or not key or any(not part for part in key.split(".")):
+        return [f"{where}: expected key.sub=value"]
+    try:
+        value = yaml.safe_load(text) if text.strip() else ""
+    except yaml.YAMLError:
+        value = text
+    parts = key.split(".")
+    node = data
+    for i, part in enumerate(parts[:-1]):
+        child = node.get(part)
+        if child is None:
+            child = node[part] = {}
+            places.setdefault(".".join(parts[:i + 1]), where)
+        if not isinstance(child, dict):
+            return [f"{where}: {'.'.join(parts[:i + 1])} is a value, not a section"]
+        node = child
+    node[parts[-1]] = value
+    places[key] = where
+    return []

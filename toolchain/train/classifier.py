@@ -1,0 +1,145 @@
+"""Training loop for small classifiers such as the chain-code MLP (back-propagation).
+
+One plain loop: forward, loss, backward, step; then the three splits' losses for the
+performance curves, and early stopping on the validation loss (MATLAB stops after
+`max_fail` validation checks without improvement; here `patience` epochs). The best
+validation state is what the run keeps. `batch_size: 0` is batch training over the whole
+split, as MATLAB's `traingd` does.
+
+The loop saves a checkpoint every `checkpoint_every` epochs and when it is stopped, and a
+run given the same digest resumes from it. Mini-batch order is drawn from a generator
+seeded by (seed, epoch), so a resumed run continues bit for bit where it stopped.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from toolchain.errors import RunFailure
+from toolchain.train import checkpoint
+
+LOSSES = ("mse", "cross_entropy")
+OPTIMIZERS = ("gd", "adam")
+
+
+@dataclass
+class Fit:
+    history: dict = field(default_factory=lambda: {"epoch": [], "train": [], "val": [], "test": [], "val_accuracy": []})
+    best_epoch: int = 0
+    best_val: float = float("inf")
+    epochs_run: int = 0
+    resumed_from: int | None = None
+
+
+def loss_fn(name: str, outputs: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    if name == "mse":       # MATLAB's mse: mean over samples and outputs of one-hot targets
+        return F.mse_loss(outputs, F.one_hot(labels, outputs.shape[1]).to(outputs.dtype))
+    if name == "cross_entropy":
+        return F.cross_entropy(outputs, labels)
+    raise ValueError(f"unknown loss {name!r}")
+
+
+def make_optimizer(settings, params) -> torch.optim.Optimizer:
+    if settings.optimizer == "gd":
+        return torch.optim.SGD(params, lr=settings.lr, momentum=settings.momentum, weight_decay=settings.weight_decay)
+    if settings.optimizer == "adam":
+        return torch.optim.Adam(params, lr=settings.lr, weight_decay=settings.weight_decay)
+    raise ValueError(f"unknown optimizer {settings.optimizer!r}")
+
+
+def fit(model: torch.nn.Module, splits: dict, settings, seed: int, checkpoint_path: Path, run_digest: str,
+        device: str = "cpu", on_epoch: Callable[[int], None] | None = None) -> Fit:
+    """Train `model` on splits {"train": (x, y), "val": (x, y), "test": (x, y)}.
+
+    The model ends holding the weights of its best validation epoch.
+    """
+    model.to(device)
+    data = {name: (x.to(device), y.to(device)) for name, (x, y) in splits.items()}
+    optimizer = make_optimizer(settings, model.parameters())
+    state = Fit()
+    best_weights = copy.deepcopy(model.state_dict())
+    start = 0
+    if Path(checkpoint_path).exists():
+        saved = checkpoint.load(checkpoint_path)
+        if saved.get("digest") == run_digest and not saved.get("finished"):
+            model.load_state_dict(saved["model"])
+            optimizer.load_state_dict(saved["optimizer"])
+            best_weights = saved["best_model"]
+            state.history, state.best_epoch, state.best_val = saved["history"], saved["best_epoch"], saved["best_val"]
+            start = state.resumed_from = saved["epoch"]
+
+    def save(epoch: int, finished: bool) -> None:
+        checkpoint.save(checkpoint_path, {
+            "arch": model.arch(), "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+            "best_model": best_weights, "best_epoch": state.best_epoch, "best_val": state.best_val,
+            "history": state.history, "epoch": epoch, "finished": finished, "digest": run_digest,
+        })
+
+    x_train, y_train = data["train"]
+    epoch = start
+    bar = tqdm(range(start, settings.epochs), desc="train", leave=False, dynamic_ncols=True,
+               initial=start, total=settings.epochs, mininterval=0.5)
+    try:
+        for epoch in bar:
+            model.train()
+            for batch in _batches(len(x_train), settings.batch_size, seed, epoch, device):
+                optimizer.zero_grad(set_to_none=True)
+                loss = loss_fn(settings.loss, model(x_train[batch]), y_train[batch])
+                loss.backward()
+                optimizer.step()
+            losses, val_accuracy = _evaluate(model, data, settings.loss)
+            for name, value in [("epoch", epoch + 1), *losses.items(), ("val_accuracy", val_accuracy)]:
+                state.history[name].append(value)
+            # Without a validation split every epoch counts as the best: no early stop.
+            if losses["val"] < state.best_val or not len(data["val"][0]):
+                state.best_val, state.best_epoch = float(losses["val"]), epoch + 1
+                best_weights = copy.deepcopy(model.state_dict())
+            bar.set_postfix(loss=f"{losses['train']:.4f}", val=f"{losses['val']:.4f}", best=state.best_epoch, refresh=False)
+            if on_epoch is not None:
+                on_epoch(epoch + 1)
+            if (epoch + 1) % settings.checkpoint_every == 0:
+                save(epoch + 1, False)
+            if epoch + 1 - state.best_epoch >= settings.patience:
+                break
+    except KeyboardInterrupt:
+        save(len(state.history["epoch"]), False)
+        raise RunFailure(f"training interrupted after epoch {len(state.history['epoch'])}; "
+                         f"checkpoint saved to {checkpoint_path}; run the same command again to resume") from None
+    finally:
+        bar.close()
+    state.epochs_run = len(state.history["epoch"])
+    model.load_state_dict(best_weights)
+    save(state.epochs_run, True)
+    return state
+
+
+def _batches(count: int, batch_size: int, seed: int, epoch: int, device: str):
+    if batch_size <= 0 or batch_size >= count:
+        yield slice(None)
+        return
+    order = torch.randperm(count, generator=torch.Generator().manual_seed(seed * 100003 + epoch)).to(device)
+    for i in range(0, count, batch_size):
+        yield order[i:i + batch_size]
+
+
+@torch.no_grad()
+def _evaluate(model, data: dict, loss_name: str) -> tuple[dict, float]:
+    model.eval()
+    losses = {}
+    val_accuracy = 0.0
+    for name, (x, y) in data.items():
+        if len(x) == 0:
+            losses[name] = float("nan")
+            continue
+        out = model(x)
+        losses[name] = float(loss_fn(loss_name, out, y))
+        if name == "val":
+            val_accuracy = float((out.argmax(1) == y).float().mean())
+    return losses, val_accuracy
