@@ -2,7 +2,8 @@
 
 Rendering scenes and pre-processing images are independent per item and pure Python/OpenCV,
 so processes (not threads) use the cores. Results come back in input order, so output does
-not depend on the number of workers.
+not depend on the number of workers. `fn` must live in a module that does not import torch,
+so that workers start fast.
 """
 
 from __future__ import annotations
@@ -29,8 +30,10 @@ def ordered_map(fn: Callable, items: Sequence, workers: int, desc: str) -> list:
     bar = dict(total=len(items), desc=desc, unit="img", leave=False, dynamic_ncols=True)
     if workers == 1:
         return [fn(item) for item in tqdm(items, **bar)]
-    # fork shares the parent's imports; each task is small, so send them in chunks.
-    context = multiprocessing.get_context("fork")
+    # Not plain fork: a child forked from a parent whose OpenCV or torch thread pools are
+    # running can deadlock. The fork server is a fresh process that only imports `fn`'s module.
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload([fn.__module__])
     chunk = max(1, min(32, len(items) // (workers * 8) or 1))
     with context.Pool(workers, initializer=_single_threaded) as pool:
         return list(tqdm(pool.imap(fn, items, chunksize=chunk), **bar))

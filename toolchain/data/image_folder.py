@@ -66,6 +66,11 @@ def read_image(path: Path) -> tuple[np.ndarray | None, str | None]:
     return image, None
 
 
+def image_problem(path: Path) -> str | None:
+    """Why an image cannot be used, or None if it decodes."""
+    return read_image(path)[1]
+
+
 def split_indices(labels: list[int], fractions, seed: int) -> dict[str, np.ndarray]:
     """Per-class seeded split into train / val / test index arrays (the paper's 60/20/20).
 

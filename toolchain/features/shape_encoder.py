@@ -12,9 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from toolchain.data.image_folder import read_image
 from toolchain.features.colour_filter import colour_mask
 from toolchain.features.crack_code import crack_code, largest_region
 from toolchain.features.slope_codes import encode, slope_codes
+from toolchain.recipe import Node
 
 
 @dataclass
@@ -39,3 +41,16 @@ def encode_image(image_bgr: np.ndarray, settings) -> ShapeCode:
         return ShapeCode(None, f"contour of {len(steps)} steps is shorter than {settings.parts} parts", region)
     slopes = slope_codes(start, steps, settings.parts, settings.levels)
     return ShapeCode(encode(slopes, settings.levels, settings.encoding), None, region, start, steps)
+
+
+def encode_file(job: tuple) -> tuple:
+    """(codes or None, why there are none, whether the file was unreadable) for one image.
+
+    `job` is (path, features section as a plain dict), so it travels to worker processes.
+    """
+    path, settings = job
+    image, problem = read_image(path)
+    if image is None:
+        return None, problem, True
+    result = encode_image(image, Node(settings))
+    return result.codes, result.miss, False

@@ -19,12 +19,11 @@ import torch
 from toolchain import artifacts, plots
 from toolchain.data import image_folder, wooden_pieces
 from toolchain.errors import UserError
-from toolchain.features.shape_encoder import encode_image
+from toolchain.features.shape_encoder import encode_file
 from toolchain.metrics.classification import MISS, classification_report
 from toolchain.models.mlp import MLP, build
 from toolchain.parallel import ordered_map
 from toolchain.pipelines.chaincode_schema import SCHEMA
-from toolchain.recipe import Node
 from toolchain.train import checkpoint
 from toolchain.train.classifier import fit, loss_fn
 
@@ -39,7 +38,7 @@ def data(recipe, out: Path) -> str:
     folder = out / "data"
     if recipe.data.path:
         found = image_folder.scan(Path(recipe.data.path), recipe.data.classes)
-        images = ordered_map(_check_image, found.paths, recipe.workers, "check images")
+        images = ordered_map(image_folder.image_problem, found.paths, recipe.workers, "check images")
         unreadable = [problem for problem in images if problem]
         metrics = {"source": str(found.root), "images": len(found.paths) - len(unreadable),
                    "per_class": _count(found.labels, recipe.data.classes), "unreadable": len(unreadable),
@@ -56,10 +55,6 @@ def data(recipe, out: Path) -> str:
     artifacts.record_stage(folder, recipe, metrics)
     return (f"data: {metrics['images']} images in {len(recipe.data.classes)} classes at {metrics['source']}"
             + (f" ({metrics['unreadable']} unreadable, skipped)" if metrics["unreadable"] else ""))
-
-
-def _check_image(path: Path) -> str | None:
-    return image_folder.read_image(path)[1]
 
 
 def _count(labels, classes) -> dict:
@@ -82,18 +77,9 @@ class Encoded:
             self.codes[self.found] = np.stack([r[0] for r in results if r[0] is not None])
 
 
-def _encode_one(job) -> tuple:
-    path, settings = job
-    image, problem = image_folder.read_image(path)
-    if image is None:
-        return None, problem, True
-    result = encode_image(image, Node(settings))
-    return result.codes, result.miss, False
-
-
 def encode(paths, labels, recipe) -> Encoded:
     settings = recipe.features.to_dict()
-    results = ordered_map(_encode_one, [(p, settings) for p in paths], recipe.workers, "pre-process")
+    results = ordered_map(encode_file, [(p, settings) for p in paths], recipe.workers, "pre-process")
     encoded = Encoded(paths, labels, results)
     for problem in encoded.unreadable:
         print(f"skipped {problem}")
