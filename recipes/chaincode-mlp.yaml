@@ -3,19 +3,34 @@
 # A camera image of wooden pieces is colour-filtered for the one red piece; the contour of
 # its top face is traced as a 4-connected crack code, cut into 16 parts whose slopes are
 # quantised to 32 levels (5-bit codes); a 16-32-4 tan-sigmoid MLP trained by
-# back-propagation with early stopping tells square, circle, rectangle and triangle.
+# back-propagation (gradient descent, MSE, 60/20/20 split with early stopping) tells square,
+# circle, rectangle and triangle. Two choices go beyond the paper because they generalise
+# better (benchmarks/chaincode_accuracy.py): the slopes are sent as turn angles
+# (features.encoding=difference) and training sees each contour cut from several start
+# points (train.origin_shifts). The paper's absolute slopes: features.encoding=absolute
+# train.origin_shifts=0.
 #
-# Run it (render the data, train, evaluate):
+# The trained network is quantized to dynamic fixed point for the paper's MLP core (ROM1
+# 512 x 12 bits, ROM2 128 x 8, ROM3 256 x 8 tan-sigmoid, 52 cycles), exported as ROM images
+# and headers, and checked bit-true from the exported files against an accuracy gate.
+#
+# Run it all (render the data, train, evaluate, quantize, export, verify):
 #   toolchain run recipes/chaincode-mlp.yaml
 # One stage at a time, into the same folder:
 #   toolchain data recipes/chaincode-mlp.yaml --out exports/chaincode-mlp
 #   toolchain train recipes/chaincode-mlp.yaml --out exports/chaincode-mlp
 #   toolchain eval recipes/chaincode-mlp.yaml --out exports/chaincode-mlp
+#   toolchain quantize recipes/chaincode-mlp.yaml --out exports/chaincode-mlp
+#   toolchain export recipes/chaincode-mlp.yaml --out exports/chaincode-mlp
+#   toolchain verify recipes/chaincode-mlp.yaml --out exports/chaincode-mlp
 # Override any key on the command line:
-#   toolchain run recipes/chaincode-mlp.yaml train.optimizer=adam train.lr=0.01 features.encoding=difference
+#   toolchain run recipes/chaincode-mlp.yaml train.optimizer=adam train.lr=0.01 features.encoding=absolute
 # Your own photos (one folder per class) instead of rendered scenes:
 #   toolchain run recipes/chaincode-mlp.yaml data.path=/path/to/photos
 #   toolchain eval recipes/chaincode-mlp.yaml --data /path/to/more/photos
+#   toolchain verify recipes/chaincode-mlp.yaml --data /path/to/more/photos
+# Narrower words (the deployed accuracy against word lengths: benchmarks/mlp_word_lengths.py):
+#   toolchain run recipes/chaincode-mlp.yaml hardware.rom1_bits=8 hardware.lut_bits=6
 
 task: chaincode            # pipeline: chaincode (crack-code slopes -> MLP)
 seed: 0                    # seed of the scene generator, the split and the weight initialisation
@@ -45,7 +60,7 @@ features:
   min_area: 150            # smallest object region in pixels; a smaller or no region is a reported miss
   parts: 16                # sub-sequences the crack code is cut into = network inputs
   levels: 32               # slope quantisation levels (32 = 5-bit input codes)
-  encoding: absolute       # absolute slopes, or difference (turn angles: rotation-invariant)
+  encoding: difference     # difference (turn angles: rotation-invariant; wins the benchmark) or absolute (the paper's slopes)
 
 model:
   hidden: 32               # hidden neurons
@@ -61,4 +76,35 @@ train:
   epochs: 6000             # most epochs (full passes over the training split)
   batch_size: 0            # samples per step; 0 = the whole training split at once (batch training)
   patience: 500            # stop after this many epochs without a better validation loss
+  origin_shifts: 7         # extra copies of each training contour cut from random start points (the origin wanders on level edges); 0 = none
   checkpoint_every: 200    # epochs between checkpoints; a stopped run resumes from the last one
+
+hardware:                  # the MLP core of seed 000 (defaults: the paper's word lengths)
+  input_bits: 5            # bits of an input code on the bus; 2^input_bits must equal features.levels
+  rom1_bits: 12            # ROM1 word: hidden-layer weights (512 = 16 blocks of 32)
+  bias1_bits: 16           # hidden-layer bias words, pre-loaded into the MACs
+  acc1_bits: 24            # hidden MAC accumulators
+  lut_address_bits: 8      # ROM3 address: the hidden sum after its shift and saturation (256 entries)
+  lut_bits: 8              # ROM3 word: the pre-computed tan-sigmoid
+  rom2_bits: 8             # ROM2 word: output-layer weights (128 = 32 blocks of 4)
+  bias2_bits: 16           # output-layer bias words
+  acc2_bits: 24            # output MAC accumulators
+  clock_mhz: 100.0         # core clock, for the reported latency (52 cycles = 0.52 us at 100 MHz)
+
+quantize:                  # dynamic fixed point: a power-of-two exponent per tensor (seed 001's argmin)
+  norm: l2                 # error norm the exponent search minimises: l1, l2 or linf
+  rounding: half_up        # default rounding: floor, half_up (add half then shift, as the hardware), half_even, toward_zero
+  overflow: saturate       # default overflow: saturate or wrap
+  tensors: {}              # per-tensor overrides, e.g. {acc1: {overflow: wrap}, address: {rounding: floor}, rom1: {exp: 10}}
+
+export:                    # hardware files written into <out>/export/
+  layout: blocked          # weight ROMs: blocked (one wide word per input, as the paper) or flat (one word per weight)
+  formats: [coe, mem, mif, c, vhdl]   # Xilinx COE, Verilog $readmemh MEM, Intel MIF, C header, VHDL package
+  test_vectors: 200        # test-split samples written as 8-bit bus words with the expected class code
+
+verify:                    # the bit-true check, from the exported files
+  source: coe              # which exported files to read the ROMs from: coe, mem, mif, c or vhdl
+
+gate:                      # verify exits 1 when the deployed accuracy fails either bound
+  min_deployed_accuracy: 0.95   # lowest accepted deployed (bit-true) accuracy on the test split
+  max_drop: 0.005          # largest accepted drop from float to deployed accuracy

@@ -112,8 +112,8 @@ def test_square_slope_codes_are_exact():
     start, codes = crack_code(mask)
     slopes = slope_codes(start, codes, parts=16, levels=32)
     assert slopes.tolist() == [0] * 4 + [24] * 4 + [16] * 4 + [8] * 4
-    # a clockwise walk turns right by a quarter (-8 = 24 mod 32) at each corner
-    assert encode(slopes, 32, "difference").tolist() == [24, 0, 0, 0] * 4
+    # a clockwise walk turns right by a quarter (-8) at each corner; straight is 16
+    assert encode(slopes, 32, "difference").tolist() == [8, 16, 16, 16] * 4
 
 
 def test_rectangle_slopes_hand_computed():

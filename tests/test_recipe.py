@@ -35,11 +35,20 @@ def test_there_are_recipes():
 def test_shipped_recipe_is_valid_and_self_documenting(path):
     loaded = recipes.load(path, [], SCHEMAS)
     text = path.read_text()
-    assert "toolchain " in text.split("\ntask:")[0], "the header shows the command that runs it"
+    head = text.split("\n\n")[0]
+    assert head.startswith("# ") and f"toolchain run recipes/{path.name}" in text, "says what it is and how to run it"
+    assert "Override" in text, "shows an override example"
     lines = key_lines(text)
     for key in recipes.key_paths(SCHEMAS[loaded.task]):
-        assert key in lines, f"{path.name} leaves out {key}"
-        assert "#" in lines[key], f"{path.name}: {key} has no comment"
+        if key in lines:
+            assert "#" in lines[key], f"{path.name}: {key} has no comment"
+    # every key is listed in the recipe or in the recipes it builds on
+    listed, chain = set(lines), path
+    while "base" in key_lines(chain.read_text()):
+        chain = chain.parent / yaml.safe_load(chain.read_text())["base"]
+        listed |= set(key_lines(chain.read_text()))
+    for key in recipes.key_paths(SCHEMAS[loaded.task]):
+        assert key in listed, f"{path.name} leaves out {key}"
 
 
 def test_chaincode_recipe_is_the_papers_configuration():
@@ -116,6 +125,21 @@ def test_unknown_task_and_bad_yaml(tmp_path):
 def test_duplicate_keys_are_an_error(tmp_path):
     found = problems(write(tmp_path, "task: chaincode\ntrain:\n  lr: 0.1\n  lr: 0.2\n"))
     assert found == [f"{tmp_path / 'r.yaml'}:4: train.lr: listed twice"]
+
+
+def test_base_recipe_supplies_the_keys_a_recipe_leaves_out(tmp_path):
+    (tmp_path / "base.yaml").write_text("task: chaincode\ntrain:\n  lr: 0.3\n  epochs: 9\nseed: 4\n")
+    (tmp_path / "child.yaml").write_text("base: base.yaml\ntrain:\n  epochs: 2\n  epoch: 1\n")
+    r = None
+    with pytest.raises(UserError) as info:
+        recipes.load(tmp_path / "child.yaml", [], SCHEMAS)
+    assert info.value.problems == [f"{tmp_path / 'child.yaml'}:4: train.epoch: unknown key; did you mean train.epochs?"]
+    (tmp_path / "child.yaml").write_text("base: base.yaml\ntrain:\n  epochs: 2\n")
+    r = recipes.load(tmp_path / "child.yaml", ["seed=5"], SCHEMAS)
+    assert (r.train.lr, r.train.epochs, r.seed) == (0.3, 2, 5)
+    (tmp_path / "base.yaml").write_text("base: child.yaml\ntask: chaincode\n")
+    with pytest.raises(UserError, match="leads back to itself"):
+        recipes.load(tmp_path / "child.yaml", [], SCHEMAS)
 
 
 def test_resolved_recipe_round_trips(tmp_path):

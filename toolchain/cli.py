@@ -20,7 +20,10 @@ COMMANDS = {
     "data": "render the synthetic dataset, or check the images of data.path",
     "train": "pre-process the images and train the network",
     "eval": "evaluate the trained network on the test split, or on --data DIR",
-    "run": "data, train and eval in one go",
+    "quantize": "dynamic fixed point: the trained network as an integer graph",
+    "export": "write ROM images (COE/MEM/MIF), C and VHDL headers, ONNX, test vectors, manifest",
+    "verify": "run the exported files bit-true on the test split (or --data DIR) and apply the gate",
+    "run": "every stage in order, from data to verify",
     "validate": "check a recipe and list every problem in it",
 }
 
@@ -46,9 +49,9 @@ def parser() -> argparse.ArgumentParser:
             sub.add_argument("--out", metavar="DIR", type=Path,
                              help="run folder (default: exports/<recipe name>)")
             sub.add_argument("--device", metavar="DEV", help="torch device, shorthand for device=DEV")
-        if name == "eval":
+        if name in ("eval", "verify"):
             sub.add_argument("--data", metavar="DIR", type=Path,
-                             help="evaluate a folder with one sub-folder of images per class instead of the test split")
+                             help="a folder of labelled images (one sub-folder per class) instead of the test split")
     return top
 
 

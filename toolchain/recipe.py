@@ -1,7 +1,8 @@
 """Recipes: load a YAML recipe, apply `key.sub=value` overrides, check it against its schema.
 
 A schema is a tree of `Section`s whose leaves are `Key`s (type, default, allowed values, what
-the key means). Checking collects every problem before it reports, each as
+the key means). A recipe may start from another with `base: other.yaml` (relative to it)
+and set only the keys it changes. Checking collects every problem before it reports, each as
 `file:line: key.path: what is wrong`, so a user mends a recipe in one pass. Keys a recipe
 leaves out take the schema's default; a key the schema does not know is an error with a
 did-you-mean. YAML is read with `yaml.safe_load` only, and an override's value is parsed
@@ -157,24 +158,8 @@ class Recipe(Node):
 def load(path: str | Path, overrides: list[str], schemas: Mapping[str, Section]) -> Recipe:
     """Read, override and check a recipe; raise UserError listing every problem."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"{path}: cannot read the recipe: {getattr(exc, 'strerror', None) or exc}")
-    try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"{path}:{mark.line + 1}" if mark else str(path)
-        raise UserError(f"{where}: not valid YAML: {getattr(exc, 'problem', None) or exc}")
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise UserError(f"{path}:1: a recipe must be a mapping of keys, got {type(data).__name__}")
-
     places: dict[str, str] = {}
-    problems = _duplicate_keys(root, path, places)
+    data, problems = _read_with_bases(path, places, [])
     for item in overrides:
         problems += _apply_override(data, item, places)
 
@@ -190,6 +175,48 @@ def load(path: str | Path, overrides: list[str], schemas: Mapping[str, Section])
     if problems:
         raise UserError(*problems)
     return Recipe(resolved.values, path, list(overrides))
+
+
+def _read_with_bases(path: Path, places: dict, chain: list[Path]) -> tuple[dict, list[str]]:
+    """A recipe's mapping, on top of the recipe its `base:` key names (relative to it), if any."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{path}: cannot read the recipe: {getattr(exc, 'strerror', None) or exc}")
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"{path}:{mark.line + 1}" if mark else str(path)
+        raise UserError(f"{where}: not valid YAML: {getattr(exc, 'problem', None) or exc}")
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise UserError(f"{path}:1: a recipe must be a mapping of keys, got {type(data).__name__}")
+    own_places: dict[str, str] = {}
+    problems = _duplicate_keys(root, path, own_places)
+    base = data.pop("base", None)
+    if base is None:
+        places.update(own_places)
+        return data, problems
+    base_path = (path.parent / str(base)).resolve()
+    if base_path in chain or len(chain) > 8:
+        raise UserError(f"{own_places.get('base', path)}: base: {base} leads back to itself")
+    merged, base_problems = _read_with_bases(base_path, places, chain + [path.resolve()])
+    places.update(own_places)
+    return _merge(merged, data), base_problems + problems
+
+
+def _merge(base: dict, child: dict) -> dict:
+    """`child` over `base`, section by section."""
+    merged = dict(base)
+    for key, value in child.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
 
 
 class _Checked:

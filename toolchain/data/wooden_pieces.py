@@ -58,11 +58,11 @@ class Style:
     gradient: tuple = (0.0, 0.35)
     hot_spot_chance: float = 0.4
     hot_spot: tuple = (0.15, 0.45)
-    cast: tuple = (0.93, 1.07)            # per-channel colour gain
+    warmth: float = 0.07                  # colour temperature: red gain 1 + t, blue 1 - t, t up to this
     blur: tuple = (0.0, 1.2)              # Gaussian sigma, pixels
     noise: tuple = (1.0, 5.0)             # sensor noise sigma at full light, grey levels
     jpeg: tuple = (70, 95)
-    perspective: float = 0.0              # corner jitter as a fraction of the image size
+    perspective: float = 0.02             # corner jitter as a fraction of the image size (a hand-held camera is never square-on)
     touching: bool = False                # distractors may touch the target piece
 
 
@@ -79,7 +79,7 @@ STYLES = {
         gradient=(0.1, 0.5),
         hot_spot_chance=0.6,
         hot_spot=(0.2, 0.5),
-        cast=(0.9, 1.1),
+        warmth=0.1,
         blur=(0.4, 1.8),
         noise=(2.0, 7.0),
         jpeg=(35, 75),
@@ -264,7 +264,10 @@ def _render_once(shape, rng, width, height, target, distractors, style) -> Scene
     g_angle = rng.uniform(0, 2 * math.pi)
     ramp = ((xx - width / 2) * math.cos(g_angle) + (yy - height / 2) * math.sin(g_angle)) / max(width, height)
     lighting = np.float32(level) * (1 + np.float32(rng.uniform(*style.gradient) * 2) * ramp)
-    image = cv2.multiply(image, cv2.merge([lighting * np.float32(g) for g in rng.uniform(*style.cast, size=3)]))
+    # Light sources differ along the warm-cool axis, with a slight green-magenta tint.
+    warm = rng.uniform(-style.warmth, style.warmth)
+    gains = (1 - warm, 1 + rng.uniform(-0.25, 0.25) * style.warmth, 1 + warm)     # B, G, R
+    image = cv2.multiply(image, cv2.merge([lighting * np.float32(g) for g in gains]))
     if rng.random() < style.hot_spot_chance:
         cx, cy = rng.uniform(0, width), rng.uniform(0, height)
         radius = rng.uniform(0.1, 0.3) * width

@@ -15,7 +15,7 @@ import numpy as np
 from toolchain.data.image_folder import read_image
 from toolchain.features.colour_filter import colour_mask
 from toolchain.features.crack_code import crack_code, largest_region
-from toolchain.features.slope_codes import encode, slope_codes
+from toolchain.features.slope_codes import encode, slope_codes, start_elsewhere
 from toolchain.recipe import Node
 
 
@@ -43,14 +43,29 @@ def encode_image(image_bgr: np.ndarray, settings) -> ShapeCode:
     return ShapeCode(encode(slopes, settings.levels, settings.encoding), None, region, start, steps)
 
 
-def encode_file(job: tuple) -> tuple:
-    """(codes or None, why there are none, whether the file was unreadable) for one image.
+def other_origins(result: ShapeCode, settings, count: int, rng: np.random.Generator) -> np.ndarray:
+    """`count` more code vectors of the same contour, each cut from a random start step."""
+    rows = []
+    for offset in rng.integers(1, len(result.crack), count):
+        start, steps = start_elsewhere(result.start, result.crack, int(offset))
+        rows.append(encode(slope_codes(start, steps, settings.parts, settings.levels), settings.levels, settings.encoding))
+    return np.asarray(rows, np.int64).reshape(count, settings.parts)
 
-    `job` is (path, features section as a plain dict), so it travels to worker processes.
+
+def encode_file(job: tuple) -> tuple:
+    """(codes or None, why there are none, whether the file was unreadable, extra codes).
+
+    `job` is (path, features section as a plain dict, number of extra origins, seed), so it
+    travels to worker processes; the extra code vectors (for training) come from
+    `other_origins` with a generator seeded by the job's seed.
     """
-    path, settings = job
+    path, settings, extra, seed = job
     image, problem = read_image(path)
     if image is None:
-        return None, problem, True
-    result = encode_image(image, Node(settings))
-    return result.codes, result.miss, False
+        return None, problem, True, None
+    settings = Node(settings)
+    result = encode_image(image, settings)
+    more = None
+    if extra and result.codes is not None:
+        more = other_origins(result, settings, extra, np.random.default_rng(seed))
+    return result.codes, result.miss, False, more

@@ -7,8 +7,10 @@ levels / 4), like the crack code's own numbering, so an axis-aligned run is exac
 east 0, north levels/4, west levels/2, south 3 levels/4. With 32 levels each code fits the
 5 bits the paper sends per input on its 8-bit bus.
 
-The `difference` encoding sends each run's turn from the previous run instead (modulo
-`levels`), which does not change when the object is turned.
+The `difference` encoding sends each run's turn from the previous run instead, which does
+not change when the object is turned. The turn is offset by levels/2 (modulo levels), so a
+straight run is mid-scale and slight left and right turns are neighbouring codes; without
+the offset the most common turn, none, would sit on the wrap between 0 and levels - 1.
 """
 
 from __future__ import annotations
@@ -38,10 +40,21 @@ def slope_codes(start: tuple[int, int], codes: np.ndarray, parts: int = 16, leve
     return (np.floor(angle / (2 * math.pi / levels) + 0.5).astype(np.int64) % levels)
 
 
+def start_elsewhere(start: tuple[int, int], codes: np.ndarray, offset: int) -> tuple[tuple[int, int], np.ndarray]:
+    """The same closed walk begun `offset` steps later: (its start corner, its steps).
+
+    The origin rule picks the start from the top row, which jumps along a nearly level top
+    edge with a pixel of tilt; training on walks begun elsewhere teaches the network that
+    the cut points move.
+    """
+    corner = corners(start, codes)[offset % len(codes)]
+    return (int(corner[0]), int(corner[1])), np.roll(codes, -offset)
+
+
 def encode(slopes: np.ndarray, levels: int, encoding: str) -> np.ndarray:
     """Absolute slope codes, or each code's difference from the one before it (cyclically)."""
     if encoding == "absolute":
         return slopes
     if encoding == "difference":
-        return (slopes - np.roll(slopes, 1)) % levels
+        return (slopes - np.roll(slopes, 1) + levels // 2) % levels
     raise ValueError(f"unknown encoding {encoding!r}; expected one of {', '.join(ENCODINGS)}")

@@ -1,9 +1,12 @@
 """The chain-code MLP pipeline of seed 000, one function per CLI command.
 
-    data   render the wooden-piece scenes (or check the user's folder)  -> <out>/data/
-    train  pre-process, split 60/20/20, back-propagation, early stopping -> <out>/train/
-    eval   the trained network on the test split or on --data DIR        -> <out>/eval[-DIR]/
-    run    data + train + eval
+    data      render the wooden-piece scenes (or check the user's folder)  -> <out>/data/
+    train     pre-process, split 60/20/20, back-propagation, early stopping -> <out>/train/
+    eval      the float network on the test split or on --data DIR        -> <out>/eval[-DIR]/
+    quantize  dynamic fixed point into the MLP core's integer graph       -> <out>/quantize/
+    export    ROM images, C/VHDL headers, ONNX, test vectors, manifest    -> <out>/export/
+    verify    the exported files run bit-true; accuracy and the gate      -> <out>/verify[-DIR]/
+    run       all of them in order
 
 Each stage writes its resolved recipe and metrics.json into its folder and returns the
 one line the CLI prints.
@@ -11,15 +14,20 @@ one line the CLI prints.
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from toolchain import artifacts, plots
+from toolchain import artifacts, gate, plots
 from toolchain.data import image_folder, wooden_pieces
-from toolchain.errors import UserError
-from toolchain.features.shape_encoder import encode_file
+from toolchain.errors import RunFailure, UserError
+from toolchain.export import hardware_files, onnx_mlp, test_vectors
+from toolchain.features.dataset_codes import Encoded, encode
+from toolchain.fixedpoint import engine
+from toolchain.fixedpoint.graph import IntegerGraph
+from toolchain.hw import mlp_core
 from toolchain.metrics.classification import MISS, classification_report
 from toolchain.models.mlp import MLP, build
 from toolchain.parallel import ordered_map
@@ -62,39 +70,21 @@ def _count(labels, classes) -> dict:
     return {name: int(counts[i]) for i, name in enumerate(classes)}
 
 
-class Encoded:
-    """A dataset run through the pre-processing: codes per image, or why there are none."""
-
-    def __init__(self, paths, labels, results):
-        self.paths, self.labels = list(paths), np.asarray(labels, np.int64)
-        self.codes = np.zeros((len(self.paths), 0), np.int64)
-        self.found = np.array([r[0] is not None for r in results], bool)
-        self.misses = [f"{p}: {r[1]}" for p, r in zip(self.paths, results) if r[0] is None and not r[2]]
-        self.unreadable = [r[1] for r in results if r[2]]
-        if self.found.any():
-            width = len(next(r[0] for r in results if r[0] is not None))
-            self.codes = np.zeros((len(self.paths), width), np.int64)
-            self.codes[self.found] = np.stack([r[0] for r in results if r[0] is not None])
-
-
-def encode(paths, labels, recipe) -> Encoded:
-    settings = recipe.features.to_dict()
-    results = ordered_map(encode_file, [(p, settings) for p in paths], recipe.workers, "pre-process")
-    encoded = Encoded(paths, labels, results)
-    for problem in encoded.unreadable:
-        print(f"skipped {problem}")
-    return encoded
-
-
 def train(recipe, out: Path) -> str:
     folder = out / "train"
     found = image_folder.scan(dataset_root(recipe, out), recipe.data.classes)
-    encoded = encode(found.paths, found.labels, recipe)
     split = image_folder.split_indices(found.labels, recipe.data.split, recipe.seed)
+    extra = np.zeros(len(found.paths), np.int64)
+    extra[split["train"]] = recipe.train.origin_shifts
+    encoded = encode(found.paths, found.labels, recipe, extra)
     tensors = {}
     for name, index in split.items():
         usable = index[encoded.found[index]]
-        tensors[name] = (torch.from_numpy(encoded.codes[usable]), torch.from_numpy(encoded.labels[usable]))
+        codes, labels = [encoded.codes[usable]], [encoded.labels[usable]]
+        if name == "train" and recipe.train.origin_shifts:
+            codes += [encoded.extra[i] for i in usable]
+            labels += [np.full(recipe.train.origin_shifts, encoded.labels[i]) for i in usable]
+        tensors[name] = (torch.from_numpy(np.concatenate(codes)), torch.from_numpy(np.concatenate(labels)))
     if len(tensors["train"][0]) == 0:
         raise UserError(f"{found.root}: no training image has an object of the target colour "
                         f"(check features.colour against the images)")
@@ -164,25 +154,34 @@ def load_model(out: Path, recipe) -> tuple[MLP, dict]:
     return model, saved
 
 
-def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
-    model, saved = load_model(out, recipe)
-    classes = saved["classes"]
+def _evaluation_set(recipe, out: Path, classes: list[str], data_dir: Path | None):
+    """The test split of the dataset, or every image of `data_dir`: (encoded, folder suffix, what)."""
     if data_dir is not None:
         found = image_folder.scan(Path(data_dir), classes)
         index = np.arange(len(found.paths))
-        folder = out / f"eval-{Path(data_dir).resolve().name}"
-        what = str(data_dir)
+        suffix, what = f"-{Path(data_dir).resolve().name}", str(data_dir)
     else:
         found = image_folder.scan(dataset_root(recipe, out), classes)
         index = image_folder.split_indices(found.labels, recipe.data.split, recipe.seed)["test"]
-        folder, what = out / "eval", "test split"
+        suffix, what = "", "test split"
     for line in found.ignored:
         print(f"skipped {line}")
     encoded = encode([found.paths[i] for i in index], [found.labels[i] for i in index], recipe)
-    report = _report(model, encoded, np.arange(len(index)), recipe, classes)
-    report.update({"data": what, "preprocessing": {"images": len(index), "misses": len(encoded.misses),
-                                                    "unreadable": len(encoded.unreadable)},
-                   "missed": encoded.misses[:50]})
+    return encoded, suffix, what
+
+
+def _preprocessing(encoded) -> dict:
+    return {"images": len(encoded.paths), "misses": len(encoded.misses), "unreadable": len(encoded.unreadable),
+            "missed": encoded.misses[:50]}
+
+
+def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
+    model, saved = load_model(out, recipe)
+    classes = saved["classes"]
+    encoded, suffix, what = _evaluation_set(recipe, out, classes, data_dir)
+    folder = out / f"eval{suffix}"
+    report = _report(model, encoded, np.arange(len(encoded.paths)), recipe, classes)
+    report.update({"data": what, "preprocessing": _preprocessing(encoded)})
     plots.confusion_matrix(report["confusion"], classes, f"{what}: accuracy {report['accuracy']:.3f}",
                            folder / "confusion.png")
     artifacts.record_stage(folder, recipe, report)
@@ -190,11 +189,110 @@ def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
             f"{report['misses']} misses), MSE {report['mse']:.4f} -> {folder}")
 
 
+def quantize(recipe, out: Path) -> str:
+    """Dynamic fixed point of the trained MLP into the core's integer graph (calibrated on train)."""
+    folder = out / "quantize"
+    model, saved = load_model(out, recipe)
+    found = image_folder.scan(dataset_root(recipe, out), saved["classes"])
+    train_split = image_folder.split_indices(found.labels, recipe.data.split, recipe.seed)["train"]
+    encoded = encode([found.paths[i] for i in train_split], [found.labels[i] for i in train_split], recipe)
+    codes = encoded.codes[encoded.found]
+    if not len(codes):
+        raise UserError(f"{found.root}: no training image gives codes to calibrate on")
+    graph = mlp_core.build_graph(model, codes, recipe.hardware, recipe.quantize, saved["classes"])
+    graph.save(folder)
+    deployed = engine.run(graph, {"codes": codes})
+    with torch.no_grad():
+        floating = model(torch.from_numpy(codes)).argmax(1).numpy()
+    agreement = float((deployed.words("class") == floating).mean())
+    cycles = graph.meta["cycles"]
+    metrics = {
+        "formats": {name: str(t.format) for name, t in graph.tensors.items()}
+                   | {name: str(p.format) for name, p in graph.params.items()},
+        "cycles": cycles, "latency_us": cycles["total"] / recipe.hardware.clock_mhz,
+        "calibration": {"samples": int(len(codes)), "agreement_with_float": agreement,
+                        "saturated": deployed.saturated},
+    }
+    artifacts.record_stage(folder, recipe, metrics)
+    f = metrics["formats"]
+    return (f"quantize: ROM1 {f['rom1']}, ROM2 {f['rom2']}, ROM3 address {f['address']} -> {f['h']}; "
+            f"{cycles['total']} cycles ({metrics['latency_us']:.2f} us at {recipe.hardware.clock_mhz:g} MHz); "
+            f"train-split agreement with float {agreement:.4f} -> {folder}")
+
+
+def export(recipe, out: Path) -> str:
+    """ROM images, headers, the float ONNX model and test vectors, from the integer graph."""
+    graph = IntegerGraph.load(out / "quantize")
+    model, saved = load_model(out, recipe)
+    folder = out / "export"
+    tmp = folder.with_name(".export.tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    onnx_mlp.export_mlp(model, tmp / "mlp.onnx")
+    extra = {"mlp.onnx": "the float network as ONNX (input codes, output class scores)"}
+    if recipe.export.test_vectors:
+        encoded, _, _ = _evaluation_set(recipe, out, saved["classes"], None)
+        codes = encoded.codes[encoded.found][:recipe.export.test_vectors]
+        expected = engine.run(graph, {"codes": codes}).words("class")
+        extra |= test_vectors.write(tmp, codes, expected, graph.tensors["class"].format.bits)
+    manifest = hardware_files.write(graph, tmp, f"{recipe.name}_core", recipe.export.layout, recipe.export.formats,
+                                    recipe.to_dict(), extra)
+    artifacts.replace_folder(tmp, folder)
+    metrics = {"files": manifest["files"], "layout": recipe.export.layout,
+               "roms": {name: {k: rom[k] for k in ("depth", "width", "format", "layout")}
+                        for name, rom in manifest["roms"].items()}}
+    artifacts.record_stage(folder, recipe, metrics)
+    return f"export: {len(manifest['files'])} files, {recipe.export.layout} layout -> {folder}"
+
+
+def verify(recipe, out: Path, data_dir: Path | None = None) -> str:
+    """Run the exported files bit-true on the test split (or --data DIR) and apply the gate."""
+    graph = hardware_files.read(out / "export", recipe.verify.source)
+    model, saved = load_model(out, recipe)
+    classes = graph.meta["classes"]
+    encoded, suffix, what = _evaluation_set(recipe, out, classes, data_dir)
+    folder = out / f"verify{suffix}"
+    found = encoded.found
+    deployed = np.full(len(encoded.paths), MISS, np.int64)
+    floating = np.full(len(encoded.paths), MISS, np.int64)
+    run_ = engine.run(graph, {"codes": encoded.codes[found]})
+    deployed[found] = run_.words("class")
+    with torch.no_grad():
+        floating[found] = model(torch.from_numpy(encoded.codes[found])).argmax(1).numpy()
+    deployed_report = classification_report(encoded.labels, deployed, classes)
+    float_report = classification_report(encoded.labels, floating, classes)
+    agreement = float((deployed[found] == floating[found]).mean()) if found.any() else 0.0
+    report = {
+        "data": what, "source": recipe.verify.source,
+        "float_accuracy": float_report["accuracy"], "deployed_accuracy": deployed_report["accuracy"],
+        "difference": deployed_report["accuracy"] - float_report["accuracy"], "agreement": agreement,
+        "per_class": deployed_report["per_class"], "confusion": deployed_report["confusion"],
+        "float_per_class": float_report["per_class"], "classes": classes,
+        "saturated": run_.saturated, "count": deployed_report["count"], "preprocessing": _preprocessing(encoded),
+    }
+    plots.confusion_matrix(report["confusion"], classes, f"deployed, {what}: accuracy "
+                           f"{report['deployed_accuracy']:.3f}", folder / "confusion.png")
+    failure = gate.check(report, recipe.gate)
+    report["gate"] = {"passed": failure is None, "reason": failure, **recipe.gate.to_dict()}
+    artifacts.record_stage(folder, recipe, report)
+    line = (f"verify: {what} deployed accuracy {report['deployed_accuracy']:.4f} (float "
+            f"{report['float_accuracy']:.4f}, difference {report['difference']:+.4f}), agreement "
+            f"{agreement:.4f}, {sum(run_.saturated.values())} saturations, read from {recipe.verify.source} -> {folder}")
+    if failure:
+        print(line)
+        raise RunFailure(f"gate: {failure}")
+    return line + "; gate passed"
+
+
 def run(recipe, out: Path) -> str:
+    """The whole flow: data (unless data.path), train, eval, quantize, export, verify."""
     if not recipe.data.path:
         print(data(recipe, out))
-    print(train(recipe, out))
-    return evaluate(recipe, out)
+    for stage in (train, evaluate, quantize, export):
+        print(stage(recipe, out))
+    return verify(recipe, out)
 
 
-COMMANDS = {"data": data, "train": train, "eval": evaluate, "run": run}
+COMMANDS = {"data": data, "train": train, "eval": evaluate, "quantize": quantize, "export": export,
+            "verify": verify, "run": run}

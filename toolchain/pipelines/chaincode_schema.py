@@ -5,9 +5,13 @@ the same meaning as a comment.
 """
 
 from toolchain.data.wooden_pieces import PAINTS, SHAPES, STYLES
+from toolchain.export.hardware_files import SOURCES
+from toolchain.fixedpoint.exponents import NORMS
+from toolchain.fixedpoint.format import OVERFLOWS, ROUNDINGS
+from toolchain.hw.rom_layout import LAYOUTS
 from toolchain.features.slope_codes import ENCODINGS
 from toolchain.models.mlp import ACTIVATIONS
-from toolchain.recipe import Key, Section
+from toolchain.recipe import Key, Section, Table
 from toolchain.train.classifier import LOSSES, OPTIMIZERS
 
 SCHEMA = Section(
@@ -52,7 +56,7 @@ SCHEMA = Section(
         min_area=Key(int, 150, "smallest object region, pixels; smaller is a miss", low=1),
         parts=Key(int, 16, "sub-sequences the crack code is cut into = network inputs", low=1),
         levels=Key(int, 32, "slope quantisation levels (32 = 5-bit codes)", low=2),
-        encoding=Key(str, "absolute", "absolute slopes, or difference (turn angles, rotation-invariant)",
+        encoding=Key(str, "difference", "absolute slopes (the paper's), or difference (turn angles, rotation-invariant)",
                      choices=ENCODINGS),
     ),
     model=Section(
@@ -72,6 +76,52 @@ SCHEMA = Section(
         epochs=Key(int, 6000, "most epochs (full passes over the training split)", low=1),
         batch_size=Key(int, 0, "samples per step; 0 = the whole training split (batch training)", low=0),
         patience=Key(int, 500, "stop after this many epochs without a better validation loss", low=1),
+        origin_shifts=Key(int, 7, "extra copies of each training contour cut from random start points; 0 = none",
+                          low=0),
         checkpoint_every=Key(int, 200, "epochs between checkpoints (a stopped run resumes from the last)", low=1),
+    ),
+    hardware=Section(
+        "the MLP core of seed 000: word lengths of its buses, ROMs and accumulators",
+        input_bits=Key(int, 5, "bits of an input code on the bus (2^input_bits = features.levels)", low=1, high=16),
+        rom1_bits=Key(int, 12, "ROM1 word: hidden-layer weights", low=2, high=32),
+        bias1_bits=Key(int, 16, "hidden-layer bias words (pre-loaded into the MACs)", low=2, high=32),
+        acc1_bits=Key(int, 24, "hidden MAC accumulators", low=2, high=48),
+        lut_address_bits=Key(int, 8, "ROM3 address: the hidden sum after its shift and saturation (2^bits entries)",
+                             low=2, high=16),
+        lut_bits=Key(int, 8, "ROM3 word: the pre-computed tan-sigmoid", low=2, high=32),
+        rom2_bits=Key(int, 8, "ROM2 word: output-layer weights", low=2, high=32),
+        bias2_bits=Key(int, 16, "output-layer bias words", low=2, high=32),
+        acc2_bits=Key(int, 24, "output MAC accumulators", low=2, high=48),
+        clock_mhz=Key(float, 100.0, "clock of the core, for the reported latency", low=0.001),
+    ),
+    quantize=Section(
+        "dynamic fixed point: per-tensor power-of-two exponents",
+        norm=Key(str, "l2", "error norm the exponent search minimises: l1, l2 or linf", choices=NORMS),
+        rounding=Key(str, "half_up", "default rounding: floor, half_up (add half, shift), half_even, toward_zero",
+                     choices=ROUNDINGS),
+        overflow=Key(str, "saturate", "default overflow: saturate or wrap", choices=OVERFLOWS),
+        tensors=Table("per-tensor overrides, by name (rom1, bias1, acc1, address, h, rom3, rom2, bias2, acc2)",
+                      Section("overrides of one tensor",
+                              rounding=Key(str, None, "rounding of this tensor", choices=ROUNDINGS, nullable=True),
+                              overflow=Key(str, None, "overflow of this tensor", choices=OVERFLOWS, nullable=True),
+                              exp=Key(int, None, "fixed exponent instead of the search", nullable=True))),
+    ),
+    export=Section(
+        "hardware files",
+        layout=Key(str, "blocked", "ROM layout of weight matrices: flat (one word per weight) or blocked "
+                   "(one wide word per input)", choices=LAYOUTS),
+        formats=Key(list, list(SOURCES), "files to write: coe, mem, mif, c, vhdl", of=str, choices=SOURCES,
+                    length=(1, 5)),
+        test_vectors=Key(int, 200, "test-split samples written as bus words with their expected class code", low=0),
+    ),
+    verify=Section(
+        "the bit-true check of the exported files",
+        source=Key(str, "coe", "which exported files to read the ROMs from: coe, mem, mif, c or vhdl",
+                   choices=SOURCES),
+    ),
+    gate=Section(
+        "the accuracy gate: verify exits 1 when it fails",
+        min_deployed_accuracy=Key(float, 0.95, "lowest accepted deployed (bit-true) accuracy", low=0.0, high=1.0),
+        max_drop=Key(float, 0.005, "largest accepted drop from float to deployed accuracy", low=0.0, high=1.0),
     ),
 )

@@ -1,0 +1,115 @@
+"""The command line: exit codes, messages without tracebacks, and the chain-code flow end to end."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from toolchain.cli import main
+
+RECIPE = "recipes/chaincode-mlp.yaml"
+SMALL = ["data.scenes.per_class=24", "data.scenes.width=200", "data.scenes.height=150",
+         "train.epochs=400", "train.optimizer=adam", "train.lr=0.01", "workers=2"]
+
+
+def toolchain(*args):
+    """Run the CLI in a fresh interpreter, as a user would."""
+    done = subprocess.run([sys.executable, "-m", "toolchain", *map(str, args)], capture_output=True, text=True)
+    return done.returncode, done.stdout, done.stderr
+
+
+@pytest.mark.parametrize("args,message", [
+    (["validate", "missing.yaml"], "missing.yaml: cannot read the recipe"),
+    (["train", RECIPE, "train.lr=fast"], "train.lr: expected a number, got 'fast'"),
+    (["train", RECIPE, "nonsense"], "override 'nonsense': expected key.sub=value"),
+    (["train", RECIPE, "--out", "x", "--bogus"], "unrecognized arguments: --bogus"),
+    (["fly", RECIPE], "invalid choice: 'fly'"),
+])
+def test_user_mistakes_exit_2_without_traceback(args, message):
+    code, out, err = toolchain(*args)
+    assert code == 2
+    assert message in err
+    assert "Traceback" not in err
+
+
+def test_validate_reports_every_problem(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("task: chaincode\ntrain:\n  lr: -1\n  epoch: 3\nfeatures:\n  parts: zero\n")
+    code, out, err = toolchain("validate", bad)
+    lines = [line for line in err.splitlines() if line.startswith("error:")]
+    assert code == 2 and len(lines) == 3
+    assert f"error: {bad}:3: train.lr: must be at least 0.0, got -1.0" in lines
+
+
+def test_eval_before_train_is_a_user_error(tmp_path):
+    code, out, err = toolchain("eval", RECIPE, "--out", tmp_path)
+    assert code == 2 and "model.pt: no checkpoint here" in err and "Traceback" not in err
+
+
+def test_chaincode_flow_end_to_end(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", RECIPE, *SMALL, "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "data: 96 images" in printed and "train: test accuracy" in printed and "eval: test split" in printed
+    assert "quantize: ROM1 fixed<12," in printed and "52 cycles" in printed and "verify: test split" in printed
+    for stage in ("data", "train", "eval", "quantize", "export", "verify"):
+        assert (out / stage / "recipe.yaml").exists() and (out / stage / "metrics.json").exists()
+    assert (out / "train" / "curves.png").stat().st_size > 1000
+    assert (out / "eval" / "confusion.png").stat().st_size > 1000
+    metrics = json.loads((out / "eval" / "metrics.json").read_text())
+    assert set(metrics) >= {"accuracy", "per_class", "confusion", "mse"}
+    assert metrics["count"] == 20 and sum(map(sum, metrics["confusion"])) + metrics["misses"] == 20
+    assert metrics["accuracy"] >= 0.6, "even a 96-image run learns the shapes"
+    train = json.loads((out / "train" / "metrics.json").read_text())
+    assert train["accuracy"] == metrics["accuracy"], "train and eval agree on the test split"
+    resolved = yaml.safe_load((out / "train" / "recipe.yaml").read_text())
+    assert resolved["train"]["epochs"] == 400 and resolved["data"]["scenes"]["per_class"] == 24
+
+    # eval --data on a folder of the user's photos, with a corrupt and an empty image among them
+    photos = tmp_path / "photos"
+    for name in ("circle", "square"):
+        (photos / name).mkdir(parents=True)
+        for src in sorted((out / "data" / "images" / name).glob("*.jpg"))[:3]:
+            (photos / name / src.name).write_bytes(src.read_bytes())
+    (photos / "circle" / "broken.jpg").write_bytes(b"\xff\xd8\xff garbage")
+    (photos / "square" / "empty.png").write_bytes(b"")
+    capsys.readouterr()
+    assert main(["eval", RECIPE, *SMALL, "--out", str(out), "--data", str(photos)]) == 0
+    printed = capsys.readouterr().out
+    assert "broken.jpg: not a readable image" in printed and "empty.png: empty file" in printed
+    report = json.loads((out / "eval-photos" / "metrics.json").read_text())
+    assert report["preprocessing"]["unreadable"] == 2 and report["count"] == 8
+
+
+def test_smoke_recipe_passes_its_gate_and_a_narrow_rom_fails_it(tmp_path):
+    """The CI gate: the whole flow on the small recipe; verify exits 1 when accuracy falls."""
+    smoke = "recipes/chaincode-mlp-smoke.yaml"
+    code, out, err = toolchain("run", smoke, "--out", tmp_path)
+    assert code == 0, err
+    report = json.loads((tmp_path / "verify" / "metrics.json").read_text())
+    assert {"float_accuracy", "deployed_accuracy", "agreement"} <= set(report)
+    assert report["gate"]["passed"] and report["deployed_accuracy"] >= 0.9
+    manifest = json.loads((tmp_path / "export" / "manifest.json").read_text())
+    assert manifest["roms"]["rom1"]["width"] == 384 and manifest["roms"]["rom3"]["depth"] == 256
+
+    narrow = ["hardware.rom1_bits=2", "hardware.lut_bits=2", "hardware.rom2_bits=2"]
+    for command in ("quantize", "export"):
+        assert toolchain(command, smoke, *narrow, "--out", tmp_path)[0] == 0
+    code, out, err = toolchain("verify", smoke, *narrow, "--out", tmp_path)
+    assert code == 1, out + err
+    reasons = [line for line in err.splitlines() if line.startswith(("failed:", "error:"))]
+    assert len(reasons) == 1 and reasons[0].startswith("failed: gate: deployed accuracy")
+    assert "Traceback" not in err
+
+
+def test_same_recipe_same_dataset_bytes(tmp_path):
+    args = ["data", RECIPE, "data.scenes.per_class=3", "data.scenes.width=160", "data.scenes.height=120"]
+    assert main([*args, "--out", str(tmp_path / "a"), "workers=1"]) == 0
+    assert main([*args, "--out", str(tmp_path / "b"), "workers=2"]) == 0
+    a = sorted((tmp_path / "a" / "data" / "images").rglob("*.jpg"))
+    assert len(a) == 12
+    for path in a:
+        assert path.read_bytes() == (tmp_path / "b" / path.relative_to(tmp_path / "a")).read_bytes()

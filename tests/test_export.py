@@ -1,0 +1,174 @@
+"""Export: exact file syntax, read-back of every format, bad files named, same bytes twice, ONNX."""
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import onnx
+import onnxruntime
+import pytest
+import torch
+
+from toolchain.errors import UserError
+from toolchain.export import hardware_files, memory_files, onnx_mlp, source_headers
+from toolchain.fixedpoint import engine
+from toolchain.fixedpoint.format import Fixed
+from toolchain.hw import mlp_core, rom_layout
+from toolchain.models.mlp import build
+
+ARCH = {"kind": "mlp", "inputs": 16, "hidden": 32, "outputs": 4, "levels": 32, "activation": "tansig"}
+
+
+def small_image():
+    # -1, 5, -2048 and 2047 as 12-bit two's complement patterns
+    return memory_files.Image("rom", 12, [0xFFF, 0x005, 0x800, 0x7FF], "fixed<12,9>, layout flat")
+
+
+def test_coe_syntax():
+    assert memory_files.render(small_image(), "coe") == (
+        "; toolchain memory image v1: rom, 4 x 12 bits, fixed<12,9>, layout flat\n"
+        "memory_initialization_radix=16;\n"
+        "memory_initialization_vector=\n"
+        "fff,\n005,\n800,\n7ff;\n")
+
+
+def test_mif_syntax():
+    assert memory_files.render(small_image(), "mif") == (
+        "-- toolchain memory image v1: rom, 4 x 12 bits, fixed<12,9>, layout flat\n"
+        "WIDTH=12;\nDEPTH=4;\nADDRESS_RADIX=UNS;\nDATA_RADIX=HEX;\nCONTENT BEGIN\n"
+        "    0 : fff;\n    1 : 005;\n    2 : 800;\n    3 : 7ff;\nEND;\n")
+
+
+def test_mem_syntax_and_digits_follow_the_width():
+    assert memory_files.render(small_image(), "mem") == (
+        "// toolchain memory image v1: rom, 4 x 12 bits, fixed<12,9>, layout flat\nfff\n005\n800\n7ff\n")
+    # 5 bits -> 2 hex digits; 384 bits -> 96 digits
+    assert memory_files.render(memory_files.Image("a", 5, [31, 0]), "mem").splitlines()[1:] == ["1f", "00"]
+    wide = memory_files.render(memory_files.Image("b", 384, [1 << 383]), "mem").splitlines()[1]
+    assert wide == "8" + "0" * 95
+
+
+@pytest.mark.parametrize("kind", memory_files.FORMATS)
+def test_each_format_reads_back(tmp_path, kind):
+    path = tmp_path / f"rom.{kind}"
+    memory_files.write(small_image(), path, kind)
+    assert memory_files.read(path, kind, 12, 4) == [0xFFF, 0x005, 0x800, 0x7FF]
+
+
+@pytest.mark.parametrize("kind,edit,message", [
+    ("coe", lambda t: t.replace("7ff;\n", "7ff,\n"), "rom.coe:7: the vector does not end with ';' (truncated?)"),
+    ("coe", lambda t: t.replace("005,", "005;"), "rom.coe:6: text after the vector's closing ';'"),
+    ("coe", lambda t: t.replace("800", "80"), "rom.coe:6: word '80' has 2 hex digits, expected 3 for 12 bits"),
+    ("coe", lambda t: t.replace("memory_initialization_radix=16", "memory_initialization_radix=10"),
+     "rom.coe:2: expected 'memory_initialization_radix=16;'"),
+    ("coe", lambda t: t.replace("; toolchain", "; another tool"), "rom.coe:1: not a toolchain memory image"),
+    ("mif", lambda t: t.replace("END;\n", ""), "rom.mif:10: no 'END;' (truncated?)"),
+    ("mif", lambda t: t.replace("    3 : 7ff;\n", ""), "rom.mif: DEPTH=4 but addresses 0..2 hold 3 words"),
+    ("mif", lambda t: t.replace("1 : 005;", "1 = 005;"), "rom.mif:8: expected 'address : word;' or 'END;'"),
+    ("mif", lambda t: t.replace("WIDTH=12", "WIDTH=16"), "rom.mif: WIDTH=16 in the header, expected 12"),
+    ("mem", lambda t: t.rsplit("\n", 2)[0] + "\n", "rom.mem:4: holds 3 words, the manifest says 4 (truncated?)"),
+    ("mem", lambda t: t.replace("005", "0g5"), "rom.mem:3: '0g5' is not a hex word"),
+    ("mem", lambda t: t.replace("fff", "fff fff"), "rom.mem:5: holds 5 words"),
+])
+def test_malformed_files_are_named_with_their_line(tmp_path, kind, edit, message):
+    path = tmp_path / f"rom.{kind}"
+    memory_files.write(small_image(), path, kind)
+    path.write_text(edit(path.read_text()))
+    with pytest.raises(UserError) as info:
+        memory_files.read(path, kind, 12, 4)
+    assert message in str(info.value)
+    assert str(info.value).startswith(str(tmp_path))
+
+
+def test_blocked_layout_packs_one_wide_word_per_input():
+    fmt = Fixed(4, 0)
+    words = np.array([[1, -1, 2], [-8, 7, 0]])
+    packed = rom_layout.pack(words, fmt, "blocked")
+    # row 0: output 0 in the low bits: 0x1 | 0xf << 4 | 0x2 << 8
+    assert packed == [0x2F1, 0x078]
+    assert rom_layout.shape_of(words.shape, "blocked", 4) == (2, 12)
+    assert rom_layout.pack(words, fmt, "flat") == [0x1, 0xF, 0x2, 0x8, 0x7, 0x0]
+    for layout in rom_layout.LAYOUTS:
+        assert rom_layout.unpack(rom_layout.pack(words, fmt, layout), fmt, words.shape, layout).tolist() == words.tolist()
+
+
+@pytest.fixture(scope="module")
+def graph_and_codes():
+    model = build(ARCH, "nguyen_widrow", 0)
+    codes = np.random.default_rng(0).integers(0, 32, (500, 16))
+    hw = SimpleNamespace(input_bits=5, rom1_bits=12, bias1_bits=16, acc1_bits=24, lut_address_bits=8, lut_bits=8,
+                         rom2_bits=8, bias2_bits=16, acc2_bits=24)
+    q = SimpleNamespace(norm="l2", rounding="half_up", overflow="saturate", tensors={})
+    return model, mlp_core.build_graph(model, codes, hw, q, ["a", "b", "c", "d"]), codes
+
+
+@pytest.mark.parametrize("layout", rom_layout.LAYOUTS)
+def test_export_parse_back_run_gives_identical_integers(tmp_path, graph_and_codes, layout):
+    model, graph, codes = graph_and_codes
+    manifest = hardware_files.write(graph, tmp_path, "core", layout, list(hardware_files.SOURCES), {"r": 1})
+    assert manifest["roms"]["rom1"]["depth"] == (16 if layout == "blocked" else 512)
+    assert manifest["roms"]["rom1"]["width"] == (384 if layout == "blocked" else 12)
+    assert manifest["roms"]["rom3"]["depth"] == 256 and manifest["roms"]["rom3"]["width"] == 8
+    expected = engine.run(graph, {"codes": codes})
+    for source in hardware_files.SOURCES:
+        again = hardware_files.read(tmp_path, source)
+        for name, param in graph.params.items():
+            assert np.array_equal(again.params[name].words, param.words), (source, name)
+            assert again.params[name].format == param.format
+        assert again.tensors == graph.tensors
+        result = engine.run(again, {"codes": codes})
+        for name in expected.values:
+            assert torch.equal(result.values[name], expected.values[name]), (source, name)
+
+
+def test_manifest_lists_hashes_and_refuses_an_edited_rom(tmp_path, graph_and_codes):
+    _, graph, _ = graph_and_codes
+    manifest = hardware_files.write(graph, tmp_path, "core", "flat", ["coe", "c"], {"r": 1})
+    listed = {entry["path"]: entry["sha256"] for entry in manifest["files"]}
+    assert set(listed) == {"rom1.coe", "bias1.coe", "rom3.coe", "rom2.coe", "bias2.coe", "core.h"}
+    assert listed["rom1.coe"] == hardware_files.sha256(tmp_path / "rom1.coe")
+    text = (tmp_path / "rom1.coe").read_text().replace("\n0", "\n1", 1)
+    (tmp_path / "rom1.coe").write_text(text)
+    with pytest.raises(UserError, match="rom1.coe: its bytes differ from the sha256"):
+        hardware_files.read(tmp_path, "coe")
+    with pytest.raises(UserError, match="not exported as mif"):
+        hardware_files.read(tmp_path, "mif")
+
+
+def test_same_graph_same_bytes(tmp_path, graph_and_codes):
+    _, graph, _ = graph_and_codes
+    for folder in ("a", "b"):
+        hardware_files.write(graph, tmp_path / folder, "core", "blocked", list(hardware_files.SOURCES), {"r": 1})
+    files = sorted(p.name for p in (tmp_path / "a").iterdir())
+    assert len(files) == 18
+    for name in files:
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+
+
+def test_c_and_vhdl_headers_hold_signed_words(tmp_path, graph_and_codes):
+    _, graph, _ = graph_and_codes
+    hardware_files.write(graph, tmp_path, "my-core", "flat", ["c", "vhdl"], {})
+    c = (tmp_path / "my_core.h").read_text()
+    assert "#define ROM1_DEPTH 512" in c and "static const int16_t ROM1[512]" in c
+    assert f"#define ROM1_EXP {graph.params['rom1'].format.exp}" in c and "#define ACC1_BITS 24" in c
+    vhdl = (tmp_path / "my_core_pkg.vhd").read_text()
+    assert "package my_core is" in vhdl and "type rom1_words is array (0 to 511) of integer range -2048 to 2047;" in vhdl
+    assert np.array_equal(source_headers.read_c(tmp_path / "my_core.h", "rom2").reshape(32, 4),
+                          graph.params["rom2"].words)
+    (tmp_path / "my_core_pkg.vhd").write_text(vhdl.replace("  );\nend package", "\nend package"))
+    with pytest.raises(UserError, match="my_core_pkg.vhd"):
+        source_headers.read_vhdl(tmp_path / "my_core_pkg.vhd", "bias2")
+
+
+def test_onnx_model_is_valid_and_matches_pytorch(tmp_path):
+    model = build(ARCH, "nguyen_widrow", 1)
+    onnx_mlp.export_mlp(model, tmp_path / "mlp.onnx")
+    onnx.checker.check_model(onnx.load(tmp_path / "mlp.onnx"))
+    codes = np.random.default_rng(2).integers(0, 32, (64, 16)).astype(np.float32)
+    session = onnxruntime.InferenceSession(str(tmp_path / "mlp.onnx"), providers=["CPUExecutionProvider"])
+    (scores,) = session.run(["scores"], {"codes": codes})
+    with torch.no_grad():
+        expected = model(torch.from_numpy(codes)).numpy()
+    np.testing.assert_allclose(scores, expected, rtol=1e-5, atol=1e-6)
+    onnx_mlp.export_mlp(model, tmp_path / "again.onnx")
+    assert (tmp_path / "mlp.onnx").read_bytes() == (tmp_path / "again.onnx").read_bytes()

@@ -1,0 +1,209 @@
+"""The MLP core's integer graph and the bit-true engine, against hand-computed words and a
+slow reference written literally from seed 000's description of the hardware."""
+
+from fractions import Fraction
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from toolchain.fixedpoint import engine
+from toolchain.fixedpoint.format import OVERFLOWS, ROUNDINGS, Fixed
+from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
+from toolchain.hw import mlp_core
+from toolchain.models.mlp import build
+
+
+def core_graph(codes_bits, x, rom1, bias1, acc1, address, rom3, rom2, bias2, acc2, outputs):
+    """An MLP-core graph from formats and words (x, acc*, address: Fixed; rom*/bias*: Param)."""
+    inputs, hidden = rom1.words.shape
+    tensors = {"codes": Tensor(Fixed(codes_bits, 0, signed=False), (inputs,)), "x": Tensor(x, (inputs,)),
+               "acc1": Tensor(acc1, (hidden,)), "address": Tensor(address, (hidden,)),
+               "h": Tensor(rom3.format, (hidden,)), "acc2": Tensor(acc2, (outputs,)),
+               "class": Tensor(Fixed(max(1, int(np.ceil(np.log2(outputs)))), 0, signed=False), ())}
+    params = {"rom1": rom1, "bias1": bias1, "rom3": rom3, "rom2": rom2, "bias2": bias2}
+    ops = [Op("centre", "offset", ["codes"], "x", attrs={"offset": 1 << (codes_bits - 1)}),
+           Op("hidden", "dense", ["x"], "acc1", {"weight": "rom1", "bias": "bias1"}),
+           Op("shift", "requantize", ["acc1"], "address"),
+           Op("sigmoid", "lut", ["address"], "h", {"table": "rom3"}),
+           Op("output", "dense", ["h"], "acc2", {"weight": "rom2", "bias": "bias2"}),
+           Op("max", "argmax", ["acc2"], "class", attrs={"ties": "first"})]
+    graph = IntegerGraph(["codes"], ["class"], tensors, params, ops)
+    assert graph.check() is None
+    return graph
+
+
+def test_hand_computed_two_two_two_network():
+    p = lambda fmt, words: Param(fmt, np.asarray(words, np.int64))
+    graph = core_graph(
+        codes_bits=2, x=Fixed(2, 1),
+        rom1=p(Fixed(4, 2), [[3, -2], [1, 5]]), bias1=p(Fixed(6, 3), [4, -3]), acc1=Fixed(8, 3),
+        address=Fixed(3, 1), rom3=p(Fixed(4, 3), [0, 3, 5, 7, -8, -7, -5, -3]),
+        rom2=p(Fixed(4, 2), [[2, -1], [-3, 4]]), bias2=p(Fixed(6, 5), [5, -6]), acc2=Fixed(10, 5), outputs=2)
+    result = engine.run(graph, {"codes": np.array([[3, 0], [1, 2], [0, 3]])})
+    # codes (3, 0) -> x (1, -2); acc1 = (4 + 3 - 2, -3 - 2 - 10) = (5, -15)
+    # address = half-up shift by 3 - 1 = 2: ((5 + 2) >> 2, (-15 + 2) >> 2) = (1, -4)
+    # h = rom3[1], rom3[-4 & 7 = 4] = (3, -8); acc2 = (5 + 6 + 24, -6 - 3 - 32) = (35, -41) -> class 0
+    # codes (1, 2) -> x (-1, 0); acc1 = (1, -1); address (0, 0); h (0, 0); acc2 = (5, -6) -> class 0
+    # codes (0, 3) -> x (-2, 1); acc1 = (4 - 6 + 1, -3 + 4 + 5) = (-1, 6); address (0, 2); h (0, 5)
+    #   acc2 = (5 - 15, -6 + 20) = (-10, 14) -> class 1
+    assert result.words("x").tolist() == [[1, -2], [-1, 0], [-2, 1]]
+    assert result.words("acc1").tolist() == [[5, -15], [1, -1], [-1, 6]]
+    assert result.words("address").tolist() == [[1, -4], [0, 0], [0, 2]]
+    assert result.words("h").tolist() == [[3, -8], [0, 0], [0, 5]]
+    assert result.words("acc2").tolist() == [[35, -41], [5, -6], [-10, 14]]
+    assert result.words("class").tolist() == [0, 0, 1]
+    assert sum(result.saturated.values()) == 0
+
+
+# -- the literal reference -------------------------------------------------------------------
+
+def ref_fit(value: int, fmt: Fixed) -> tuple[int, bool]:
+    low, high = fmt.min_int, fmt.max_int
+    if low <= value <= high:
+        return value, False
+    if fmt.overflow == "saturate":
+        return (low if value < low else high), True
+    span = 1 << fmt.bits
+    value %= span
+    return (value - span if fmt.signed and value > high else value), True
+
+
+def ref_shift(value: int, shift: int, rounding: str) -> int:
+    if shift <= 0:
+        return value * 2 ** -shift
+    exact = Fraction(value, 2 ** shift)
+    if rounding == "floor":
+        return exact.numerator // exact.denominator
+    if rounding == "half_up":
+        return (exact + Fraction(1, 2)).numerator // (exact + Fraction(1, 2)).denominator
+    if rounding == "half_even":
+        return round(exact)
+    return int(exact)                      # toward zero
+
+
+def reference_core(graph: IntegerGraph, codes: list[int]) -> tuple[dict, int]:
+    """The hardware, step by step: serial MACs pre-loaded with the bias, ROM look-ups, the max circuit."""
+    t, prm = graph.tensors, graph.params
+    events = 0
+    x = [ref_fit(c - (1 << (t["codes"].format.bits - 1)), t["x"].format)[0] for c in codes]
+
+    def layer(inputs, in_fmt, rom, bias, acc_fmt):
+        """A saturating MAC counts a clamp at any step; a wrapping one counts a final sum
+        that differs from the true sum (a wrap that comes back is harmless)."""
+        nonlocal events
+        n_in, n_out = rom.words.shape
+        accs, hit, exact = [], [False] * n_out, []
+        for j in range(n_out):                           # the MACs of a layer work in parallel
+            preload, over = ref_fit(ref_shift(int(bias.words[j]), bias.format.exp - acc_fmt.exp, acc_fmt.rounding), acc_fmt)
+            events += over
+            accs.append(preload)
+            exact.append(preload)
+        for i, value in enumerate(inputs):               # ... on one input per clock
+            for j in range(n_out):
+                accs[j], over = ref_fit(accs[j] + value * int(rom.words[i, j]), acc_fmt)
+                exact[j] += value * int(rom.words[i, j])
+                hit[j] |= over
+        if acc_fmt.overflow == "wrap":
+            hit = [ref_fit(e, acc_fmt)[1] for e in exact]
+        events += sum(hit)
+        return accs
+
+    acc1 = layer(x, t["x"].format, prm["rom1"], prm["bias1"], t["acc1"].format)
+    address = []
+    for value in acc1:
+        word, over = ref_fit(ref_shift(value, t["acc1"].format.exp - t["address"].format.exp,
+                                       t["address"].format.rounding), t["address"].format)
+        events += over
+        address.append(word)
+    h = [int(prm["rom3"].words[a % (1 << t["address"].format.bits)]) for a in address]
+    acc2 = layer(h, t["h"].format, prm["rom2"], prm["bias2"], t["acc2"].format)
+    best = 0
+    for k in range(1, len(acc2)):                        # the max circuit keeps the first maximum
+        if acc2[k] > acc2[best]:
+            best = k
+    return {"x": x, "acc1": acc1, "address": address, "h": h, "acc2": acc2, "class": best}, events
+
+
+def random_core(rng) -> IntegerGraph:
+    inputs, hidden, outputs = int(rng.integers(1, 9)), int(rng.integers(1, 12)), int(rng.integers(2, 6))
+    codes_bits = int(rng.integers(2, 7))
+    mode = lambda: dict(rounding=str(rng.choice(ROUNDINGS)), overflow=str(rng.choice(OVERFLOWS)))
+
+    def param(shape, bits):
+        fmt = Fixed(bits, int(rng.integers(-2, bits + 2)), **mode())
+        return Param(fmt, rng.integers(fmt.min_int, fmt.max_int + 1, shape).astype(np.int64))
+
+    x = Fixed(codes_bits, codes_bits - 1, rounding="floor")
+    rom1, bias1 = param((inputs, hidden), int(rng.integers(2, 14))), param((hidden,), int(rng.integers(2, 18)))
+    # narrow accumulators now and then, so saturating and wrapping MACs overflow mid-sum
+    acc1 = Fixed(int(rng.integers(4, 26)), x.exp + rom1.format.exp, **mode())
+    address = Fixed(int(rng.integers(2, 9)), int(rng.integers(-4, 12)), **mode())
+    rom3 = param((1 << address.bits,), int(rng.integers(2, 10)))
+    rom2, bias2 = param((hidden, outputs), int(rng.integers(2, 10))), param((outputs,), int(rng.integers(2, 18)))
+    acc2 = Fixed(int(rng.integers(4, 26)), rom3.format.exp + rom2.format.exp, **mode())
+    return core_graph(codes_bits, x, rom1, bias1, acc1, address, rom3, rom2, bias2, acc2, outputs)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_engine_equals_the_literal_reference_on_random_formats(seed):
+    rng = np.random.default_rng(seed)
+    graph = random_core(rng)
+    inputs = graph.tensors["codes"].shape[0]
+    codes = rng.integers(0, 1 << graph.tensors["codes"].format.bits, (60, inputs))
+    result = engine.run(graph, {"codes": codes}, chunk=17)          # several chunks
+    total_events = 0
+    for n, row in enumerate(codes.tolist()):
+        expected, events = reference_core(graph, row)
+        total_events += events
+        for name, words in expected.items():
+            assert result.words(name)[n].tolist() == words, (seed, n, name)
+    assert sum(v for k, v in result.saturated.items() if k != "centre") == total_events
+
+
+def test_ties_go_to_the_lowest_class_index():
+    graph = random_core(np.random.default_rng(3))
+    graph.params["rom2"].words[:] = 0
+    graph.params["bias2"].words[:] = 0                  # every output sum is 0: a tie
+    result = engine.run(graph, {"codes": np.zeros((4, graph.tensors["codes"].shape[0]), np.int64)})
+    assert result.words("class").tolist() == [0, 0, 0, 0]
+
+
+def test_schedule_of_the_paper():
+    assert mlp_core.cycles(16, 32) == {"layer1": 17, "rom3": 1, "layer2": 33, "max": 1, "total": 52}
+
+
+def quantize_settings(**tensors):
+    hw = SimpleNamespace(input_bits=5, rom1_bits=12, bias1_bits=16, acc1_bits=24, lut_address_bits=8, lut_bits=8,
+                         rom2_bits=8, bias2_bits=16, acc2_bits=24)
+    q = SimpleNamespace(norm="l2", rounding="half_up", overflow="saturate", tensors=tensors)
+    return hw, q
+
+
+def test_build_graph_has_the_papers_roms_and_follows_the_float_network():
+    torch.manual_seed(0)
+    model = build({"kind": "mlp", "inputs": 16, "hidden": 32, "outputs": 4, "levels": 32, "activation": "tansig"},
+                  "nguyen_widrow", 0)
+    codes = np.random.default_rng(0).integers(0, 32, (3000, 16))
+    hw, q = quantize_settings()
+    graph = mlp_core.build_graph(model, codes, hw, q, ["a", "b", "c", "d"])
+    shapes = {name: (p.words.shape, p.format.bits) for name, p in graph.params.items()}
+    assert shapes == {"rom1": ((16, 32), 12), "bias1": ((32,), 16), "rom3": ((256,), 8),
+                      "rom2": ((32, 4), 8), "bias2": ((4,), 16)}
+    assert graph.meta["cycles"]["total"] == 52
+    # ROM3 holds tanh at each address value, quantized to the activation format
+    address, h = graph.tensors["address"].format, graph.tensors["h"].format
+    for pattern in (0, 1, 100, 127, 128, 200, 255):
+        value = address.to_float(address.from_unsigned(pattern))
+        assert graph.params["rom3"].words[pattern] == h.quantize(np.tanh(value))[0]
+    result = engine.run(graph, {"codes": codes})
+    with torch.no_grad():
+        floating = model(torch.from_numpy(codes)).argmax(1).numpy()
+    assert (result.words("class") == floating).mean() > 0.97
+    # per-tensor overrides reach the formats
+    hw, q = quantize_settings(acc1={"overflow": "wrap", "rounding": None, "exp": None},
+                              rom1={"exp": 11, "rounding": "floor", "overflow": None})
+    graph = mlp_core.build_graph(model, codes, hw, q, ["a", "b", "c", "d"])
+    assert graph.tensors["acc1"].format.overflow == "wrap"
+    assert graph.params["rom1"].format == Fixed(12, 11, rounding="floor")

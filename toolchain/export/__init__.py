@@ -1,0 +1,1 @@
+"""Hardware files: ROM images (COE, MEM, MIF), C and VHDL headers, ONNX, test vectors, manifest."""

@@ -1,0 +1,114 @@
+"""The export folder of an integer graph, and reading it back for the bit-true check.
+
+`write` turns every parameter of the graph into a ROM image in each memory format, writes
+the C header and the VHDL package, and a `manifest.json` that lists every file with its
+sha256, each ROM's word length, exponent, depth, width, layout and rounding, the graph's
+ops and tensor formats, and the recipe and toolchain version. `read` rebuilds the graph
+from those files alone (not from the quantize stage's Python objects), refusing a file
+whose bytes differ from its manifest entry.
+
+Nothing written depends on time or machine, so the same recipe and seed give the same bytes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+from toolchain import __version__, artifacts
+from toolchain.errors import UserError
+from toolchain.export import memory_files, source_headers
+from toolchain.fixedpoint.format import Fixed
+from toolchain.fixedpoint.graph import IntegerGraph
+from toolchain.hw import rom_layout
+
+SOURCES = (*memory_files.FORMATS, "c", "vhdl")
+MANIFEST_VERSION = 1
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def write(graph: IntegerGraph, folder: Path, name: str, layout: str, formats: list[str], recipe: dict,
+          extra_files: dict[str, str] | None = None) -> dict:
+    """Write the ROMs and headers of `graph` into `folder`; return the manifest.
+
+    `extra_files` maps further files already written into the folder (ONNX model, test
+    vectors) to a line saying what they are, so the manifest lists and hashes them too.
+    """
+    folder = Path(folder)
+    files: dict[str, str] = {}
+    roms = {}
+    for pname, param in graph.params.items():
+        depth, width = rom_layout.shape_of(param.words.shape, layout, param.format.bits)
+        image = memory_files.Image(pname, width, rom_layout.pack(param.words, param.format, layout),
+                                   f"{param.format}, layout {layout if param.words.ndim == 2 else 'flat'}")
+        entry = {"depth": depth, "width": width, "bits": param.format.bits, "exp": param.format.exp,
+                 "format": str(param.format), "rounding": param.format.rounding, "overflow": param.format.overflow,
+                 "layout": layout if param.words.ndim == 2 else "flat", "shape": list(param.words.shape),
+                 "what": graph.meta.get("param_notes", {}).get(pname, ""), "files": {}}
+        for kind in formats:
+            if kind in memory_files.FORMATS:
+                path = folder / f"{pname}.{kind}"
+                memory_files.write(image, path, kind)
+                entry["files"][kind] = path.name
+                files[path.name] = f"{pname} ROM image, {kind.upper()}"
+        roms[pname] = entry
+    if "c" in formats:
+        path = folder / f"{source_headers.file_stem(name)}.h"
+        artifacts.write_text(path, source_headers.c_header(graph, name, __version__))
+        files[path.name] = "C header: every ROM as a constant array, tensor formats as #defines"
+        for entry in roms.values():
+            entry["files"]["c"] = path.name
+    if "vhdl" in formats:
+        path = folder / f"{source_headers.file_stem(name)}_pkg.vhd"
+        artifacts.write_text(path, source_headers.vhdl_package(graph, name, __version__))
+        files[path.name] = "VHDL package: every ROM as a constant array, tensor formats as constants"
+        for entry in roms.values():
+            entry["files"]["vhdl"] = path.name
+    files.update(extra_files or {})
+    manifest = {
+        "manifest_version": MANIFEST_VERSION,
+        "toolchain": __version__,
+        "name": name,
+        "layout": layout,
+        "roms": roms,
+        "graph": graph.describe(),
+        "files": [{"path": p, "sha256": sha256(folder / p), "what": what} for p, what in sorted(files.items())],
+        "recipe": recipe,
+    }
+    artifacts.write_json(folder / "manifest.json", manifest)
+    return manifest
+
+
+def read(folder: Path, source: str = "coe") -> IntegerGraph:
+    """Rebuild the integer graph from an export folder, its parameters read from `source` files."""
+    folder = Path(folder)
+    manifest = artifacts.read_json(folder / "manifest.json")
+    where = folder / "manifest.json"
+    if manifest.get("manifest_version") != MANIFEST_VERSION:
+        raise UserError(f"{where}: manifest version {manifest.get('manifest_version')!r}, "
+                        f"this toolchain reads {MANIFEST_VERSION}")
+    hashes = {entry["path"]: entry["sha256"] for entry in manifest.get("files", [])}
+    words = {}
+    for pname, rom in manifest.get("roms", {}).items():
+        file = rom["files"].get(source)
+        if file is None:
+            raise UserError(f"{where}: ROM {pname} was not exported as {source} (export.formats)")
+        path = folder / file
+        if path.exists() and sha256(path) != hashes.get(file):
+            raise UserError(f"{path}: its bytes differ from the sha256 in manifest.json (edited after export?)")
+        try:
+            fmt = Fixed.parse(manifest["graph"]["params"][pname]["format"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise UserError(f"{where}: ROM {pname} has no valid format in the graph ({exc})") from None
+        shape = tuple(rom["shape"])
+        if source in memory_files.FORMATS:
+            contents = memory_files.read(path, source, rom["width"], rom["depth"])
+            words[pname] = rom_layout.unpack(contents, fmt, shape, rom["layout"])
+        else:
+            reader = source_headers.read_c if source == "c" else source_headers.read_vhdl
+            words[pname] = reader(path, pname).reshape(shape)
+    return IntegerGraph.from_description(manifest["graph"], words, str(where))
+

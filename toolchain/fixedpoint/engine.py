@@ -1,0 +1,176 @@
+"""The bit-true engine: runs an integer graph exactly as the hardware computes it.
+
+Words are carried in float64 (or float32) tensors, which hold integers exactly while every
+partial sum stays below 2^53 (2^24): each op checks the bound its formats imply and uses the
+narrowest exact type, so PyTorch's fast kernels do the arithmetic and no result differs
+from integer arithmetic by a single bit. Beyond 2^53 it computes in int64.
+
+Accumulators follow the MAC hardware: the bias is pre-loaded, then input i is added at step
+i. A wrapping accumulator gives the exact sum modulo 2^bits whatever the order, so one
+matrix product serves; a saturating one needs the step order only if some partial sum can
+leave the range, and then the engine steps through the inputs as the MACs do.
+
+`run(graph, inputs)` returns every tensor's words and the number of words each op had to
+saturate or wrap (its saturation events).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from toolchain.fixedpoint.format import Fixed
+from toolchain.fixedpoint.graph import IntegerGraph, Op
+
+EXACT_FLOAT32 = 2 ** 24
+EXACT_FLOAT64 = 2 ** 53
+
+
+@dataclass
+class Run:
+    values: dict[str, torch.Tensor]
+    saturated: dict[str, int] = field(default_factory=dict)
+
+    def words(self, name: str) -> np.ndarray:
+        return self.values[name].to(torch.int64).numpy()
+
+
+def exact_dtype(bound: float) -> torch.dtype:
+    """The narrowest tensor type that holds every integer up to `bound` exactly."""
+    if bound < EXACT_FLOAT32:
+        return torch.float32
+    if bound < EXACT_FLOAT64:
+        return torch.float64
+    return torch.int64
+
+
+def largest_word(fmt: Fixed) -> int:
+    return max(-fmt.min_int, fmt.max_int)
+
+
+def run(graph: IntegerGraph, inputs: dict[str, np.ndarray | torch.Tensor], chunk: int = 1 << 15) -> Run:
+    """Run the graph on a batch of input words (first axis = samples), in chunks."""
+    count = len(next(iter(inputs.values())))
+    pieces: list[Run] = []
+    for start in range(0, max(count, 1), chunk):
+        batch = {name: torch.as_tensor(np.asarray(words)[start:start + chunk]) for name, words in inputs.items()}
+        pieces.append(_run_chunk(graph, batch))
+    values = {name: torch.cat([p.values[name] for p in pieces]) for name in pieces[0].values}
+    saturated = {name: sum(p.saturated[name] for p in pieces) for name in pieces[0].saturated}
+    return Run(values, saturated)
+
+
+def _run_chunk(graph: IntegerGraph, inputs: dict[str, torch.Tensor]) -> Run:
+    values = {}
+    for name in graph.inputs:
+        fmt = graph.tensors[name].format
+        words = inputs[name].to(torch.int64)
+        values[name] = words.to(exact_dtype(largest_word(fmt) + 1))
+    saturated = {}
+    for op in graph.ops:
+        out_fmt = graph.tensors[op.output].format
+        values[op.output], saturated[op.name] = KERNELS[op.kind](graph, op, [values[n] for n in op.inputs], out_fmt)
+    return Run(values, saturated)
+
+
+def fit(words: torch.Tensor, fmt: Fixed) -> tuple[torch.Tensor, int]:
+    """Saturate or wrap words to the format; count the ones that did not fit."""
+    outside = (words < fmt.min_int) | (words > fmt.max_int)
+    count = int(outside.sum())
+    if not count:
+        return words, 0
+    if fmt.overflow == "saturate":
+        return words.clamp(fmt.min_int, fmt.max_int), count
+    return wrap(words, fmt), count
+
+
+def wrap(words: torch.Tensor, fmt: Fixed) -> torch.Tensor:
+    span = 1 << fmt.bits
+    low = torch.remainder(words, span)
+    if fmt.signed:
+        low = torch.where(low >= span // 2, low - span, low)
+    return low
+
+
+def shift_round(words: torch.Tensor, shift: int, rounding: str) -> torch.Tensor:
+    """words * 2^-shift, rounded; exact for integers held in any of the exact types."""
+    if shift <= 0:
+        return words * (1 << -shift) if words.dtype == torch.int64 else words * float(2 ** -shift)
+    scale = 1 << shift
+    if rounding == "floor":
+        return torch.div(words, scale, rounding_mode="floor")
+    if rounding == "half_up":
+        return torch.div(words + scale // 2, scale, rounding_mode="floor")
+    if rounding == "toward_zero":
+        return torch.div(words, scale, rounding_mode="trunc")
+    if rounding == "half_even":
+        low = torch.div(words, scale, rounding_mode="floor")
+        rest = words - low * scale
+        up = (rest > scale // 2) | ((rest == scale // 2) & (torch.remainder(low, 2) == 1))
+        return low + up.to(low.dtype)
+    raise ValueError(f"unknown rounding {rounding!r}")
+
+
+def requantize(words: torch.Tensor, from_exp: int, fmt: Fixed) -> tuple[torch.Tensor, int]:
+    return fit(shift_round(words, from_exp - fmt.exp, fmt.rounding), fmt)
+
+
+def _offset(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
+    (x,) = args
+    dtype = exact_dtype(largest_word(graph.tensors[op.inputs[0]].format) + abs(op.attrs["offset"]) + 1)
+    return fit(x.to(dtype) - op.attrs["offset"], fmt)
+
+
+def _requantize(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
+    (x,) = args
+    return requantize(x, graph.tensors[op.inputs[0]].format.exp, fmt)
+
+
+def _lut(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
+    (x,) = args
+    table = graph.param(op, "table")
+    address_fmt = graph.tensors[op.inputs[0]].format
+    address = torch.remainder(x.to(torch.int64), 1 << address_fmt.bits)     # the word's bit pattern
+    words = torch.as_tensor(table.words, dtype=torch.int64)[address]
+    return words.to(exact_dtype(largest_word(fmt) + 1)), 0
+
+
+def _argmax(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
+    (x,) = args
+    # torch.argmax returns the first of equal maxima: the lowest index wins a tie.
+    return torch.argmax(x, dim=-1).to(torch.float32), 0
+
+
+def _dense(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
+    (x,) = args
+    x_fmt = graph.tensors[op.inputs[0]].format
+    weight, bias = graph.param(op, "weight"), graph.param(op, "bias")
+    acc_exp = x_fmt.exp + weight.format.exp
+    if fmt.exp != acc_exp:
+        raise ValueError(f"op {op.name}: accumulator exponent {fmt.exp} is not input + weight = {acc_exp}")
+    # Pre-loading the bias aligns it to the accumulator's step (rounding if it has more fraction bits).
+    preload, preload_saturated = fmt.requantize(bias.words, bias.format.exp)
+    products = largest_word(x_fmt) * np.abs(weight.words).sum(axis=0)
+    bound = float(np.max(np.abs(preload) + products, initial=0))
+    dtype = exact_dtype(bound + 1)
+    w = torch.as_tensor(weight.words).to(dtype)
+    b = torch.as_tensor(preload).to(dtype)
+    x = x.to(dtype)
+    if fmt.overflow == "wrap" or bound <= largest_word(fmt) - 1:
+        # Partial sums never leave the range (or wrap, which is order-free): one product.
+        acc = b + x @ w
+        acc, count = fit(acc, fmt)
+        return acc, count + preload_saturated * len(x)
+    # A saturating accumulator that can overflow: clamp after each input, as the MACs do.
+    acc = b.expand(len(x), -1).clone()
+    hit = torch.zeros_like(acc, dtype=torch.bool)
+    for i in range(w.shape[0]):
+        acc = acc + x[:, i:i + 1] * w[i]
+        hit |= (acc < fmt.min_int) | (acc > fmt.max_int)
+        acc = acc.clamp(fmt.min_int, fmt.max_int)
+    return acc, int(hit.sum()) + preload_saturated * len(x)
+
+
+KERNELS = {"offset": _offset, "dense": _dense, "requantize": _requantize, "lut": _lut, "argmax": _argmax}

@@ -1,0 +1,1 @@
+"""Hardware models: the cores the integer graphs run on, their memories and schedules."""
