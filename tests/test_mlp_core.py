@@ -159,7 +159,7 @@ def test_engine_equals_the_literal_reference_on_random_formats(seed):
         total_events += events
         for name, words in expected.items():
             assert result.words(name)[n].tolist() == words, (seed, n, name)
-    assert sum(v for k, v in result.saturated.items() if k != "centre") == total_events
+    assert sum(v for k, v in result.saturated.items() if k != "x") == total_events
 
 
 def test_ties_go_to_the_lowest_class_index():

@@ -55,18 +55,16 @@ def write(graph: IntegerGraph, folder: Path, name: str, layout: str, formats: li
                 entry["files"][kind] = path.name
                 files[path.name] = f"{pname} ROM image, {kind.upper()}"
         roms[pname] = entry
-    if "c" in formats:
-        path = folder / f"{source_headers.file_stem(name)}.h"
-        artifacts.write_text(path, source_headers.c_header(graph, name, __version__))
-        files[path.name] = "C header: every ROM as a constant array, tensor formats as #defines"
-        for entry in roms.values():
-            entry["files"]["c"] = path.name
-    if "vhdl" in formats:
-        path = folder / f"{source_headers.file_stem(name)}_pkg.vhd"
-        artifacts.write_text(path, source_headers.vhdl_package(graph, name, __version__))
-        files[path.name] = "VHDL package: every ROM as a constant array, tensor formats as constants"
-        for entry in roms.values():
-            entry["files"]["vhdl"] = path.name
+    headers = {"c": (".h", source_headers.c_header, "C header: every ROM as a constant array, tensor formats as #defines"),
+               "vhdl": ("_pkg.vhd", source_headers.vhdl_package,
+                        "VHDL package: every ROM as a constant array, tensor formats as constants")}
+    for kind, (suffix, render, what) in headers.items():
+        if kind in formats:
+            path = folder / f"{source_headers.file_stem(name)}{suffix}"
+            artifacts.write_text(path, render(graph, name, __version__))
+            files[path.name] = what
+            for entry in roms.values():
+                entry["files"][kind] = path.name
     files.update(extra_files or {})
     manifest = {
         "manifest_version": MANIFEST_VERSION,

@@ -10,8 +10,8 @@ i. A wrapping accumulator gives the exact sum modulo 2^bits whatever the order, 
 matrix product serves; a saturating one needs the step order only if some partial sum can
 leave the range, and then the engine steps through the inputs as the MACs do.
 
-`run(graph, inputs)` returns every tensor's words and the number of words each op had to
-saturate or wrap (its saturation events).
+`run(graph, inputs)` returns every tensor's words and, per tensor, the number of words that
+had to be saturated or wrapped on the way into it (its saturation events).
 """
 
 from __future__ import annotations
@@ -50,14 +50,19 @@ def largest_word(fmt: Fixed) -> int:
     return max(-fmt.min_int, fmt.max_int)
 
 
-def run(graph: IntegerGraph, inputs: dict[str, np.ndarray | torch.Tensor], chunk: int = 1 << 15) -> Run:
-    """Run the graph on a batch of input words (first axis = samples), in chunks."""
+def run(graph: IntegerGraph, inputs: dict[str, np.ndarray | torch.Tensor], keep: list[str] | None = None,
+        chunk: int = 1 << 14) -> Run:
+    """Run the graph on a batch of input words (first axis = samples), in chunks that stay in
+    cache; return the tensors named in `keep` (default: all of them)."""
     count = len(next(iter(inputs.values())))
+    keep = list(graph.tensors) if keep is None else keep
+    tensors = {name: torch.as_tensor(np.asarray(words)) for name, words in inputs.items()}
     pieces: list[Run] = []
     for start in range(0, max(count, 1), chunk):
-        batch = {name: torch.as_tensor(np.asarray(words)[start:start + chunk]) for name, words in inputs.items()}
-        pieces.append(_run_chunk(graph, batch))
-    values = {name: torch.cat([p.values[name] for p in pieces]) for name in pieces[0].values}
+        batch = {name: words[start:start + chunk] for name, words in tensors.items()}
+        piece = _run_chunk(graph, batch)
+        pieces.append(Run({name: piece.values[name] for name in keep}, piece.saturated))
+    values = {name: torch.cat([p.values[name] for p in pieces]) for name in keep}
     saturated = {name: sum(p.saturated[name] for p in pieces) for name in pieces[0].saturated}
     return Run(values, saturated)
 
@@ -66,21 +71,22 @@ def _run_chunk(graph: IntegerGraph, inputs: dict[str, torch.Tensor]) -> Run:
     values = {}
     for name in graph.inputs:
         fmt = graph.tensors[name].format
-        words = inputs[name].to(torch.int64)
-        values[name] = words.to(exact_dtype(largest_word(fmt) + 1))
+        values[name] = inputs[name].to(exact_dtype(largest_word(fmt) + 1))
     saturated = {}
     for op in graph.ops:
         out_fmt = graph.tensors[op.output].format
-        values[op.output], saturated[op.name] = KERNELS[op.kind](graph, op, [values[n] for n in op.inputs], out_fmt)
+        values[op.output], saturated[op.output] = KERNELS[op.kind](graph, op, [values[n] for n in op.inputs], out_fmt)
     return Run(values, saturated)
 
 
 def fit(words: torch.Tensor, fmt: Fixed) -> tuple[torch.Tensor, int]:
     """Saturate or wrap words to the format; count the ones that did not fit."""
-    outside = (words < fmt.min_int) | (words > fmt.max_int)
-    count = int(outside.sum())
-    if not count:
+    if not words.numel():
         return words, 0
+    low, high = words.aminmax()
+    if low >= fmt.min_int and high <= fmt.max_int:      # the common case: one pass, nothing to do
+        return words, 0
+    count = int(((words < fmt.min_int) | (words > fmt.max_int)).sum())
     if fmt.overflow == "saturate":
         return words.clamp(fmt.min_int, fmt.max_int), count
     return wrap(words, fmt), count
@@ -98,6 +104,19 @@ def shift_round(words: torch.Tensor, shift: int, rounding: str) -> torch.Tensor:
     """words * 2^-shift, rounded; exact for integers held in any of the exact types."""
     if shift <= 0:
         return words * (1 << -shift) if words.dtype == torch.int64 else words * float(2 ** -shift)
+    if words.is_floating_point():
+        # Scaling by a power of two is exact, and so is adding 1/2 to a value below 2^23
+        # (float32) or 2^52 (float64), which the exact types guarantee.
+        scaled = words * float(2.0 ** -shift)
+        if rounding == "floor":
+            return torch.floor(scaled)
+        if rounding == "half_up":
+            return torch.floor(scaled + 0.5)
+        if rounding == "toward_zero":
+            return torch.trunc(scaled)
+        if rounding == "half_even":
+            return torch.round(scaled)
+        raise ValueError(f"unknown rounding {rounding!r}")
     scale = 1 << shift
     if rounding == "floor":
         return torch.div(words, scale, rounding_mode="floor")
@@ -132,9 +151,11 @@ def _lut(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
     (x,) = args
     table = graph.param(op, "table")
     address_fmt = graph.tensors[op.inputs[0]].format
-    address = torch.remainder(x.to(torch.int64), 1 << address_fmt.bits)     # the word's bit pattern
-    words = torch.as_tensor(table.words, dtype=torch.int64)[address]
-    return words.to(exact_dtype(largest_word(fmt) + 1)), 0
+    # The word's bit pattern is the address: x & (2^bits - 1) picks the same entry as
+    # x - min_int does in the table reordered by value, which needs no bit operation.
+    by_value = np.roll(table.words, -address_fmt.min_int) if address_fmt.signed else table.words
+    values = torch.as_tensor(by_value).to(exact_dtype(largest_word(fmt) + 1))
+    return values[(x - address_fmt.min_int).to(torch.int64)], 0
 
 
 def _argmax(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
