@@ -9,6 +9,7 @@ traceback.
 from __future__ import annotations
 
 import argparse
+import inspect
 import sys
 import time
 from pathlib import Path
@@ -17,7 +18,7 @@ from toolchain import __version__, recipe as recipes
 from toolchain.errors import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, RunFailure, UserError
 
 COMMANDS = {
-    "data": "render the synthetic dataset, or check the images of data.path",
+    "data": "render the synthetic dataset, check the images of data.path, or --convert labels to YOLO",
     "train": "pre-process the images and train the network",
     "eval": "evaluate the trained network on the test split, or on --data DIR",
     "quantize": "dynamic fixed point: the trained network as an integer graph",
@@ -49,6 +50,9 @@ def parser() -> argparse.ArgumentParser:
             sub.add_argument("--out", metavar="DIR", type=Path,
                              help="run folder (default: exports/<recipe name>)")
             sub.add_argument("--device", metavar="DEV", help="torch device, shorthand for device=DEV")
+        if name == "data":
+            sub.add_argument("--convert", metavar="SRC", type=Path,
+                             help="detector recipes: convert a Labelme folder or a COCO .json into a YOLO dataset")
         if name in ("eval", "verify"):
             sub.add_argument("--data", metavar="DIR", type=Path,
                              help="a folder of labelled images (one sub-folder per class) instead of the test split")
@@ -98,7 +102,13 @@ def _dispatch(args) -> int:
     out = args.out or Path("exports") / recipe.name
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    extra = {"data_dir": args.data} if getattr(args, "data", None) else {}
+    extra = {"data_dir": getattr(args, "data", None), "convert": getattr(args, "convert", None)}
+    extra = {key: value for key, value in extra.items() if value is not None}
+    accepted = inspect.signature(stage).parameters
+    for key in extra:
+        if key not in accepted:
+            flag = {"data_dir": "--data", "convert": "--convert"}[key]
+            raise UserError(f"{args.recipe}: {args.command} of a {recipe.task} recipe takes no {flag}")
     headline = stage(recipe, out, **extra)
     print(f"{headline}  [{time.perf_counter() - started:.1f} s]")
     return EXIT_OK

@@ -61,3 +61,57 @@ def confusion_matrix(confusion, classes: list[str], title: str, path: Path) -> N
     fig.tight_layout()
     write_with(path, lambda tmp: fig.savefig(tmp, format="png"))
     plt.close(fig)
+
+
+def detector_losses(history: dict, path: Path) -> None:
+    """Loss terms per epoch (box, objectness, class, total), with validation mAP when measured."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=100)
+    epochs = history["epoch"]
+    for name in ("loss", "box", "obj", "cls"):
+        values = np.asarray(history.get(name, []), float)
+        if len(values):
+            ax.plot(epochs[:len(values)], values, label={"loss": "total"}.get(name, name))
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("loss per image")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="upper left")
+    measured = [(e, m) for e, m in zip(epochs, history.get("val_map50", [])) if m is not None]
+    if measured:
+        twin = ax.twinx()
+        twin.plot(*zip(*measured), "o-", color="black", label="val mAP@0.5")
+        twin.set_ylim(0, 1)
+        twin.set_ylabel("val mAP@0.5")
+        twin.legend(loc="upper right")
+    fig.tight_layout()
+    write_with(path, lambda tmp: fig.savefig(tmp, format="png"))
+    plt.close(fig)
+
+
+def detection_examples(samples, predictions, truths, names: list[str], path: Path, threshold: float = 0.25) -> None:
+    """A JPEG grid of images with their labelled boxes (green) and predictions above `threshold`
+    (red, with class and score)."""
+    import cv2
+
+    tiles = []
+    for sample, found, truth in zip(samples, predictions, truths):
+        image = cv2.imread(str(sample.image))
+        if image is None:
+            continue
+        for x1, y1, x2, y2, _ in truth:
+            cv2.rectangle(image, (int(x1), int(y1)), (int(x2), int(y2)), (0, 200, 0), 1)
+        for x1, y1, x2, y2, score, cls in found[found[:, 4] >= threshold]:
+            cv2.rectangle(image, (int(x1), int(y1)), (int(x2), int(y2)), (0, 0, 255), 1)
+            cv2.putText(image, f"{names[int(cls)]} {score:.2f}", (int(x1), max(int(y1) - 3, 8)),
+                        cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 255), 1, cv2.LINE_AA)
+        tiles.append(cv2.resize(image, (320, int(320 * image.shape[0] / image.shape[1]))))
+    if not tiles:
+        return
+    height = max(t.shape[0] for t in tiles)
+    tiles = [cv2.copyMakeBorder(t, 0, height - t.shape[0], 0, 0, cv2.BORDER_CONSTANT) for t in tiles]
+    while len(tiles) % 4:
+        tiles.append(np.zeros_like(tiles[0]))
+    grid = np.vstack([np.hstack(tiles[i:i + 4]) for i in range(0, len(tiles), 4)])
+    ok, data = cv2.imencode(".jpg", grid, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    write_with(path, lambda tmp: Path(tmp).write_bytes(data.tobytes()))

@@ -424,6 +424,21 @@ def _labelme_file(path: Path, folder: Path, names: list) -> tuple:
     return image, width, height, rows
 
 
+def labelme_names(folder: Path) -> list[str]:
+    """The sorted shape labels of the Labelme JSONs under `folder`: its class names.
+
+    Files that cannot be read are passed over here; `read_labelme` reports them."""
+    labels = set()
+    for path in sorted(Path(folder).rglob("*.json")):
+        try:
+            data = _json_file(path)
+        except _Bad:
+            continue
+        shapes = data.get("shapes") if isinstance(data, dict) else None
+        labels |= {str(s["label"]) for s in shapes or [] if isinstance(s, dict) and s.get("label")}
+    return sorted(labels)
+
+
 def read_labelme(folder: Path, names: list, check_images: bool = True, workers: int = 1) -> tuple[list, list]:
     """Read every Labelme JSON under `folder` (recursively), one image each; class ids follow `names`.
 

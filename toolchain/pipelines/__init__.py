@@ -3,7 +3,7 @@
 Each pipeline module has `SCHEMA` (its recipe keys) and `COMMANDS` (CLI command -> stage).
 """
 
-from toolchain.pipelines import chaincode
+from toolchain.pipelines import chaincode, detector
 
-PIPELINES = {"chaincode": chaincode}
+PIPELINES = {"chaincode": chaincode, "detector": detector}
 SCHEMAS = {task: module.SCHEMA for task, module in PIPELINES.items()}

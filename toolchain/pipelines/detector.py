@@ -1,0 +1,202 @@
+"""The YOLOv3-tiny detector pipeline of seed 001, one function per CLI command.
+
+    data   render bin-picking scenes, convert Labelme/COCO (--convert SRC),
+           or check a YOLO folder (data.path)                             -> <out>/data/
+    train  the Darknet cfg, edited (classes, size, width, anchors), trained;
+           the result also as Darknet cfg + .weights and ONNX           -> <out>/train/
+    eval   mAP@0.5 (Darknet's rules), COCO mAP@[.5:.95], per class, PR curves,
+           on the test split or on a YOLO folder (--data DIR)            -> <out>/eval[-DIR]/
+    run    data + train + eval
+
+Every stage of the network reads and writes the one model description: the Darknet cfg
+(`toolchain/models/darknet_cfg.py`) with its weights.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from toolchain import artifacts, plots
+from toolchain.data import anchors as anchor_fit
+from toolchain.data import bin_scenes, detection_formats
+from toolchain.data.detection_batches import DetectionImages
+from toolchain.errors import UserError
+from toolchain.metrics.detection import evaluate as detection_report, plot_pr_curves, without_curves
+from toolchain.models import darknet, darknet_cfg
+from toolchain.models.yolo_postprocess import predict_images, truths_in_pixels
+from toolchain.pipelines.detector_schema import SCHEMA
+from toolchain.train import checkpoint
+from toolchain.train.detector import train_detector
+
+__all__ = ["SCHEMA", "COMMANDS"]
+SPLITS = ("train", "val", "test")
+
+
+def dataset_root(recipe, out: Path) -> Path:
+    return Path(recipe.data.path) if recipe.data.path else out / "data" / "dataset"
+
+
+def _relative_to_recipe(recipe, path: str) -> Path:
+    path = Path(path)
+    return path if path.is_absolute() else recipe.source.parent / path
+
+
+def _read_split(root: Path, split: str, workers: int, required: bool = True) -> list:
+    try:
+        samples, problems = detection_formats.read_yolo(root, split, workers=workers)
+    except UserError:
+        if required:
+            raise
+        return []
+    for line in problems:
+        print(f"skipped {line}")
+    return samples
+
+
+def data(recipe, out: Path, convert: Path | None = None) -> str:
+    folder = out / "data"
+    if convert is not None:
+        card = _convert(recipe, Path(convert), folder / "dataset")
+    elif recipe.data.path:
+        root = Path(recipe.data.path)
+        counts = {split: len(_read_split(root, split, recipe.workers, split == "train")) for split in SPLITS}
+        card = {"source": str(root), "names": detection_formats.yolo_names(root), "images": counts}
+    else:
+        s = recipe.data.scenes
+        card = bin_scenes.write_dataset(folder / "dataset", s.count, s.split, recipe.seed, s.width, s.height,
+                                        s.style, recipe.workers)
+    artifacts.record_stage(folder, recipe, {"card": card})
+    root = folder / "dataset" if (convert is not None or not recipe.data.path) else Path(recipe.data.path)
+    names = detection_formats.yolo_names(root)
+    return f"data: YOLO dataset of {len(names)} classes ({', '.join(names)}) at {root}"
+
+
+def _convert(recipe, source: Path, target: Path) -> dict:
+    """Labelme folder or COCO JSON -> a YOLO dataset, split by data.scenes.split."""
+    if source.is_file() and source.suffix == ".json":
+        names = detection_formats.coco_names(source)
+        samples, problems = detection_formats.read_coco(source, source.parent, names, workers=recipe.workers)
+    elif source.is_dir():
+        names = detection_formats.labelme_names(source)
+        samples, problems = detection_formats.read_labelme(source, names, workers=recipe.workers)
+    else:
+        raise UserError(f"{source}: --convert takes a Labelme folder or a COCO .json file")
+    for line in problems:
+        print(f"skipped {line}")
+    if not samples:
+        raise UserError(f"{source}: no usable labelled image to convert")
+    order = np.random.default_rng(recipe.seed).permutation(len(samples))
+    fractions = np.asarray(recipe.data.scenes.split, float) / sum(recipe.data.scenes.split)
+    cuts = np.round(np.cumsum(fractions)[:2] * len(samples)).astype(int)
+    parts = dict(zip(SPLITS, np.split(order, cuts)))
+    return detection_formats.convert_to_yolo({k: [samples[i] for i in v] for k, v in parts.items()}, names, target,
+                                             source=str(source))
+
+
+def build_model(recipe, names: list[str], train_samples: list) -> tuple[darknet.DarknetModel, dict]:
+    """The recipe's cfg edited for this dataset: classes, input size, width, anchors."""
+    sections = darknet_cfg.read_cfg(_relative_to_recipe(recipe, recipe.model.cfg))
+    size = recipe.model.size
+    if size % 32:
+        raise UserError(f"model.size: {size} is not a multiple of 32 (YOLOv3-tiny downsamples by 32)")
+    sections = darknet_cfg.set_classes(sections, len(names))
+    sections = darknet_cfg.set_input_size(sections, size, size)
+    if recipe.model.width != 1.0:
+        sections = darknet_cfg.scale_width(sections, recipe.model.width)
+    info = {}
+    if recipe.model.anchors == "kmeans":
+        count = len(darknet_cfg.yolo_heads(sections)[0].all_anchors)
+        fitted = anchor_fit.dataset_anchors(train_samples, count, size, size, recipe.seed)
+        sections = anchor_fit.set_anchors(sections, fitted)
+        info["anchors"] = {"sizes": fitted.as_cfg_values(0), "mean_iou": fitted.mean_iou}
+    torch.manual_seed(recipe.seed)
+    model = darknet.DarknetModel(sections)
+    if recipe.model.weights:
+        info["weights"] = str(darknet.read_darknet_weights(model, _relative_to_recipe(recipe, recipe.model.weights)))
+    return model, info
+
+
+def train(recipe, out: Path) -> str:
+    folder = out / "train"
+    root = dataset_root(recipe, out)
+    names = detection_formats.yolo_names(root)
+    train_samples = _read_split(root, "train", recipe.workers)
+    val_samples = _read_split(root, "val", recipe.workers, required=False)
+    if not train_samples:
+        raise UserError(f"{root}: the train split has no usable image")
+    model, info = build_model(recipe, names, train_samples)
+    run_digest = checkpoint.digest({k: recipe.to_dict()[k] for k in ("seed", "model", "data", "train")},
+                                   [str(s.image) for s in train_samples])
+    fit = train_detector(model, train_samples, val_samples, recipe.train.to_dict(), recipe.seed, folder / "last.pt",
+                         run_digest, recipe.device)
+    model = model.cpu().eval()
+    checkpoint.save(folder / "model.pt", {"cfg": model.cfg_text(), "model": model.state_dict(), "names": names,
+                                          "digest": run_digest})
+    artifacts.write_text(folder / "model.cfg", model.cfg_text())
+    darknet.write_darknet_weights(model, folder / "model.weights")
+    darknet.export_onnx(model, folder / "model.onnx")
+    plots.detector_losses(fit.history, folder / "losses.png")
+    metrics = {"epochs": fit.epochs_run, "best_epoch": fit.best_epoch, "best_val_map50": fit.best_map50,
+               "images_per_second": fit.images_per_second, "train_seconds": fit.train_seconds,
+               "resumed_from": fit.resumed_from, "parameters": darknet.count_parameters(model),
+               "bflops": darknet_cfg.darknet_bflops(model.sections), "images": {"train": len(train_samples),
+                                                                                 "val": len(val_samples)},
+               "history": fit.history, **info}
+    artifacts.record_stage(folder, recipe, metrics)
+    val = f", val mAP50 {fit.best_map50:.4f} (epoch {fit.best_epoch})" if fit.best_map50 is not None else ""
+    return (f"train: {fit.epochs_run} epochs on {len(train_samples)} images, {fit.images_per_second:.1f} images/s, "
+            f"{fit.train_seconds / 60:.1f} min{val}; {metrics['parameters']:,} parameters, "
+            f"{metrics['bflops']:.3f} BFLOPs -> {folder}")
+
+
+def load_model(out: Path) -> tuple[darknet.DarknetModel, list[str]]:
+    saved = checkpoint.load(out / "train" / "model.pt")
+    model = darknet.DarknetModel.from_cfg_text(saved["cfg"], str(out / "train" / "model.pt"))
+    model.load_state_dict(saved["model"])
+    return model.eval(), list(saved["names"])
+
+
+def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
+    model, names = load_model(out)
+    if data_dir is not None:
+        root = Path(data_dir)
+        split = next((s for s in ("test", "val", "train") if _has_split(root, s)), "test")
+        folder, what = out / f"eval-{root.resolve().name}", f"{root} ({split})"
+        if detection_formats.yolo_names(root) != names:
+            raise UserError(f"{root}: its classes {detection_formats.yolo_names(root)} are not the model's {names}")
+    else:
+        root, split = dataset_root(recipe, out), "test"
+        folder, what = out / "eval", "test split"
+    samples = _read_split(root, split, recipe.workers)
+    images = DetectionImages(samples, model.net_width, model.net_height)
+    found = predict_images(model, images, conf=recipe.eval.conf, nms_iou=recipe.eval.nms_iou, device=recipe.device)
+    truths = truths_in_pixels(images)
+    report = detection_report(found, truths, len(names), names, recipe.eval.threshold)
+    plot_pr_curves(report, folder / "pr_curves.png", f"{what}: mAP@0.5 {report['map50']:.3f}")
+    plots.detection_examples(samples[:recipe.eval.draw], found, truths, names, folder / "examples.jpg")
+    metrics = {"data": what, "images": len(samples), **without_curves(report)}
+    artifacts.record_stage(folder, recipe, metrics)
+    return (f"eval: {what} mAP@0.5 {report['map50']:.4f}, mAP@[.5:.95] {report['map50_95']:.4f}, "
+            f"precision {report['precision'] or 0:.3f} recall {report['recall'] or 0:.3f} at "
+            f"{recipe.eval.threshold} on {len(samples)} images -> {folder}")
+
+
+def _has_split(root: Path, split: str) -> bool:
+    try:
+        detection_formats.read_yolo(root, split, check_images=False)
+        return True
+    except UserError:
+        return False
+
+
+def run(recipe, out: Path) -> str:
+    if not recipe.data.path:
+        print(data(recipe, out))
+    print(train(recipe, out))
+    return evaluate(recipe, out)
+
+
+COMMANDS = {"data": data, "train": train, "eval": evaluate, "run": run}
