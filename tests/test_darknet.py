@@ -1,8 +1,8 @@
 """Darknet cfg, model, .weights and ONNX against Darknet's own semantics.
 
-OpenCV 5 removed its Darknet importer (`readNet` on a .cfg raises "Darknet importer has been
-removed"), so the independent reference here is `DarknetReference`: a literal numpy
-transcription of AlexeyAB/darknet's CPU inference (read_cfg, load_weights_upto, im2col +
+Two independent references read the cfg and .weights files the toolchain writes: OpenCV's
+Darknet importer (`cv2.dnn.readNetFromDarknet`, OpenCV 4.x; OpenCV 5 removed it), and
+`DarknetReference`: a literal numpy transcription of AlexeyAB/darknet's CPU inference (read_cfg, load_weights_upto, im2col +
 gemm, forward_batchnorm_layer, forward_maxpool_layer, upsample_cpu, forward_route_layer,
 shortcut, forward_yolo_layer, get_yolo_box). It imports nothing from the toolchain and
 reads the cfg and .weights files the toolchain wrote. ONNX is checked with OpenCV's ONNX
@@ -595,6 +595,27 @@ def test_truncated_or_too_long_weights_name_the_file(tmp_path):
         read_darknet_weights(model, tmp_path / "tiny.weights")
     with pytest.raises(UserError, match="absent.weights: weights file not found"):
         read_darknet_weights(model, tmp_path / "absent.weights")
+
+
+@pytest.mark.parametrize("edit, size", [
+    (lambda s: s, 96),                                                   # the stock cfg, 80 classes
+    (lambda s: set_classes(scale_width(s, 0.25), 1), 128),               # narrow, one class
+    (lambda s: remove_layers(s, range(17, 24)), 96),                     # the 26x26 head removed
+])
+def test_written_model_loads_in_opencv_darknet_importer_with_the_same_outputs(tmp_path, edit, size):
+    sections = set_input_size(edit(stock()), size, size)
+    model = randomised(sections, 3)
+    (tmp_path / "n.cfg").write_text(write_cfg(sections))
+    write_darknet_weights(model, tmp_path / "n.weights")
+    net = cv2.dnn.readNetFromDarknet(str(tmp_path / "n.cfg"), str(tmp_path / "n.weights"))
+    image = np.random.default_rng(0).uniform(0, 1, (1, 3, size, size)).astype(np.float32)
+    net.setInput(image)
+    # OpenCV names layer i `conv_i`; the raw heads are the convs that feed the [yolo] layers
+    heads = [f"conv_{head.layer - 1}" for head in yolo_heads(sections)]
+    with torch.no_grad():
+        raw = model(torch.from_numpy(image))
+    for got, want in zip(net.forward(heads), raw):
+        close(got, want.numpy())
 
 
 # ---------------------------------------------------------------- ONNX
