@@ -1,0 +1,58 @@
+"""k-means anchors with IoU distance: found clusters, order, determinism, cfg edit."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from toolchain.data.anchors import box_shapes, dataset_anchors, kmeans_anchors, set_anchors, shape_iou
+from toolchain.data.detection_formats import LabelledImage
+from toolchain.errors import UserError
+from toolchain.models.darknet_cfg import parse_cfg, read_cfg, write_cfg, yolo_heads
+
+STOCK = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")
+if not STOCK.exists():
+    STOCK = Path(__file__).resolve().parents[2] / "shared/reference/darknet-yolov3-tiny.cfg"
+
+
+def clustered_shapes(seed=0):
+    rng = np.random.default_rng(seed)
+    centres = np.array([[12, 10], [40, 80], [150, 120]])
+    return np.concatenate([c * rng.uniform(0.95, 1.05, (100, 2)) for c in centres]), centres
+
+
+def test_kmeans_finds_the_clusters_sorted_by_area():
+    shapes, centres = clustered_shapes()
+    anchors = kmeans_anchors(shapes, 3, seed=1)
+    assert np.allclose(anchors.sizes, centres, rtol=0.03)
+    assert np.all(np.diff(anchors.sizes.prod(1)) > 0)
+    assert anchors.mean_iou == pytest.approx(shape_iou(shapes, anchors.sizes).max(1).mean())
+    assert anchors.mean_iou > 0.9
+
+
+def test_kmeans_is_deterministic_by_seed():
+    shapes = np.random.default_rng(5).uniform(5, 200, (400, 2))
+    a, b = kmeans_anchors(shapes, 6, seed=2), kmeans_anchors(shapes, 6, seed=2)
+    assert np.array_equal(a.sizes, b.sizes) and a.mean_iou == b.mean_iou
+    assert kmeans_anchors(shapes, 6, seed=2).mean_iou >= kmeans_anchors(shapes, 3, seed=2).mean_iou
+
+
+def test_shapes_follow_the_letterbox_and_anchors_go_into_the_cfg():
+    wide = LabelledImage(Path("a.jpg"), np.array([[0.5, 0.5, 0.5, 0.5]], np.float32), np.array([0]), 200, 100)
+    assert np.allclose(box_shapes([wide], 100, 100), [[50, 25]])      # 200 x 100 shrinks by 0.5 to fit
+    shapes, _ = clustered_shapes()
+    samples = [LabelledImage(Path("b.jpg"), np.column_stack([np.full((300, 2), 0.5), shapes / 416]).astype(np.float32),
+                             np.zeros(300, np.int64), 416, 416)]
+    anchors = dataset_anchors(samples, 6, 416, 416, seed=0)
+    sections = set_anchors(read_cfg(STOCK), anchors)
+    for head in yolo_heads(sections):
+        assert head.all_anchors == tuple(map(tuple, np.round(anchors.sizes).tolist()))
+    assert yolo_heads(parse_cfg(write_cfg(sections)))[0].num == 6
+    with pytest.raises(UserError, match="mask"):
+        set_anchors(read_cfg(STOCK), kmeans_anchors(shapes, 3))
+
+
+def test_too_few_boxes_is_a_user_error():
+    with pytest.raises(UserError, match="2 labelled boxes"):
+        kmeans_anchors(np.array([[1.0, 2.0], [3.0, 4.0]]), 3)
+

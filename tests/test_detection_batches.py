@@ -1,0 +1,132 @@
+"""Letterbox, augmentation and batches: boxes stay on their objects, exactly where no pixels move."""
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from toolchain.data.detection_batches import (
+    Augment, DetectionImages, collate, epoch_order, letterbox_geometry,
+)
+from toolchain.data.detection_formats import LabelledImage
+
+RECT = (50, 30, 130, 70)    # x0, y0, x1, y1 pixel edges of the white rectangle in a 200 x 120 image
+
+
+def rectangle_sample(tmp_path, name="rect.png", width=200, height=120, rect=RECT) -> LabelledImage:
+    image = np.zeros((height, width, 3), np.uint8)
+    x0, y0, x1, y1 = rect
+    image[y0:y1, x0:x1] = 255
+    path = tmp_path / name
+    cv2.imwrite(str(path), image)
+    box = np.array([[(x0 + x1) / 2 / width, (y0 + y1) / 2 / height, (x1 - x0) / width, (y1 - y0) / height]], np.float32)
+    return LabelledImage(path, box, np.array([1]), width, height)
+
+
+def white_box(image: np.ndarray):
+    ys, xs = np.nonzero(image.min(-1) > 150)
+    return xs.min(), ys.min(), xs.max() + 1, ys.max() + 1
+
+
+def label_box(labels: np.ndarray, net_w: int, net_h: int):
+    _, cx, cy, w, h = labels[0]
+    return np.array([(cx - w / 2) * net_w, (cy - h / 2) * net_h, (cx + w / 2) * net_w, (cy + h / 2) * net_h])
+
+
+def test_letterbox_is_darknets_and_round_trips_boxes():
+    box = letterbox_geometry(200, 120, 96, 96)
+    assert (box.pad_x, box.pad_y, round(box.scale_y * 120)) == (0, 19, 57)     # new_h = 120 * 96 // 200
+    rng = np.random.default_rng(0)
+    corners = np.sort(rng.uniform(0, 1, (50, 4)), 1)[:, [0, 1, 2, 3]] * [200, 120, 200, 120]
+    corners = np.column_stack([np.minimum(corners[:, 0], corners[:, 2]), np.minimum(corners[:, 1], corners[:, 3]),
+                               np.maximum(corners[:, 0], corners[:, 2]), np.maximum(corners[:, 1], corners[:, 3])])
+    assert np.abs(box.to_original(box.to_network(corners)) - corners).max() < 1e-5
+    tall = letterbox_geometry(90, 300, 64, 128)
+    assert (tall.pad_x, tall.pad_y) == ((64 - 90 * 128 // 300) // 2, 0)
+
+
+def test_letterboxed_image_and_labels_agree(tmp_path):
+    data = DetectionImages([rectangle_sample(tmp_path)], 96, 96)
+    image, labels = data[0]
+    assert image.shape == (96, 96, 3) and image[0, 0, 0] == 127                # grey padding above
+    expected = data.letterboxes[0].to_network(np.array([RECT]))[0]
+    assert np.abs(label_box(labels, 96, 96) - expected).max() < 1e-5
+    assert np.abs(np.array(white_box(image)) - expected).max() <= 1.0
+
+
+def test_augmented_boxes_still_bound_the_object(tmp_path):
+    augment = Augment(flip=0.5, flip_vertical=0.5, scale=0.3, aspect=0.3, translate=0.15, hue=0.1,
+                      saturation=1.5, exposure=1.3)
+    data = DetectionImages([rectangle_sample(tmp_path)], 128, 96, augment, seed=3)
+    flips = set()
+    for epoch in range(12):
+        data.set_epoch(epoch)
+        image, labels = data[0]
+        assert image.shape == (96, 128, 3)
+        box = label_box(labels, 128, 96)
+        assert np.abs(np.array(white_box(image)) - box).max() <= 1.5, epoch
+        flips.add(box[0] > 64)
+    assert flips == {True, False}                   # the rectangle, left of centre, is sometimes mirrored
+
+
+def test_boxes_pushed_out_of_the_image_are_clipped_or_dropped(tmp_path):
+    near_edge = rectangle_sample(tmp_path, rect=(2, 40, 30, 80))
+    augment = Augment(flip=0, hue=0, saturation=1, exposure=1, scale=0, aspect=0, translate=0.25)
+    data = DetectionImages([near_edge], 200, 120, augment, seed=0)
+    seen_dropped = seen_clipped = False
+    for epoch in range(30):
+        data.set_epoch(epoch)
+        image, labels = data[0]
+        if len(labels) == 0:
+            seen_dropped = True
+            continue
+        box = label_box(labels, 200, 120)
+        assert box.min() >= 0 and box[2] <= 200 and box[3] <= 120
+        assert np.abs(np.array(white_box(image)) - box).max() <= 1.5
+        seen_clipped |= box[0] == 0
+    assert seen_dropped and seen_clipped
+
+
+def test_augmentation_is_deterministic_per_seed_epoch_and_index(tmp_path):
+    samples = [rectangle_sample(tmp_path, f"{k}.png") for k in range(3)]
+    a = DetectionImages(samples, 64, 64, Augment(), seed=7)
+    b = DetectionImages(samples[::-1], 64, 64, Augment(), seed=7)     # other order: index, not call order, counts
+    a.set_epoch(2)
+    b.set_epoch(2)
+    first, again = a[1], b[1]
+    assert np.array_equal(first[0], again[0]) and np.array_equal(first[1], again[1])
+    a.set_epoch(3)
+    assert not np.array_equal(a[1][0], first[0])
+    assert np.array_equal(epoch_order(10, 1, 4), epoch_order(10, 1, 4))
+    assert not np.array_equal(epoch_order(10, 1, 4), epoch_order(10, 1, 5))
+
+
+def test_batch_is_float_channels_last_with_indexed_targets(tmp_path):
+    samples = [rectangle_sample(tmp_path, f"{k}.png") for k in range(3)]
+    data = DetectionImages(samples, 64, 64)
+    images, targets = data.batch([2, 0, 1])
+    assert images.shape == (3, 3, 64, 64) and images.dtype == torch.float32
+    assert images.is_contiguous(memory_format=torch.channels_last)
+    assert 0 <= float(images.min()) and float(images.max()) <= 1
+    assert targets.shape == (3, 6) and targets[:, 0].tolist() == [0, 1, 2]
+    same_images, same_targets = collate([data[2], data[0], data[1]])
+    assert torch.equal(images, same_images) and torch.equal(targets, same_targets)
+    assert images[0, 0, 32, 32] == pytest.approx(1.0)          # RGB white inside the rectangle
+
+
+def test_detections_map_back_to_original_pixels():
+    from toolchain.models.darknet_cfg import YoloHead
+    from toolchain.models.yolo_postprocess import detections
+
+    head = YoloHead(layer=0, mask=(0,), anchors=((32, 32),), all_anchors=((32, 32),), classes=2, num=1, jitter=0.0,
+                    ignore_thresh=0.7, truth_thresh=1.0, random=0.0, scale_x_y=1.0)
+    raw = torch.full((1, 7, 2, 2), -10.0)
+    raw[0, 0:4] = 0.0                     # every box on its cell centre, anchor-sized
+    raw[0, 4, 1, 0] = 10.0                # objectness at row 1, column 0
+    raw[0, 6, 1, 0] = 10.0                # class 1 there
+    box = letterbox_geometry(200, 100, 64, 64)          # scale 0.32, 64 x 32 placed 16 px down
+    found = detections([raw], [head], 64, 64, [box])[0]
+    assert found.shape == (1, 6)
+    # network box (0, 32)-(32, 64) -> original (0, 50)-(100, 150), clipped to the 100 px height
+    assert np.allclose(found[0, :4], [0, 50, 100, 100]) and found[0, 5] == 1
+    assert found[0, 4] == pytest.approx(torch.sigmoid(torch.tensor(10.0)).item() ** 2)

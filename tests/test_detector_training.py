@@ -1,0 +1,122 @@
+"""The detector loop on a tiny YOLOv3-tiny: it learns, resumes bit for bit, and runs DDP on gloo."""
+
+import math
+import os
+import signal
+import socket
+from pathlib import Path
+
+import pytest
+import torch
+import torch.multiprocessing as mp
+
+from toolchain.data.bin_scenes import CLASSES, write_dataset
+from toolchain.data.detection_formats import read_yolo
+from toolchain.errors import RunFailure, UserError
+from toolchain.models.darknet import DarknetModel
+from toolchain.models.darknet_cfg import read_cfg, scale_width, set_classes, set_input_size
+from toolchain.models.yolo_postprocess import predict
+from toolchain.train import detector
+from toolchain.train.detector import DetectorSettings, learning_rate, train_detector
+
+STOCK = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")
+if not STOCK.exists():
+    STOCK = Path(__file__).resolve().parents[2] / "shared/reference/darknet-yolov3-tiny.cfg"
+pytestmark = pytest.mark.skipif(not STOCK.exists(), reason="needs shared/reference/darknet-yolov3-tiny.cfg")
+SIZE = 64
+NO_AUGMENT = dict(flip=0.0, hue=0.0, saturation=1.0, exposure=1.0, scale=0.0, aspect=0.0, translate=0.0)
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bins") / "scenes"
+    write_dataset(root, 10, (0.8, 0.2, 0.0), seed=0, width=96, height=96, style="lab", workers=1)
+    return read_yolo(root, "train")[0], read_yolo(root, "val")[0]
+
+
+def tiny_model(seed=0) -> DarknetModel:
+    torch.manual_seed(seed)
+    sections = set_input_size(set_classes(read_cfg(STOCK), len(CLASSES)), SIZE, SIZE)
+    return DarknetModel(scale_width(sections, 0.125))
+
+
+def settings(**changes) -> DetectorSettings:
+    values = dict(epochs=4, batch_size=4, optimizer="adam", lr=3e-3, warmup_epochs=0.5, schedule="cosine",
+                  checkpoint_every=2, threads=1, eval_every=0)
+    values.update(changes)
+    return DetectorSettings(**values)
+
+
+def same_weights(a, b) -> bool:
+    return all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
+
+
+def test_loss_falls_and_the_model_predicts(scenes, tmp_path):
+    train, val = scenes
+    model = tiny_model()
+    fit = train_detector(model, train, val, settings(epochs=12, eval_every=6, **NO_AUGMENT), 0, tmp_path / "ck.pt", "a")
+    assert fit.history["loss"][-1] < 0.65 * fit.history["loss"][0]
+    assert fit.epochs_run == 12 and fit.images_per_second > 0
+    assert fit.history["val_map50"][5] is not None and fit.history["val_map50"][0] is None
+    found = predict(model, val, SIZE)
+    assert len(found) == len(val) and all(f.shape[1] == 6 for f in found)
+    saved = torch.load(tmp_path / "ck.pt", weights_only=True)
+    assert saved["finished"] and saved["cfg"] == model.cfg_text()
+
+
+def test_interrupt_mid_epoch_then_resume_gives_identical_weights(scenes, tmp_path, monkeypatch):
+    train, val = scenes
+    straight = tiny_model()
+    train_detector(straight, train, val, settings(), 0, tmp_path / "a.pt", "same")
+
+    real_step, calls = detector._train_step, []
+
+    def step_then_ctrl_c(*args, **kwargs):
+        calls.append(1)
+        parts = real_step(*args, **kwargs)
+        if len(calls) == 3:                     # epoch 2 of 2 steps each is under way
+            signal.raise_signal(signal.SIGINT)
+        return parts
+
+    monkeypatch.setattr(detector, "_train_step", step_then_ctrl_c)
+    with pytest.raises(RunFailure, match="run the same command again to resume"):
+        train_detector(tiny_model(), train, val, settings(), 0, tmp_path / "b.pt", "same")
+    monkeypatch.setattr(detector, "_train_step", real_step)
+    resumed = tiny_model()
+    fit = train_detector(resumed, train, val, settings(), 0, tmp_path / "b.pt", "same")
+    assert fit.resumed_from == (1, 1)
+    assert same_weights(straight, resumed)
+    other = train_detector(tiny_model(), train, val, settings(epochs=1), 0, tmp_path / "b.pt", "other digest")
+    assert other.resumed_from is None
+
+
+def test_warmup_and_schedules():
+    s = DetectorSettings(lr=0.1, warmup="darknet", schedule="steps", steps=(0.5,), step_scale=0.1)
+    assert learning_rate(s, 5, 100, 10) == pytest.approx(0.1 * 0.5 ** 4)
+    assert learning_rate(s, 60, 100, 10) == pytest.approx(0.01)
+    cosine = DetectorSettings(lr=0.1, warmup="linear", final_lr=0.0)
+    assert learning_rate(cosine, 5, 100, 10) == pytest.approx(0.1 * 0.5 * 0.5 * (1 + math.cos(0.05 * math.pi)))
+    assert learning_rate(cosine, 100, 100, 10) == pytest.approx(0.0, abs=1e-12)
+    with pytest.raises(UserError, match="optimizer"):
+        detector.detector_settings({"optimizer": "rmsprop"})
+
+
+def _ddp_rank(rank, port, train, val, out):
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE="2",
+                      LOCAL_RANK=str(rank), LOCAL_WORLD_SIZE="2")
+    model = tiny_model()
+    train_detector(model, train, val, settings(epochs=2), 0, out / "ddp.pt", "ddp")
+    torch.save(model.state_dict(), out / f"rank{rank}.pt")
+
+
+def test_two_process_ddp_on_gloo_ends_with_identical_weights(scenes, tmp_path):
+    train, val = scenes
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    mp.spawn(_ddp_rank, args=(port, train, val, tmp_path), nprocs=2, join=True)
+    a, b = (torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in range(2))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    before = tiny_model().state_dict()
+    assert not all(torch.equal(a[k], before[k]) for k in a)
+    assert torch.load(tmp_path / "ddp.pt", weights_only=True)["finished"]

@@ -1,0 +1,124 @@
+"""The YOLOv3 loss against hand-computed Darknet behaviour: assignment, ignore mask, box terms."""
+
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from toolchain.models.darknet import DarknetModel, split_head, yolo_decode
+from toolchain.models.darknet_cfg import YoloHead, read_cfg, scale_width, set_classes, set_input_size
+from toolchain.train.yolo_loss import YoloLoss, assign, decode_boxes, giou
+
+STOCK = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")
+if not STOCK.exists():
+    STOCK = Path(__file__).resolve().parents[2] / "shared/reference/darknet-yolov3-tiny.cfg"
+TINY_ANCHORS = ((10, 14), (23, 27), (37, 58), (81, 82), (135, 169), (344, 319))
+
+
+def head(mask, anchors=TINY_ANCHORS, classes=2, ignore=0.7) -> YoloHead:
+    return YoloHead(layer=0, mask=tuple(mask), anchors=tuple(anchors[m] for m in mask), all_anchors=tuple(anchors),
+                    classes=classes, num=len(anchors), jitter=0.3, ignore_thresh=ignore, truth_thresh=1.0,
+                    random=0.0, scale_x_y=1.0)
+
+
+def test_truth_goes_to_best_shape_anchor_over_all_anchors_and_its_cell():
+    big, small = head((3, 4, 5)), head((0, 1, 2))
+    # 80x80 px at 416 is nearest anchor 3 (81x82); 20x30 px is nearest anchor 1 (23x27: IoU 540/681).
+    targets = torch.tensor([[0, 1, 0.5, 0.25, 80 / 416, 80 / 416],
+                            [1, 0, 0.1, 0.9, 20 / 416, 30 / 416]])
+    on_big = assign(big, targets, 13, 13, 416, 416)
+    assert on_big.image.tolist() == [0] and on_big.anchor.tolist() == [0]
+    assert (on_big.row.tolist(), on_big.col.tolist()) == ([3], [6])          # floor(0.25*13), floor(0.5*13)
+    on_small = assign(small, targets, 26, 26, 416, 416)
+    assert on_small.image.tolist() == [1] and on_small.anchor.tolist() == [1]
+    assert (on_small.row.tolist(), on_small.col.tolist()) == ([23], [2])     # floor(0.9*26), floor(0.1*26)
+
+
+def test_a_head_whose_mask_misses_the_best_anchor_ignores_the_truth():
+    # With only the 13x13 head left (layer degradation), a small truth trains nothing: Darknet's rule.
+    found = assign(head((3, 4, 5)), torch.tensor([[0, 0, 0.5, 0.5, 12 / 416, 12 / 416]]), 13, 13, 416, 416)
+    assert len(found.image) == 0
+
+
+def test_same_cell_and_anchor_later_truth_wins_box_and_both_classes_train():
+    h = head((0,), anchors=((32, 32),), classes=3)
+    targets = torch.tensor([[0, 0, 0.30, 0.30, 0.5, 0.5], [0, 2, 0.40, 0.35, 0.5, 0.5]])
+    found = assign(h, targets, 2, 2, 64, 64)
+    assert torch.allclose(found.boxes, targets[1:, 2:])
+    raw = torch.zeros(1, 8, 2, 2)
+    loss = YoloLoss([h], 64, 64)
+    _, parts = loss([raw], targets)
+    # one assigned cell, classes 0 and 2 pulled to 1, class 1 to 0: three BCE(0 logit) = 3 log 2
+    assert parts["cls"] == pytest.approx(3 * math.log(2), rel=1e-6)
+
+
+def two_anchor_case(ignore):
+    """2x2 grid at 64 px, anchors 32 and 16 px; raw zeros put every box on its cell centre."""
+    h = head((0, 1), anchors=((32, 32), (16, 16)), classes=1, ignore=ignore)
+    # A 16 px truth on cell (0, 0)'s centre: assigned to anchor 1; anchor 0's 32 px box there
+    # overlaps it by IoU 16^2 / 32^2 = 0.25.
+    targets = torch.tensor([[0, 0, 0.25, 0.25, 0.25, 0.25]])
+    return h, targets, torch.zeros(1, 2 * 6, 2, 2)
+
+
+def test_ignore_thresh_removes_the_no_object_loss_of_overlapping_predictions():
+    h, targets, raw = two_anchor_case(ignore=0.2)
+    _, parts = YoloLoss([h], 64, 64)([raw], targets)
+    assert parts["obj"] == pytest.approx(7 * math.log(2), rel=1e-6)       # 8 predictions, one ignored
+    h, targets, raw = two_anchor_case(ignore=0.3)
+    _, parts = YoloLoss([h], 64, 64)([raw], targets)
+    assert parts["obj"] == pytest.approx(8 * math.log(2), rel=1e-6)
+    _, parts = YoloLoss([h], 64, 64, ignore_thresh=0.2)([raw], targets)   # the override wins over the cfg
+    assert parts["obj"] == pytest.approx(7 * math.log(2), rel=1e-6)
+
+
+def test_mse_box_term_is_darknet_delta_with_2_minus_wh_scale():
+    h, targets, raw = two_anchor_case(ignore=0.2)
+    _, parts = YoloLoss([h], 64, 64)([raw], targets)
+    assert parts["box"] == pytest.approx(0.0, abs=1e-6)                  # tx = ty = 0.5 = sigmoid(0), tw = log(16/16)
+    targets[0, 2] = 0.3                                                  # tx = 0.6
+    targets[0, 4] = 20 / 64                                              # 20 px wide: still anchor 1, tw = log(20/16)
+    raw.requires_grad_(True)
+    total, parts = YoloLoss([h], 64, 64)([raw], targets)
+    scale, tw = 2 - 20 / 64 * 0.25, math.log(20 / 16)
+    entropy = -(0.6 * math.log(0.6) + 0.4 * math.log(0.4))
+    assert parts["box"] == pytest.approx(scale * (math.log(2) - entropy + 0.5 * tw ** 2), rel=1e-5)
+    total.backward()
+    # Darknet's delta on the raw x of the assigned entry (anchor 1 = channels 6..11): scale * (tx - sigmoid(x)).
+    assert float(raw.grad[0, 6, 0, 0]) == pytest.approx(-scale * (0.6 - 0.5), rel=1e-5)
+    assert float(raw.grad[0, 8, 0, 0]) == pytest.approx(-scale * tw, rel=1e-5)
+
+
+def test_giou_hand_case_and_giou_box_loss():
+    a = torch.tensor([[1.0, 1.0, 2.0, 2.0]])     # (0,0)-(2,2) as cx, cy, w, h
+    b = torch.tensor([[2.0, 2.0, 2.0, 2.0]])     # (1,1)-(3,3): inter 1, union 7, hull 9
+    assert float(giou(a, b)) == pytest.approx(1 / 7 - 2 / 9)
+    assert float(giou(a, a)) == pytest.approx(1.0)
+    h, targets, raw = two_anchor_case(ignore=0.2)
+    _, parts = YoloLoss([h], 64, 64, box_loss="giou", iou_normalizer=0.5)([raw], targets)
+    assert parts["box"] == pytest.approx(0.0, abs=1e-6)                  # the decoded box is the truth
+
+
+def test_decode_matches_darknet_decode():
+    h = head((3, 4, 5), classes=2)
+    raw = torch.randn(2, 3 * 7, 5, 4)
+    assert torch.allclose(decode_boxes(split_head(raw, h), h, 416, 416), yolo_decode(raw, h, 416, 416).boxes)
+
+
+def test_loss_falls_when_overfitting_one_batch():
+    torch.manual_seed(0)
+    sections = scale_width(set_input_size(set_classes(read_cfg(STOCK), 2), 64, 64), 0.125)
+    model = DarknetModel(sections)
+    images = torch.rand(2, 3, 64, 64)
+    targets = torch.tensor([[0, 0, 0.3, 0.3, 0.2, 0.3], [0, 1, 0.7, 0.6, 0.4, 0.3], [1, 1, 0.5, 0.5, 0.6, 0.6]])
+    loss_fn = YoloLoss(model.yolo_heads, 64, 64)
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(30):
+        loss, _ = loss_fn(model(images), targets)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(float(loss.detach()))
+    assert losses[-1] < 0.3 * losses[0]

@@ -1,0 +1,619 @@
+"""Training loop for Darknet YOLO detectors (YOLOv3-tiny and its edits), CPU or CUDA, one
+process or several under `torchrun`.
+
+One plain loop: batch, forward, `YoloLoss`, backward, step. Darknet's recipe is there:
+SGD with momentum, weight decay on conv weights only (not on batch-norm scales or
+biases), burn-in, `policy=steps`. The defaults are what trained the CPU recipe
+(benchmarks/detector_train_cpu.py) best in a fixed time here: SGD at 0.02 with gradient
+clipping, a linear warm-up, cosine decay, and heads started at the data's prior
+(`init_head_priors`, for a newly built model). Adam and AdamW, and an EMA of the
+weights, are options (neither helped in short runs: Adam at 1e-3 blew up in its first
+epoch, EMA 0.999 changed mAP by -0.005).
+
+Learning rate at step s of S (steps = optimizer updates; B = burn-in steps =
+warmup_epochs * steps per epoch): lr * warm(s) * schedule(s / S), where warm is
+Darknet's (s / B)^4 (`warmup: darknet`, its `burn_in` with `power=4`) or s / B
+(`warmup: linear`), and 1 after B; schedule is cosine from 1 down to `final_lr`, Darknet's
+`policy=steps` (times `step_scale` at each fraction in `steps`), or constant.
+
+Checkpoints (`checkpoint.save`: atomic, plain dicts, `weights_only`-safe) are written
+every `checkpoint_every` epochs, at the end, and when the run is stopped; a run given the
+same digest resumes from one. Ctrl-C (SIGINT, or SIGTERM) is taken at the next step
+boundary, so the saved state is exactly that of a finished step and the resumed run goes
+on bit for bit (same device and thread count): image order and augmentation are drawn from
+(seed, epoch, index), never from a running generator. A second Ctrl-C stops at once.
+
+Distributed (`torchrun --nproc_per_node=K`): RANK, WORLD_SIZE and LOCAL_RANK come from the
+environment; gloo on CPU, nccl on CUDA (one GPU per process). `batch_size` is the global
+batch: each step every rank takes every K-th image of the same global batch, so the
+images seen do not depend on K. DistributedDataParallel averages gradients and broadcasts
+rank 0's batch-norm statistics, so all ranks hold the same weights; only rank 0 evaluates,
+writes checkpoints and shows the bar, and its decisions (stop, best epoch) are shared.
+
+Settings (`DetectorSettings`; any object or dict with some of these names will do):
+
+    epochs            100      passes over the training images
+    batch_size        16       images per optimizer step, over all processes
+    optimizer         "sgd"    sgd (Darknet: momentum, no Nesterov) | adam | adamw
+    lr                0.02     peak learning rate, after warm-up (loss is per image, as Darknet's)
+    momentum          0.9      SGD momentum; Adam's beta1
+    weight_decay      5e-4     on conv weights only (Darknet's decay); AdamW: decoupled
+    warmup_epochs     2.0      burn-in length in epochs (0: none)
+    warmup            "linear" darknet ((s/B)^4) | linear (s/B)
+    schedule          "cosine" cosine | steps | constant
+    final_lr          0.02     cosine: last lr as a fraction of lr
+    steps             (0.8, 0.9)  steps: fractions of the run where lr is scaled
+    step_scale        0.1      steps: the factor applied at each
+    ema               0.0      decay of an exponential moving average of the weights (0: off);
+                               its effective decay ramps up as decay * (1 - exp(-updates / ema_ramp))
+    ema_ramp          200      updates over which the EMA decay ramps up
+    box_loss          "mse"    mse (Darknet's delta_yolo_box) | giou (AlexeyAB iou_loss=giou)
+    iou_normalizer    0.75     giou: weight of the box term (AlexeyAB's default)
+    ignore_thresh     None     override of the cfg's [yolo] ignore_thresh
+    flip              0.5      chance of a horizontal flip
+    flip_vertical     0.0      chance of a vertical flip
+    hue               0.1      Darknet hue jitter (fraction of the hue circle)
+    saturation        1.5      Darknet saturation jitter (scale factor or its inverse)
+    exposure          1.5      Darknet exposure jitter
+    scale             0.25     random zoom U(1 - scale, 1 + scale)
+    aspect            0.2      random aspect change U(1 - aspect, 1 + aspect)
+    translate         0.1      random shift, fraction of the network size
+    min_box_pixels    2.0      drop augmented boxes narrower or lower than this (pixels)
+    min_box_kept      0.2      drop augmented boxes keeping less of their area than this
+    eval_every        0        epochs between val mAP checks (0: none; then the last epoch is kept)
+    eval_conf         0.005    score floor of the detections evaluated (Darknet's map)
+    nms_iou           0.45     NMS IoU of the detections evaluated (Darknet's)
+    checkpoint_every  5        epochs between checkpoints
+    amp               "auto"   auto: bf16 (fp16 where unsupported) autocast on CUDA, fp32 on CPU |
+                               off | bf16: also on CPU (AMX-capable CPUs run it ~3x faster)
+    threads           0        torch threads per process (0: the cores this process may use,
+                               shared among local ranks)
+    channels_last     True     NHWC memory layout (oneDNN's fast path on CPU)
+    grad_clip         10.0     clip the gradient norm to this (0: off, as Darknet); the first steps'
+                               gradients are huge, and SGD at lr 0.01 without it stalls for good
+
+The model ends holding the weights of its best validation epoch when `eval_every` is set
+(EMA weights when `ema` is on), else those of the last epoch.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import os
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from tqdm import tqdm
+
+from toolchain.data.detection_batches import Augment, DetectionImages, epoch_order
+from toolchain.data.detection_formats import LabelledImage
+from toolchain.errors import RunFailure, UserError
+from toolchain.metrics.detection import evaluate
+from toolchain.models.darknet import DarknetModel
+from toolchain.models.darknet_cfg import layer_shapes
+from toolchain.models.yolo_postprocess import predict_images, truths_in_pixels
+from toolchain.parallel import worker_count
+from toolchain.train import checkpoint
+from toolchain.train.yolo_loss import BOX_LOSSES, YoloLoss
+
+OPTIMIZERS = ("sgd", "adam", "adamw")
+WARMUPS = ("darknet", "linear")
+SCHEDULES = ("cosine", "steps", "constant")
+AMPS = ("auto", "off", "bf16")
+
+
+@dataclass(frozen=True)
+class DetectorSettings:
+    epochs: int = 100
+    batch_size: int = 16
+    optimizer: str = "sgd"
+    lr: float = 0.02
+    momentum: float = 0.9
+    weight_decay: float = 5e-4
+    warmup_epochs: float = 2.0
+    warmup: str = "linear"
+    schedule: str = "cosine"
+    final_lr: float = 0.02
+    steps: tuple = (0.8, 0.9)
+    step_scale: float = 0.1
+    ema: float = 0.0
+    ema_ramp: float = 200.0
+    box_loss: str = "mse"
+    iou_normalizer: float = 0.75
+    ignore_thresh: float | None = None
+    flip: float = 0.5
+    flip_vertical: float = 0.0
+    hue: float = 0.1
+    saturation: float = 1.5
+    exposure: float = 1.5
+    scale: float = 0.25
+    aspect: float = 0.2
+    translate: float = 0.1
+    min_box_pixels: float = 2.0
+    min_box_kept: float = 0.2
+    eval_every: int = 0
+    eval_conf: float = 0.005
+    nms_iou: float = 0.45
+    checkpoint_every: int = 5
+    amp: str = "auto"
+    threads: int = 0
+    channels_last: bool = True
+    grad_clip: float = 10.0
+
+    def augment(self) -> Augment:
+        names = {f.name for f in dataclasses.fields(Augment)}
+        return Augment(**{name: getattr(self, name) for name in names})
+
+
+def detector_settings(values=None) -> DetectorSettings:
+    """DetectorSettings from another settings object, a dict or None; absent names keep their defaults."""
+    if isinstance(values, DetectorSettings):
+        settings = values
+    else:
+        given = values if isinstance(values, dict) else vars(values) if values is not None else {}
+        names = {f.name for f in dataclasses.fields(DetectorSettings)}
+        settings = DetectorSettings(**{k: v for k, v in given.items() if k in names})
+    _check(settings)
+    return settings
+
+
+def _check(settings: DetectorSettings) -> None:
+    problems = []
+    for name, choices in (("optimizer", OPTIMIZERS), ("warmup", WARMUPS), ("schedule", SCHEDULES),
+                          ("amp", AMPS), ("box_loss", BOX_LOSSES)):
+        if getattr(settings, name) not in choices:
+            problems.append(f"train.{name}: {getattr(settings, name)!r} is not one of {', '.join(choices)}")
+    if settings.epochs < 1 or settings.batch_size < 1:
+        problems.append(f"train: epochs and batch_size must be at least 1, not {settings.epochs} and "
+                        f"{settings.batch_size}")
+    if not 0 <= settings.ema < 1:
+        problems.append(f"train.ema: {settings.ema} must be in [0, 1)")
+    if problems:
+        raise UserError(*problems)
+
+
+@dataclass
+class Fit:
+    history: dict = field(default_factory=lambda: {name: [] for name in HISTORY})
+    best_epoch: int = 0
+    best_map50: float | None = None
+    epochs_run: int = 0
+    resumed_from: tuple | None = None         # (epoch, step in epoch) the run went on from
+    images_per_second: float = 0.0            # training steps only (data, forward, backward, update)
+    train_seconds: float = 0.0                # time in training steps, over all epochs (resumed ones too)
+
+
+HISTORY = ("epoch", "loss", "box", "obj", "cls", "lr", "seconds", "images_per_second", "val_map50", "val_map50_95")
+
+
+# ---------------------------------------------------------------- processes and devices
+
+@dataclass(frozen=True)
+class World:
+    rank: int = 0
+    size: int = 1
+    local_rank: int = 0
+    local_size: int = 1
+    owns_group: bool = False      # this call started the process group, so it ends it
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def join_world(device: str) -> World:
+    """The torchrun process group, joined from RANK / WORLD_SIZE / LOCAL_RANK; a lone World without them."""
+    size = int(os.environ.get("WORLD_SIZE", "1"))
+    if size <= 1:
+        return World()
+    rank, local_rank = int(os.environ["RANK"]), int(os.environ.get("LOCAL_RANK", "0"))
+    local_size = int(os.environ.get("LOCAL_WORLD_SIZE", str(size)))
+    owns = not dist.is_initialized()
+    if owns:
+        dist.init_process_group("nccl" if str(device).startswith("cuda") else "gloo")
+    return World(rank, size, local_rank, local_size, owns)
+
+
+def local_device(device: str, world: World) -> torch.device:
+    if str(device).startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise UserError(f"--device {device}: CUDA is not available on this machine (torch {torch.__version__})")
+        if world.size > 1:
+            torch.cuda.set_device(world.local_rank)
+            return torch.device("cuda", world.local_rank)
+    return torch.device(device)
+
+
+def use_threads(requested: int, world: World) -> int:
+    threads = requested or max(worker_count(0) // world.local_size, 1)
+    torch.set_num_threads(threads)
+    return threads
+
+
+def autocast_for(amp: str, device: torch.device):
+    """(autocast dtype or None, whether a GradScaler is needed)."""
+    if amp == "off" or (amp == "auto" and device.type != "cuda"):
+        return None, False
+    if device.type == "cuda" and not torch.cuda.is_bf16_supported():
+        return torch.float16, True
+    return torch.bfloat16, False
+
+
+# ---------------------------------------------------------------- optimisation
+
+def make_optimizer(settings: DetectorSettings, model: torch.nn.Module) -> torch.optim.Optimizer:
+    """Weight decay on conv weights only: Darknet decays weights, not BN scales or biases."""
+    decayed = [p for p in model.parameters() if p.ndim == 4]
+    others = [p for p in model.parameters() if p.ndim != 4]
+    groups = [{"params": decayed, "weight_decay": settings.weight_decay}, {"params": others, "weight_decay": 0.0}]
+    if settings.optimizer == "sgd":
+        return torch.optim.SGD(groups, lr=settings.lr, momentum=settings.momentum)
+    betas = (settings.momentum, 0.999)
+    if settings.optimizer == "adam":
+        return torch.optim.Adam(groups, lr=settings.lr, betas=betas)
+    return torch.optim.AdamW(groups, lr=settings.lr, betas=betas)
+
+
+def learning_rate(settings: DetectorSettings, step: int, total_steps: int, burn_in: int) -> float:
+    warm = 1.0
+    if step < burn_in:
+        warm = (step / burn_in) ** 4 if settings.warmup == "darknet" else step / burn_in
+    progress = step / max(total_steps, 1)
+    if settings.schedule == "cosine":
+        shape = settings.final_lr + (1 - settings.final_lr) * 0.5 * (1 + math.cos(math.pi * progress))
+    elif settings.schedule == "steps":
+        shape = settings.step_scale ** sum(progress >= s for s in settings.steps)
+    else:
+        shape = 1.0
+    return settings.lr * warm * shape
+
+
+class WeightEMA:
+    """Exponential moving average of every float tensor of the state (weights and BN statistics)."""
+
+    def __init__(self, model: torch.nn.Module, decay: float, ramp: float):
+        self.model = copy.deepcopy(model).eval().requires_grad_(False)
+        self.decay, self.ramp, self.updates = decay, ramp, 0
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        self.updates += 1
+        keep = self.decay * (1 - math.exp(-self.updates / self.ramp))
+        mine = [t for t in self.model.state_dict().values() if t.dtype.is_floating_point]
+        theirs = [t for t in model.state_dict().values() if t.dtype.is_floating_point]
+        torch._foreach_lerp_(mine, theirs, 1 - keep)
+
+    def state(self) -> dict:
+        return {"model": self.model.state_dict(), "updates": self.updates}
+
+    def load(self, state: dict) -> None:
+        self.model.load_state_dict(state["model"])
+        self.updates = int(state["updates"])
+
+
+def init_head_priors(model: DarknetModel, objects_per_image: float = 8.0) -> None:
+    """Start a fresh model's heads at the data's prior instead of at objectness 0.5.
+
+    The conv feeding each [yolo] gets objectness biases log(p / (1 - p)), p = objects per
+    image spread over all the model's predictions, and class biases for 1 / classes (the
+    prior init of Lin et al.'s focal loss paper, as YOLOv5 does). From Darknet's zero
+    biases every one of the thousands of empty predictions starts at 0.5 and their
+    no-object gradient swamps the first steps. Call it on a newly built model only.
+    """
+    shapes = layer_shapes(model.sections)
+    predictions = sum(len(head.mask) * shapes[head.layer][1] * shapes[head.layer][2] for head in model.yolo_heads)
+    p_object = min(objects_per_image / predictions, 0.5)
+    with torch.no_grad():
+        for head in model.yolo_heads:
+            conv = model.layers[head.layer - 1].conv
+            if conv.bias is None:           # a head conv with batch norm: its beta is no prior
+                continue
+            bias = conv.bias.view(len(head.mask), head.classes + 5)
+            bias[:, 4] = math.log(p_object / (1 - p_object))
+            bias[:, 5:] = -math.log(max(head.classes - 1, 1))
+
+
+# ---------------------------------------------------------------- stopping
+
+class StopRequest:
+    """SIGINT / SIGTERM become a flag the loop reads between steps; a second one stops at once."""
+
+    def __init__(self):
+        self.requested = False
+        self.previous = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self.previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc):
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+    def agreed(self, world: World, device: torch.device) -> bool:
+        """Whether any rank was asked to stop (every rank must stop at the same step)."""
+        if world.size == 1:
+            return self.requested
+        flag = torch.tensor([float(self.requested)], device=device)
+        dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+        return bool(flag.item())
+
+
+# ---------------------------------------------------------------- the loop
+
+@dataclass
+class Progress:
+    """Where the run is, and what a checkpoint must restore to continue it exactly."""
+
+    epoch: int = 0                # current epoch (0-based)
+    step: int = 0                 # steps done in it
+    sums: dict = field(default_factory=lambda: {"loss": 0.0, "box": 0.0, "obj": 0.0, "cls": 0.0})
+    images: int = 0               # images trained on in this epoch, all ranks
+    seconds: float = 0.0          # step time in this epoch
+    best_state: dict | None = None
+
+
+def train_detector(model: DarknetModel, train: list[LabelledImage], val: list[LabelledImage], settings, seed: int,
+                   checkpoint_path: Path, run_digest: str, device: str = "cpu",
+                   on_epoch: Callable[[int], None] | None = None) -> Fit:
+    """Train `model` on `train`; check mAP50 on `val` every `eval_every` epochs. See the module notes."""
+    settings = detector_settings(settings)
+    world = join_world(device)
+    try:
+        return _train(model, train, val, settings, seed, Path(checkpoint_path), run_digest, world,
+                      local_device(device, world), on_epoch)
+    finally:
+        if world.owns_group:
+            dist.destroy_process_group()
+
+
+@dataclass
+class Tools:
+    """What a step uses besides the model and the data."""
+
+    optimizer: torch.optim.Optimizer
+    criterion: YoloLoss
+    ema: WeightEMA | None
+    autocast: torch.dtype | None
+    scaler: torch.amp.GradScaler | None
+
+
+def make_tools(model: DarknetModel, settings: DetectorSettings, device: torch.device) -> Tools:
+    dtype, needs_scaler = autocast_for(settings.amp, device)
+    return Tools(optimizer=make_optimizer(settings, model),
+                 criterion=YoloLoss(model.yolo_heads, model.net_width, model.net_height, settings.box_loss,
+                                    settings.iou_normalizer, settings.ignore_thresh),
+                 ema=WeightEMA(model, settings.ema, settings.ema_ramp) if settings.ema else None,
+                 autocast=dtype, scaler=torch.amp.GradScaler("cuda") if needs_scaler else None)
+
+
+def _train(model, train, val, settings, seed, checkpoint_path, run_digest, world, device, on_epoch) -> Fit:
+    use_threads(settings.threads, world)
+    if settings.batch_size % world.size:
+        raise UserError(f"train.batch_size {settings.batch_size} must be a multiple of the {world.size} processes")
+    if not train:
+        raise UserError("train: the training split has no images")
+    model.to(device)
+    if settings.channels_last:
+        model.to(memory_format=torch.channels_last)
+    images = DetectionImages(train, model.net_width, model.net_height, settings.augment(), seed)
+    val_images = None
+    if settings.eval_every and val and world.main:
+        val_images = DetectionImages(val, model.net_width, model.net_height)
+    tools = make_tools(model, settings, device)
+    fit, progress = Fit(), Progress()
+    if checkpoint_path.exists():
+        _resume(checkpoint.load(checkpoint_path), run_digest, model, tools, fit, progress)
+    net = model
+    if world.size > 1:
+        ids = [device.index] if device.type == "cuda" else None
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
+    steps_per_epoch = max(len(images) // settings.batch_size, 1)
+    total_steps = settings.epochs * steps_per_epoch
+    burn_in = round(settings.warmup_epochs * steps_per_epoch)
+
+    def save(finished: bool) -> None:
+        _save(checkpoint_path, world, model, tools, progress, fit, run_digest, finished)
+
+    bar = tqdm(total=total_steps, initial=progress.epoch * steps_per_epoch + progress.step, desc="train",
+               unit="step", leave=False, dynamic_ncols=True, mininterval=0.5, disable=not world.main)
+    try:
+        with StopRequest() as stop:
+            while progress.epoch < settings.epochs:
+                epoch = progress.epoch
+                images.set_epoch(epoch)
+                order = epoch_order(len(images), seed, epoch)
+                net.train()
+                while progress.step < steps_per_epoch:
+                    if stop.agreed(world, device):
+                        raise KeyboardInterrupt
+                    step = epoch * steps_per_epoch + progress.step
+                    chosen = order[progress.step * settings.batch_size:(progress.step + 1) * settings.batch_size]
+                    lr = learning_rate(settings, step, total_steps, burn_in)
+                    started = time.perf_counter()
+                    parts = _train_step(net, model, images, chosen[world.rank::world.size], tools, lr, settings, device)
+                    _record_step(progress, parts, len(chosen), time.perf_counter() - started, bar)
+                last_lr = learning_rate(settings, (epoch + 1) * steps_per_epoch - 1, total_steps, burn_in)
+                _end_epoch(fit, progress, settings, world, device, last_lr, steps_per_epoch,
+                           tools.ema.model if tools.ema else model, val_images)
+                if on_epoch is not None:
+                    on_epoch(epoch + 1)
+                if (epoch + 1) % settings.checkpoint_every == 0 and progress.epoch < settings.epochs:
+                    save(False)
+    except KeyboardInterrupt:
+        save(False)
+        raise RunFailure(f"training interrupted at epoch {progress.epoch + 1}, step {progress.step}; checkpoint "
+                         f"saved to {checkpoint_path}; run the same command again to resume") from None
+    finally:
+        bar.close()
+    _finish(fit, progress, model, tools.ema)
+    _adopt_main_state(model, world)
+    save(True)
+    return fit
+
+
+def _record_step(progress: Progress, parts: dict, images: int, seconds: float, bar) -> None:
+    if not math.isfinite(parts["loss"]):
+        raise RunFailure(f"training diverged: the loss is {parts['loss']} at epoch {progress.epoch + 1}, step "
+                         f"{progress.step + 1}; lower train.lr or set train.grad_clip (the last checkpoint is kept)")
+    progress.seconds += seconds
+    progress.images += images
+    progress.step += 1
+    for name, value in parts.items():
+        progress.sums[name] += value
+    bar.update(1)
+    bar.set_postfix(epoch=progress.epoch + 1, loss=f"{parts['loss']:.3f}",
+                    img_s=f"{progress.images / max(progress.seconds, 1e-9):.1f}", refresh=False)
+
+
+def _save(path: Path, world: World, model, tools: Tools, progress: Progress, fit: Fit, digest: str,
+          finished: bool) -> None:
+    """Rank 0 writes; every rank waits for it, so a resume on any rank reads the same file."""
+    if world.main:
+        checkpoint.save(path, {
+            "cfg": model.cfg_text(), "model": model.state_dict(), "optimizer": tools.optimizer.state_dict(),
+            "ema": tools.ema.state() if tools.ema else None,
+            "scaler": tools.scaler.state_dict() if tools.scaler else None,
+            "progress": dataclasses.asdict(progress), "history": fit.history, "best_epoch": fit.best_epoch,
+            "best_map50": fit.best_map50, "finished": finished, "digest": digest,
+        })
+    if world.size > 1:
+        dist.barrier()
+
+
+def _adopt_main_state(model: torch.nn.Module, world: World) -> None:
+    """Rank 0's weights and statistics on every rank.
+
+    Parameters agree already; batch-norm statistics do not after the last step, whose
+    forward updated each rank's own (DDP broadcasts rank 0's at the start of each forward,
+    so rank 0's are what the run would go on with).
+    """
+    if world.size == 1:
+        return
+    with torch.no_grad():
+        for tensor in model.state_dict().values():
+            dist.broadcast(tensor, src=0)
+
+
+def _train_step(net, model, images, indices, tools: Tools, lr: float, settings, device) -> dict:
+    batch, targets = images.batch(indices)
+    batch = batch.to(device, non_blocking=True)
+    for group in tools.optimizer.param_groups:
+        group["lr"] = lr
+    with torch.autocast(device.type, dtype=tools.autocast, enabled=tools.autocast is not None):
+        raws = net(batch)
+    loss, parts = tools.criterion(raws, targets.to(device))
+    tools.optimizer.zero_grad(set_to_none=True)
+    if tools.scaler is not None:
+        tools.scaler.scale(loss).backward()
+        tools.scaler.unscale_(tools.optimizer)
+    else:
+        loss.backward()
+    if settings.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(model.parameters(), settings.grad_clip)
+    if tools.scaler is not None:
+        tools.scaler.step(tools.optimizer)
+        tools.scaler.update()
+    else:
+        tools.optimizer.step()
+    if tools.ema is not None:
+        tools.ema.update(model)
+    return {"loss": float(loss.detach()), **parts}
+
+
+def _end_epoch(fit, progress, settings, world, device, lr, steps_per_epoch, scored_model, val_images) -> None:
+    epoch = progress.epoch + 1
+    sums = _mean_over_ranks(progress.sums, world, device)
+    fit.history["epoch"].append(epoch)
+    for name in ("loss", "box", "obj", "cls"):
+        fit.history[name].append(sums[name] / steps_per_epoch)
+    fit.history["lr"].append(lr)
+    fit.history["seconds"].append(progress.seconds)
+    fit.history["images_per_second"].append(progress.images / max(progress.seconds, 1e-9))
+    scores = (None, None)
+    if settings.eval_every and (epoch % settings.eval_every == 0 or epoch == settings.epochs):
+        scores = _shared(_val_scores(scored_model, val_images, settings, device), world)
+    fit.history["val_map50"].append(scores[0])
+    fit.history["val_map50_95"].append(scores[1])
+    if scores[0] is not None and (fit.best_map50 is None or scores[0] > fit.best_map50):
+        fit.best_map50, fit.best_epoch = scores[0], epoch
+        progress.best_state = {k: v.detach().clone() for k, v in scored_model.state_dict().items()}
+    progress.epoch, progress.step, progress.images, progress.seconds = epoch, 0, 0, 0.0
+    progress.sums = dict.fromkeys(progress.sums, 0.0)
+
+
+def _mean_over_ranks(sums: dict, world: World, device) -> dict:
+    if world.size == 1:
+        return dict(sums)
+    values = torch.tensor([sums[k] for k in sums], dtype=torch.float64, device=device)
+    dist.all_reduce(values)
+    return {k: float(v) / world.size for k, v in zip(sums, values)}
+
+
+def _val_scores(model, val_images, settings, device) -> tuple:
+    if val_images is None:
+        return (None, None)
+    report = evaluate_images(model, val_images, settings.eval_conf, settings.nms_iou, device)
+    return (report["map50"], report["map50_95"])
+
+
+def _shared(value, world: World):
+    """Rank 0's value on every rank."""
+    if world.size == 1:
+        return value
+    box = [value]
+    dist.broadcast_object_list(box, src=0)
+    return box[0]
+
+
+def _finish(fit: Fit, progress: Progress, model, ema) -> None:
+    fit.epochs_run = len(fit.history["epoch"])
+    seconds = np.array(fit.history["seconds"], float)
+    rates = np.array(fit.history["images_per_second"], float)
+    fit.train_seconds = float(seconds.sum())
+    fit.images_per_second = float((rates * seconds).sum() / seconds.sum()) if seconds.sum() > 0 else 0.0
+    if progress.best_state is not None:
+        model.load_state_dict(progress.best_state)
+    elif ema is not None:
+        model.load_state_dict(ema.model.state_dict())
+    if fit.best_epoch == 0:
+        fit.best_epoch = fit.epochs_run
+
+
+def _resume(saved: dict, run_digest: str, model, tools: Tools, fit: Fit, progress: Progress) -> None:
+    if saved.get("digest") != run_digest or saved.get("finished"):
+        return
+    model.load_state_dict(saved["model"])
+    tools.optimizer.load_state_dict(saved["optimizer"])
+    if tools.ema is not None and saved.get("ema"):
+        tools.ema.load(saved["ema"])
+    if tools.scaler is not None and saved.get("scaler"):
+        tools.scaler.load_state_dict(saved["scaler"])
+    for key, value in saved["progress"].items():
+        setattr(progress, key, value)
+    fit.history, fit.best_epoch, fit.best_map50 = saved["history"], saved["best_epoch"], saved["best_map50"]
+    fit.resumed_from = (progress.epoch, progress.step)
+
+
+def evaluate_images(model: DarknetModel, images: DetectionImages, conf: float = 0.005, nms_iou: float = 0.45,
+                    device="cpu", batch_size: int = 16) -> dict:
+    """`metrics.detection.evaluate` of the model's detections on letterboxed images."""
+    found = predict_images(model, images, batch_size, conf, nms_iou, device)
+    classes = model.yolo_heads[0].classes
+    return evaluate(found, truths_in_pixels(images), classes)
