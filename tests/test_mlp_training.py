@@ -1,5 +1,7 @@
 """The MLP, its initialisation, its training loop, early stopping and exact resume."""
 
+import os
+import signal
 from types import SimpleNamespace
 
 import pytest
@@ -82,7 +84,7 @@ def test_interrupted_run_resumes_bit_for_bit(tmp_path, batch):
 
     def stop_at_23(epoch):
         if epoch == 23:
-            raise KeyboardInterrupt
+            os.kill(os.getpid(), signal.SIGINT)      # Ctrl-C in the middle of epoch 23's work
 
     model = build(ARCH, "nguyen_widrow", 0)
     with pytest.raises(RunFailure, match="interrupted after epoch 23"):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import inspect
+import os
 import sys
 import time
 from pathlib import Path
@@ -60,6 +61,9 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Before torch loads: OpenMP threads that spin-wait for work make a run 3-5x slower when
+    # another process shares the cores, and cost nothing measurable when idle.
+    os.environ.setdefault("GOMP_SPINCOUNT", "10000")
     cli = parser()
     # Overrides may come after options too (`train r.yaml --out x a.b=1`): argparse leaves
     # those over, and they are taken here if they look like key=value.

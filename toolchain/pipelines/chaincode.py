@@ -33,6 +33,7 @@ from toolchain.models.mlp import MLP, build
 from toolchain.parallel import ordered_map
 from toolchain.pipelines.chaincode_schema import SCHEMA
 from toolchain.train import checkpoint
+from toolchain.train.device import checked_device
 from toolchain.train.classifier import fit, loss_fn
 
 __all__ = ["SCHEMA", "COMMANDS"]
@@ -72,6 +73,7 @@ def _count(labels, classes) -> dict:
 
 def train(recipe, out: Path) -> str:
     folder = out / "train"
+    checked_device(recipe.device)
     found = image_folder.scan(dataset_root(recipe, out), recipe.data.classes)
     split = image_folder.split_indices(found.labels, recipe.data.split, recipe.seed)
     extra = np.zeros(len(found.paths), np.int64)

@@ -29,7 +29,8 @@ from toolchain.models import darknet, darknet_cfg
 from toolchain.models.yolo_postprocess import predict_images, truths_in_pixels
 from toolchain.pipelines.detector_schema import SCHEMA
 from toolchain.train import checkpoint
-from toolchain.train.detector import train_detector
+from toolchain.train.device import checked_device
+from toolchain.train.detector import init_head_priors, train_detector
 
 __all__ = ["SCHEMA", "COMMANDS"]
 SPLITS = ("train", "val", "test")
@@ -116,11 +117,16 @@ def build_model(recipe, names: list[str], train_samples: list) -> tuple[darknet.
     model = darknet.DarknetModel(sections)
     if recipe.model.weights:
         info["weights"] = str(darknet.read_darknet_weights(model, _relative_to_recipe(recipe, recipe.model.weights)))
+    else:
+        objects = sum(len(s.classes) for s in train_samples) / max(len(train_samples), 1)
+        init_head_priors(model, objects)
+        info["objects_per_image"] = objects
     return model, info
 
 
 def train(recipe, out: Path) -> str:
     folder = out / "train"
+    checked_device(recipe.device)
     root = dataset_root(recipe, out)
     names = detection_formats.yolo_names(root)
     train_samples = _read_split(root, "train", recipe.workers)

@@ -6,8 +6,8 @@ performance curves, and early stopping on the validation loss (MATLAB stops afte
 validation state is what the run keeps. `batch_size: 0` is batch training over the whole
 split, as MATLAB's `traingd` does.
 
-The loop saves a checkpoint every `checkpoint_every` epochs and when it is stopped, and a
-run given the same digest resumes from it. Mini-batch order is drawn from a generator
+The loop saves a checkpoint every `checkpoint_every` epochs and, on Ctrl-C, at the end of
+the epoch under way; a run given the same digest resumes from it. Mini-batch order is drawn from a generator
 seeded by (seed, epoch), so a resumed run continues bit for bit where it stopped.
 """
 
@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from toolchain.errors import RunFailure
 from toolchain.train import checkpoint
+from toolchain.train.stop_request import StopRequest
 
 LOSSES = ("mse", "cross_entropy")
 OPTIMIZERS = ("gd", "adam")
@@ -83,35 +84,39 @@ def fit(model: torch.nn.Module, splits: dict, settings, seed: int, checkpoint_pa
         })
 
     x_train, y_train = data["train"]
-    epoch = start
     bar = tqdm(range(start, settings.epochs), desc="train", leave=False, dynamic_ncols=True,
                initial=start, total=settings.epochs, mininterval=0.5)
     try:
-        for epoch in bar:
-            model.train()
-            for batch in _batches(len(x_train), settings.batch_size, seed, epoch, device):
-                optimizer.zero_grad(set_to_none=True)
-                loss = loss_fn(settings.loss, model(x_train[batch]), y_train[batch])
-                loss.backward()
-                optimizer.step()
-            losses, val_accuracy = _evaluate(model, data, settings.loss)
-            for name, value in [("epoch", epoch + 1), *losses.items(), ("val_accuracy", val_accuracy)]:
-                state.history[name].append(value)
-            # Without a validation split every epoch counts as the best: no early stop.
-            if losses["val"] < state.best_val or not len(data["val"][0]):
-                state.best_val, state.best_epoch = float(losses["val"]), epoch + 1
-                best_weights = copy.deepcopy(model.state_dict())
-            bar.set_postfix(loss=f"{losses['train']:.4f}", val=f"{losses['val']:.4f}", best=state.best_epoch, refresh=False)
-            if on_epoch is not None:
-                on_epoch(epoch + 1)
-            if (epoch + 1) % settings.checkpoint_every == 0:
-                save(epoch + 1, False)
-            if epoch + 1 - state.best_epoch >= settings.patience:
-                break
-    except KeyboardInterrupt:
-        save(len(state.history["epoch"]), False)
-        raise RunFailure(f"training interrupted after epoch {len(state.history['epoch'])}; "
-                         f"checkpoint saved to {checkpoint_path}; run the same command again to resume") from None
+        with StopRequest() as stop:
+            for epoch in bar:
+                model.train()
+                for batch in _batches(len(x_train), settings.batch_size, seed, epoch, device):
+                    optimizer.zero_grad(set_to_none=True)
+                    loss = loss_fn(settings.loss, model(x_train[batch]), y_train[batch])
+                    loss.backward()
+                    optimizer.step()
+                losses, val_accuracy = _evaluate(model, data, settings.loss)
+                for name, value in [("epoch", epoch + 1), *losses.items(), ("val_accuracy", val_accuracy)]:
+                    state.history[name].append(value)
+                # Without a validation split every epoch counts as the best: no early stop.
+                if losses["val"] < state.best_val or not len(data["val"][0]):
+                    state.best_val, state.best_epoch = float(losses["val"]), epoch + 1
+                    best_weights = copy.deepcopy(model.state_dict())
+                bar.set_postfix(loss=f"{losses['train']:.4f}", val=f"{losses['val']:.4f}", best=state.best_epoch,
+                                refresh=False)
+                if on_epoch is not None:
+                    on_epoch(epoch + 1)
+                if stop.requested:       # Ctrl-C: stop at this epoch boundary, resumable exactly
+                    save(epoch + 1, False)
+                    raise RunFailure(f"training interrupted after epoch {epoch + 1}; checkpoint saved to "
+                                     f"{checkpoint_path}; run the same command again to resume")
+                if (epoch + 1) % settings.checkpoint_every == 0:
+                    save(epoch + 1, False)
+                if epoch + 1 - state.best_epoch >= settings.patience:
+                    break
+    except KeyboardInterrupt:             # a second Ctrl-C: the last checkpoint stays as it was
+        raise RunFailure(f"training stopped; resume from the last checkpoint in {checkpoint_path} "
+                         f"by running the same command again") from None
     finally:
         bar.close()
     state.epochs_run = len(state.history["epoch"])

@@ -82,8 +82,6 @@ import copy
 import dataclasses
 import math
 import os
-import signal
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -103,6 +101,7 @@ from toolchain.models.darknet_cfg import layer_shapes
 from toolchain.models.yolo_postprocess import predict_images, truths_in_pixels
 from toolchain.parallel import worker_count
 from toolchain.train import checkpoint
+from toolchain.train.stop_request import StopRequest
 from toolchain.train.yolo_loss import BOX_LOSSES, YoloLoss
 
 OPTIMIZERS = ("sgd", "adam", "adamw")
@@ -320,39 +319,6 @@ def init_head_priors(model: DarknetModel, objects_per_image: float = 8.0) -> Non
             bias = conv.bias.view(len(head.mask), head.classes + 5)
             bias[:, 4] = math.log(p_object / (1 - p_object))
             bias[:, 5:] = -math.log(max(head.classes - 1, 1))
-
-
-# ---------------------------------------------------------------- stopping
-
-class StopRequest:
-    """SIGINT / SIGTERM become a flag the loop reads between steps; a second one stops at once."""
-
-    def __init__(self):
-        self.requested = False
-        self.previous = {}
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self.previous[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def _handle(self, signum, frame):
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-
-    def __exit__(self, *exc):
-        for sig, handler in self.previous.items():
-            signal.signal(sig, handler)
-
-    def agreed(self, world: World, device: torch.device) -> bool:
-        """Whether any rank was asked to stop (every rank must stop at the same step)."""
-        if world.size == 1:
-            return self.requested
-        flag = torch.tensor([float(self.requested)], device=device)
-        dist.all_reduce(flag, op=dist.ReduceOp.MAX)
-        return bool(flag.item())
 
 
 # ---------------------------------------------------------------- the loop
