@@ -56,7 +56,7 @@ features:
     upper: [8, 255, 255]   # upper bounds, same units
     relative_value: 0.75   # keep pixels at least this fraction as bright as the brightest match nearby (drops the darker side faces); 0 = off
     relative_radius: 12    # radius of "nearby" for relative_value, pixels
-  clean_up: 3              # kernel size of a morphological open then close on the mask; 0 = none
+  clean_up: 5              # kernel size of a morphological open then close on the mask (removes thin side-face slivers); 0 = none
   min_area: 150            # smallest object region in pixels; a smaller or no region is a reported miss
   parts: 16                # sub-sequences the crack code is cut into = network inputs
   levels: 32               # slope quantisation levels (32 = 5-bit input codes)

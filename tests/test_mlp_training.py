@@ -106,6 +106,7 @@ def test_checkpoint_of_another_run_is_not_resumed(tmp_path):
     assert again.resumed_from is None
 
 
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol")
 def test_checkpoints_load_weights_only_and_bad_files_are_user_errors(tmp_path):
     model = build(ARCH, "uniform", 0)
     checkpoint.save(tmp_path / "m.pt", {"arch": model.arch(), "model": model.state_dict()})

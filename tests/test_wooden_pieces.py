@@ -58,6 +58,14 @@ def test_write_dataset_layout_and_determinism(tmp_path):
     assert not list(tmp_path.glob(".*tmp*")), "no temporary folder left behind"
 
 
+def test_an_unrelated_folder_is_never_replaced(tmp_path):
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "photo.jpg").write_bytes(b"precious")
+    with pytest.raises(UserError, match="not a rendered dataset"):
+        write_dataset(tmp_path / "mine", ["circle"], 1, 0, 160, 120, "red", (0, 1), "lab", 1)
+    assert (tmp_path / "mine" / "photo.jpg").read_bytes() == b"precious"
+
+
 def test_unknown_class_needs_user_data(tmp_path):
     with pytest.raises(UserError, match="hexagon"):
         write_dataset(tmp_path / "x", ["square", "hexagon"], 1, 0, 160, 120, "red", (0, 1), "lab", 1)

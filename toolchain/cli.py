@@ -114,5 +114,5 @@ def _dispatch(args) -> int:
             flag = {"data_dir": "--data", "convert": "--convert"}[key]
             raise UserError(f"{args.recipe}: {args.command} of a {recipe.task} recipe takes no {flag}")
     headline = stage(recipe, out, **extra)
-    print(f"{headline}  [{time.perf_counter() - started:.1f} s]")
+    print(f"{headline}  [{time.perf_counter() - started:.1f} s{' in all' if args.command == 'run' else ''}]")
     return EXIT_OK

@@ -1,7 +1,9 @@
-"""PNG plots a user reads beside metrics.json: training curves and confusion matrices.
+"""Plots a user reads beside metrics.json: training curves, confusion matrices, detections.
 
-The training plot follows MATLAB's performance plot: train, validation and test loss per
-epoch on a log scale, with the best validation epoch marked.
+The MLP's training plot follows MATLAB's performance plot: train, validation and test loss
+per epoch on a log scale, with the best validation epoch marked. The detector's shows its
+loss terms per epoch and the validation mAP where it was measured; `detection_examples`
+draws test images with their labelled and predicted boxes.
 """
 
 from __future__ import annotations

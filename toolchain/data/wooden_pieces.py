@@ -310,10 +310,13 @@ def write_dataset(root: Path, classes: list[str], per_class: int, seed: int, wid
     if unknown:
         raise UserError(f"data.classes: the scene generator renders {', '.join(SHAPES)}, not {', '.join(unknown)}; "
                         f"set data.path to a folder of your own images for other classes")
+    root = Path(root)
+    if root.is_dir() and any(root.iterdir()) and not (root / "card.yaml").is_file():
+        raise UserError(f"{root}: exists and is not a rendered dataset (no card.yaml); refusing to replace it, "
+                        f"choose another --out")
     jobs = [(label, i, shape, seed, width, height, target, tuple(distractors), style)
             for label, shape in enumerate(classes) for i in range(per_class)]
     files = ordered_map(_render_file, jobs, workers, "render scenes")
-    root = Path(root)
     tmp = root.with_name(f".{root.name}.tmp")
     if tmp.exists():
         shutil.rmtree(tmp)

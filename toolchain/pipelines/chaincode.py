@@ -32,6 +32,7 @@ from toolchain.metrics.classification import MISS, classification_report
 from toolchain.models.mlp import MLP, build
 from toolchain.parallel import ordered_map
 from toolchain.pipelines.chaincode_schema import SCHEMA
+from toolchain.pipelines.timing import timed
 from toolchain.train import checkpoint
 from toolchain.train.device import checked_device
 from toolchain.train.classifier import fit, loss_fn
@@ -289,10 +290,9 @@ def verify(recipe, out: Path, data_dir: Path | None = None) -> str:
 
 def run(recipe, out: Path) -> str:
     """The whole flow: data (unless data.path), train, eval, quantize, export, verify."""
-    if not recipe.data.path:
-        print(data(recipe, out))
-    for stage in (train, evaluate, quantize, export):
-        print(stage(recipe, out))
+    stages = [train, evaluate, quantize, export] if recipe.data.path else [data, train, evaluate, quantize, export]
+    for stage in stages:
+        print(timed(stage, recipe, out))
     return verify(recipe, out)
 
 

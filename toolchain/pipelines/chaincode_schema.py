@@ -52,7 +52,7 @@ SCHEMA = Section(
                                "nearby (drops darker side faces); 0 = off", low=0.0, high=1.0),
             relative_radius=Key(int, 12, "radius of 'nearby' for relative_value, pixels", low=1),
         ),
-        clean_up=Key(int, 3, "kernel size of a morphological open then close; 0 = none", low=0),
+        clean_up=Key(int, 5, "kernel size of a morphological open then close; 0 = none", low=0),
         min_area=Key(int, 150, "smallest object region, pixels; smaller is a miss", low=1),
         parts=Key(int, 16, "sub-sequences the crack code is cut into = network inputs", low=1),
         levels=Key(int, 32, "slope quantisation levels (32 = 5-bit codes)", low=2),

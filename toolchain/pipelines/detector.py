@@ -28,6 +28,7 @@ from toolchain.metrics.detection import evaluate as detection_report, plot_pr_cu
 from toolchain.models import darknet, darknet_cfg
 from toolchain.models.yolo_postprocess import predict_images, truths_in_pixels
 from toolchain.pipelines.detector_schema import SCHEMA
+from toolchain.pipelines.timing import timed
 from toolchain.train import checkpoint
 from toolchain.train.device import checked_device
 from toolchain.train.detector import init_head_priors, train_detector
@@ -199,9 +200,8 @@ def _has_split(root: Path, split: str) -> bool:
 
 
 def run(recipe, out: Path) -> str:
-    if not recipe.data.path:
-        print(data(recipe, out))
-    print(train(recipe, out))
+    for stage in ([] if recipe.data.path else [data]) + [train]:
+        print(timed(stage, recipe, out))
     return evaluate(recipe, out)
 
 

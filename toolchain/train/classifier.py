@@ -90,12 +90,18 @@ def fit(model: torch.nn.Module, splits: dict, settings, seed: int, checkpoint_pa
         with StopRequest() as stop:
             for epoch in bar:
                 model.train()
+                seen, total = 0, 0.0
                 for batch in _batches(len(x_train), settings.batch_size, seed, epoch, device):
                     optimizer.zero_grad(set_to_none=True)
                     loss = loss_fn(settings.loss, model(x_train[batch]), y_train[batch])
                     loss.backward()
                     optimizer.step()
-                losses, val_accuracy = _evaluate(model, data, settings.loss)
+                    count = len(y_train[batch])
+                    seen, total = seen + count, total + float(loss) * count
+                # The training loss is the one the steps saw (before each update), as MATLAB plots it;
+                # a separate pass over the largest split would double the epoch's cost.
+                losses, val_accuracy = _evaluate(model, {k: v for k, v in data.items() if k != "train"}, settings.loss)
+                losses = {"train": total / max(seen, 1), **losses}
                 for name, value in [("epoch", epoch + 1), *losses.items(), ("val_accuracy", val_accuracy)]:
                     state.history[name].append(value)
                 # Without a validation split every epoch counts as the best: no early stop.
