@@ -64,6 +64,16 @@ def test_eval_on_a_users_yolo_folder(run_folder):
     assert report["images"] == 8 and "map50" in report
 
 
+def test_anchor_tool_beats_the_cfg_anchors_on_its_dataset(run_folder, capsys):
+    assert main(["anchors", SMOKE, "--out", str(run_folder)]) == 0
+    printed = capsys.readouterr().out
+    assert "anchors = " in printed
+    report = json.loads((run_folder / "anchors" / "metrics.json").read_text())
+    assert len(report["anchors"]) == 12 and report["mean_iou"] > report["cfg_anchors_mean_iou"]
+    areas = np.prod(np.reshape(report["anchors"], (-1, 2)), axis=1)
+    assert (np.diff(areas) >= 0).all(), "sorted by area, as the masks expect"
+
+
 def labelme(folder, name, shapes, width=80, height=60, with_image=True):
     if with_image:
         cv2.imwrite(str(folder / f"{name}.jpg"), np.full((height, width, 3), 100, np.uint8))
@@ -87,6 +97,7 @@ def test_convert_labelme_reports_bad_labels_and_keeps_the_rest(tmp_path):
     assert len(skipped) == 2
     assert any("outside.json" in line and "(image skipped)" in line for line in skipped)
     assert any("noimage.json" in line and "(image skipped)" in line for line in skipped)
+    assert json.loads((tmp_path / "run" / "data" / "metrics.json").read_text())["skipped"] == 2
     root = tmp_path / "run" / "data" / "dataset"
     assert yaml.safe_load((root / "data.yaml").read_text())["names"] == ["hand", "ring"]
     converted = sum(len(read_yolo(root, split)[0]) for split in ("train", "val", "test"))

@@ -20,6 +20,7 @@ from toolchain.errors import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, RunFailure, User
 
 COMMANDS = {
     "data": "render the synthetic dataset, check the images of data.path, or --convert labels to YOLO",
+    "anchors": "detector recipes: k-means anchors for the training boxes, beside the cfg's",
     "train": "pre-process the images and train the network",
     "eval": "evaluate the trained network on the test split, or on --data DIR",
     "quantize": "dynamic fixed point: the trained network as an integer graph",

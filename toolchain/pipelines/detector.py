@@ -4,6 +4,8 @@
            or check a YOLO folder (data.path)                             -> <out>/data/
     train  the Darknet cfg, edited (classes, size, width, anchors), trained;
            the result also as Darknet cfg + .weights and ONNX           -> <out>/train/
+    anchors  k-means anchors for the training boxes (model.anchors: kmeans uses them)
+                                                                         -> <out>/anchors/
     eval   mAP@0.5 (Darknet's rules), COCO mAP@[.5:.95], per class, PR curves,
            on the test split or on a YOLO folder (--data DIR)            -> <out>/eval[-DIR]/
     run    data + train + eval
@@ -46,48 +48,55 @@ def _relative_to_recipe(recipe, path: str) -> Path:
     return path if path.is_absolute() else recipe.source.parent / path
 
 
-def _read_split(root: Path, split: str, workers: int, required: bool = True) -> list:
+def _read_split(root: Path, split: str, workers: int, required: bool = True, problems: list | None = None) -> list:
+    """One split's labelled images; every skipped image is printed (and added to `problems`)."""
     try:
-        samples, problems = detection_formats.read_yolo(root, split, workers=workers)
+        samples, found = detection_formats.read_yolo(root, split, workers=workers)
     except UserError:
         if required:
             raise
         return []
-    for line in problems:
+    for line in found:
         print(f"skipped {line}")
+    if problems is not None:
+        problems += found
     return samples
 
 
 def data(recipe, out: Path, convert: Path | None = None) -> str:
     folder = out / "data"
+    problems: list[str] = []
     if convert is not None:
-        card = _convert(recipe, Path(convert), folder / "dataset")
+        card = _convert(recipe, Path(convert), folder / "dataset", problems)
     elif recipe.data.path:
         root = Path(recipe.data.path)
-        counts = {split: len(_read_split(root, split, recipe.workers, split == "train")) for split in SPLITS}
+        counts = {split: len(_read_split(root, split, recipe.workers, split == "train", problems))
+                  for split in SPLITS}
         card = {"source": str(root), "names": detection_formats.yolo_names(root), "images": counts}
     else:
         s = recipe.data.scenes
         card = bin_scenes.write_dataset(folder / "dataset", s.count, s.split, recipe.seed, s.width, s.height,
                                         s.style, recipe.workers)
-    artifacts.record_stage(folder, recipe, {"card": card})
+    artifacts.record_stage(folder, recipe, {"card": card, "skipped": len(problems), "problems": problems})
     root = folder / "dataset" if (convert is not None or not recipe.data.path) else Path(recipe.data.path)
     names = detection_formats.yolo_names(root)
-    return f"data: YOLO dataset of {len(names)} classes ({', '.join(names)}) at {root}"
+    skipped = f", {len(problems)} images skipped (listed above)" if problems else ""
+    return f"data: YOLO dataset of {len(names)} classes ({', '.join(names)}) at {root}{skipped}"
 
 
-def _convert(recipe, source: Path, target: Path) -> dict:
+def _convert(recipe, source: Path, target: Path, problems: list) -> dict:
     """Labelme folder or COCO JSON -> a YOLO dataset, split by data.scenes.split."""
     if source.is_file() and source.suffix == ".json":
         names = detection_formats.coco_names(source)
-        samples, problems = detection_formats.read_coco(source, source.parent, names, workers=recipe.workers)
+        samples, found = detection_formats.read_coco(source, source.parent, names, workers=recipe.workers)
     elif source.is_dir():
         names = detection_formats.labelme_names(source)
-        samples, problems = detection_formats.read_labelme(source, names, workers=recipe.workers)
+        samples, found = detection_formats.read_labelme(source, names, workers=recipe.workers)
     else:
         raise UserError(f"{source}: --convert takes a Labelme folder or a COCO .json file")
-    for line in problems:
+    for line in found:
         print(f"skipped {line}")
+    problems += found
     if not samples:
         raise UserError(f"{source}: no usable labelled image to convert")
     order = np.random.default_rng(recipe.seed).permutation(len(samples))
@@ -159,6 +168,26 @@ def train(recipe, out: Path) -> str:
             f"{metrics['bflops']:.3f} BFLOPs -> {folder}")
 
 
+def anchors(recipe, out: Path) -> str:
+    """K-means anchors for the training boxes at the network size, beside the cfg's own."""
+    root = dataset_root(recipe, out)
+    samples = _read_split(root, "train", recipe.workers)
+    size = recipe.model.size
+    sections = darknet_cfg.set_input_size(darknet_cfg.read_cfg(_relative_to_recipe(recipe, recipe.model.cfg)), size, size)
+    count = len(darknet_cfg.yolo_heads(sections)[0].all_anchors)
+    shapes = anchor_fit.box_shapes(samples, size, size)
+    fitted = anchor_fit.kmeans_anchors(shapes, count, recipe.seed)
+    stock = np.asarray(darknet_cfg.yolo_heads(sections)[0].all_anchors, float).reshape(-1, 2)
+    stock_iou = float(anchor_fit.shape_iou(shapes, stock).max(axis=1).mean()) if len(shapes) else 0.0
+    line = "anchors = " + ",  ".join(f"{w:g},{h:g}" for w, h in np.round(fitted.sizes).reshape(-1, 2))
+    metrics = {"boxes": int(len(shapes)), "size": size, "anchors": fitted.as_cfg_values(0),
+               "mean_iou": fitted.mean_iou, "cfg_anchors_mean_iou": stock_iou, "cfg_line": line}
+    artifacts.record_stage(out / "anchors", recipe, metrics)
+    print(line)
+    return (f"anchors: {count} k-means anchors for {len(shapes)} training boxes at {size} px: mean IoU "
+            f"{fitted.mean_iou:.3f} (the cfg's: {stock_iou:.3f}) -> {out / 'anchors'}")
+
+
 def load_model(out: Path) -> tuple[darknet.DarknetModel, list[str]]:
     saved = checkpoint.load(out / "train" / "model.pt")
     model = darknet.DarknetModel.from_cfg_text(saved["cfg"], str(out / "train" / "model.pt"))
@@ -205,4 +234,4 @@ def run(recipe, out: Path) -> str:
     return evaluate(recipe, out)
 
 
-COMMANDS = {"data": data, "train": train, "eval": evaluate, "run": run}
+COMMANDS = {"data": data, "anchors": anchors, "train": train, "eval": evaluate, "run": run}
