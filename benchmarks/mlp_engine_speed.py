@@ -6,7 +6,9 @@ Uses the quantized graph of a run folder when there is one (toolchain run
 recipes/chaincode-mlp.yaml makes it), otherwise quantizes a freshly initialised 16-32-4
 network. Samples are random 5-bit code vectors. Before timing, the engine's answers on the
 first 20,000 samples are checked against the same graph run in int64 arithmetic, so the
-figure is for bit-exact results. Both engines use every core torch is given.
+figure is for bit-exact results. The engine keeps only the class codes (and the saturation
+counts), as a classifying run needs; float PyTorch returns the argmax. Both engines use every
+core torch is given.
 """
 
 from __future__ import annotations
@@ -72,7 +74,7 @@ def main() -> None:
     fast = engine.run(graph, {"codes": codes[:20000]}).words("class")
     assert np.array_equal(fast, int64_reference(graph, codes[:20000])), "engine is not bit-exact"
 
-    engine_s = best_of(args.repeats, lambda: engine.run(graph, {"codes": codes}))
+    engine_s = best_of(args.repeats, lambda: engine.run(graph, {"codes": codes}, keep=["class"]))
     as_float = torch.from_numpy(codes).float()
 
     def float_forward():

@@ -155,7 +155,8 @@ def _lut(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
     # x - min_int does in the table reordered by value, which needs no bit operation.
     by_value = np.roll(table.words, -address_fmt.min_int) if address_fmt.signed else table.words
     values = torch.as_tensor(by_value).to(exact_dtype(largest_word(fmt) + 1))
-    return values[(x - address_fmt.min_int).to(torch.int64)], 0
+    address = (x - address_fmt.min_int).to(torch.int64)
+    return values.index_select(0, address.reshape(-1)).reshape(x.shape), 0   # faster than values[address]
 
 
 def _argmax(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
