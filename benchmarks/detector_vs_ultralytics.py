@@ -248,6 +248,7 @@ def main() -> None:
     parser.add_argument("--max-load", type=float, default=0.6, help="1-minute load average to wait for")
     parser.add_argument("--ultralytics-python", type=Path, default=Path("/work/ultra-venv/bin/python"))
     args = parser.parse_args()
+    args.out = args.out.resolve()       # the Ultralytics side runs in another folder
     args.out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(len(os.sched_getaffinity(0)))
     data = render(args.out / "data", tuple(args.images), args.size)

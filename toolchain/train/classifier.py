@@ -97,7 +97,7 @@ def fit(model: torch.nn.Module, splits: dict, settings, seed: int, checkpoint_pa
                     loss.backward()
                     optimizer.step()
                     count = len(y_train[batch])
-                    seen, total = seen + count, total + float(loss) * count
+                    seen, total = seen + count, total + loss.item() * count
                 # The training loss is the one the steps saw (before each update), as MATLAB plots it;
                 # a separate pass over the largest split would double the epoch's cost.
                 losses, val_accuracy = _evaluate(model, {k: v for k, v in data.items() if k != "train"}, settings.loss)
