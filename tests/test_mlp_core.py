@@ -138,11 +138,12 @@ def random_core(rng) -> IntegerGraph:
     x = Fixed(codes_bits, codes_bits - 1, rounding="floor")
     rom1, bias1 = param((inputs, hidden), int(rng.integers(2, 14))), param((hidden,), int(rng.integers(2, 18)))
     # narrow accumulators now and then, so saturating and wrapping MACs overflow mid-sum
-    acc1 = Fixed(int(rng.integers(4, 26)), x.exp + rom1.format.exp, **mode())
-    address = Fixed(int(rng.integers(2, 9)), int(rng.integers(-4, 12)), **mode())
+    signed = lambda: bool(rng.random() < 0.75)      # unsigned now and then: sums clamp at 0 mid-way
+    acc1 = Fixed(int(rng.integers(4, 26)), x.exp + rom1.format.exp, signed(), **mode())
+    address = Fixed(int(rng.integers(2, 9)), int(rng.integers(-4, 12)), signed(), **mode())
     rom3 = param((1 << address.bits,), int(rng.integers(2, 10)))
     rom2, bias2 = param((hidden, outputs), int(rng.integers(2, 10))), param((outputs,), int(rng.integers(2, 18)))
-    acc2 = Fixed(int(rng.integers(4, 26)), rom3.format.exp + rom2.format.exp, **mode())
+    acc2 = Fixed(int(rng.integers(4, 26)), rom3.format.exp + rom2.format.exp, signed(), **mode())
     return core_graph(codes_bits, x, rom1, bias1, acc1, address, rom3, rom2, bias2, acc2, outputs)
 
 

@@ -180,8 +180,9 @@ def _dense(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
     w = torch.as_tensor(weight.words).to(dtype)
     b = torch.as_tensor(preload).to(dtype)
     x = x.to(dtype)
-    if fmt.overflow == "wrap" or bound <= largest_word(fmt) - 1:
+    if fmt.overflow == "wrap" or (fmt.min_int <= -bound and bound <= fmt.max_int):
         # Partial sums never leave the range (or wrap, which is order-free): one product.
+        # (An unsigned accumulator can dip below 0 mid-sum with a negative weight.)
         acc = b + x @ w
         acc, count = fit(acc, fmt)
         return acc, count + preload_saturated * len(x)
