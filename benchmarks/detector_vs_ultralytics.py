@@ -53,21 +53,20 @@ import torch  # noqa: E402
 import yaml  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from detector_train_cpu import TRAIN, cfg, scores, train_speed  # noqa: E402
+from detector_train_cpu import cpu_recipe, recipe_model, scores, train_speed  # noqa: E402
 
 from toolchain.data.bin_scenes import CLASSES, write_dataset  # noqa: E402
 from toolchain.data.detection_batches import DetectionImages  # noqa: E402
 from toolchain.data.detection_formats import read_yolo  # noqa: E402
 from toolchain.metrics.detection import evaluate  # noqa: E402
-from toolchain.models.darknet import DarknetModel, count_parameters  # noqa: E402
+from toolchain.models.darknet import count_parameters  # noqa: E402
 from toolchain.models.yolo_postprocess import truths_in_pixels  # noqa: E402
-from toolchain.train.detector import DetectorSettings, init_head_priors, train_detector  # noqa: E402
+from toolchain.train.detector import detector_settings, train_detector  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 SIDE_SCRIPT = HERE / "ultralytics_side.py"
 FONT = Path("/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf")
 CONFIG_DIR = Path("/tmp/bench-ultralytics-config")   # YOLO_CONFIG_DIR: settings.json and the font
-RECIPE_WIDTH = 0.5
 SPEED_STEPS, BATCH = 12, 16          # the speed runs: 12 steps of 16 = 192 images per epoch, both sides
 CONF, NMS_IOU = 0.005, 0.45          # Darknet's `detector map` gathering, for both models
 SEED = 1
@@ -158,24 +157,25 @@ def their_scores(boxes: dict, samples: list, size: int) -> dict:
 
 # ---------------------------------------------------------------- our side
 
-def recipe_cfg(size: int, train: list) -> list:
-    return cfg(size, RECIPE_WIDTH, train)
+def our_recipe(size: int, epochs: int | None = None, *overrides: str):
+    """The CPU recipe at this input size (and epoch count)."""
+    return cpu_recipe(f"model.size={size}", *([f"train.epochs={epochs}"] if epochs else []), *overrides)
 
 
 def our_speeds(data: dict, size: int) -> dict:
-    return {"recipe": train_speed(recipe_cfg(size, data["train"]), data["train"], SPEED_STEPS, BATCH),
-            "stock": train_speed(cfg(size, 1.0), data["train"], SPEED_STEPS, BATCH),
+    stock = our_recipe(size, None, "model.width=1.0", "model.anchors=cfg")
+    return {"recipe": train_speed(recipe_model(our_recipe(size), data["train"]), data["train"], SPEED_STEPS, BATCH),
+            "stock": train_speed(recipe_model(stock, data["train"]), data["train"], SPEED_STEPS, BATCH),
             "threads": torch.get_num_threads()}
 
 
-def train_ours(data: dict, size: int, settings: DetectorSettings, checkpoint_path: Path) -> tuple:
+def train_ours(data: dict, recipe, checkpoint_path: Path) -> tuple:
     """The CPU recipe from scratch (as detector_train_cpu.train_recipe): model and figures."""
-    torch.manual_seed(0)
-    model = DarknetModel(recipe_cfg(size, data["train"]))
-    init_head_priors(model, sum(len(s.classes) for s in data["train"]) / len(data["train"]))
+    model = recipe_model(recipe, data["train"])
+    settings = detector_settings(recipe.train.to_dict())
     checkpoint_path.unlink(missing_ok=True)      # a resumed run would not time the whole training
     started = time.perf_counter()
-    fit = train_detector(model, data["train"], data["val"], settings, 0, checkpoint_path,
+    fit = train_detector(model, data["train"], data["val"], settings, recipe.seed, checkpoint_path,
                          f"vs-ultralytics-{settings}-{time.time()}")
     wall = time.perf_counter() - started
     return model, {"train_wall_s": round(wall, 1), "train_step_s": round(fit.train_seconds, 1),
@@ -242,7 +242,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("exports/bench-ultralytics"))
     parser.add_argument("--images", type=int, nargs=3, default=(800, 100, 300), metavar=("TRAIN", "VAL", "TEST"))
     parser.add_argument("--size", type=int, default=256, help="render and network size, both sides")
-    parser.add_argument("--epochs", type=int, default=TRAIN.epochs, help="our CPU recipe's fixed epochs")
+    parser.add_argument("--epochs", type=int, default=None, help="our CPU recipe's fixed epochs (default: the recipe's)")
     parser.add_argument("--workers", type=int, default=2,
                         help="Ultralytics dataloader workers (2: what its default of 8 becomes on 2 cores)")
     parser.add_argument("--max-load", type=float, default=0.6, help="1-minute load average to wait for")
@@ -266,11 +266,11 @@ def main() -> None:
                         "ultralytics_epochs": their_speed["epochs"]}
     print(json.dumps({"speed": figures["speed"]}), flush=True)
 
-    settings = DetectorSettings(**{**TRAIN.__dict__, "epochs": args.epochs})
-    print(f"our settings: {settings}", flush=True)
+    recipe = our_recipe(args.size, args.epochs)
+    print(f"our settings: {detector_settings(recipe.train.to_dict())}", flush=True)
     (model, figures["ours_train"]), figures["loads"]["train: ours"] = timed_phase(
         "train: ours (CPU recipe)", args.max_load,
-        lambda: train_ours(data, args.size, settings, args.out / "ours-detector.pt"))
+        lambda: train_ours(data, recipe, args.out / "ours-detector.pt"))
     print(json.dumps({"ours_train": figures["ours_train"]}), flush=True)
     hours = figures["ours_train"]["train_wall_s"] / 3600
     figures["ultralytics_train"], figures["loads"]["train: Ultralytics"] = timed_phase(
@@ -278,7 +278,8 @@ def main() -> None:
         lambda: run_ultralytics(args, "train", "--hours", f"{hours:.6f}"))
     print(json.dumps({"ultralytics_train": figures["ultralytics_train"]}), flush=True)
 
-    figures["params"] = {"recipe": count_parameters(model), "stock": count_parameters(DarknetModel(cfg(args.size, 1.0))),
+    stock = recipe_model(our_recipe(args.size, None, "model.width=1.0", "model.anchors=cfg"), data["train"])
+    figures["params"] = {"recipe": count_parameters(model), "stock": count_parameters(stock),
                          "ultralytics": figures["ultralytics_train"]["params"]}
     figures["ours_test"] = scores(model, data["test"], args.size)
     predicted = run_ultralytics(args, "predict", "--weights", figures["ultralytics_train"]["best"],

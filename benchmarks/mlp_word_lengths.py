@@ -19,7 +19,6 @@ import argparse
 from pathlib import Path
 from types import SimpleNamespace
 
-import numpy as np
 import torch
 
 from toolchain import recipe as recipes

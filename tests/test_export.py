@@ -1,6 +1,5 @@
 """Export: exact file syntax, read-back of every format, bad files named, same bytes twice, ONNX."""
 
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
