@@ -16,32 +16,29 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import torch
 
+from toolchain import recipe as recipes
 from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.hw import mlp_core
 from toolchain.models.mlp import MLP, build
-from toolchain.train import checkpoint
+from toolchain.pipelines import SCHEMAS
+from toolchain.pipelines.chaincode import architecture, load_model
+
+RECIPE = "recipes/chaincode-mlp.yaml"
 
 
 def load(out: Path) -> tuple[IntegerGraph, MLP, str]:
+    recipe = recipes.load(RECIPE, [], SCHEMAS)
     if (out / "quantize" / "graph.json").exists():
-        saved = checkpoint.load(out / "train" / "model.pt")
-        model = MLP.from_arch(saved["arch"])
-        model.load_state_dict(saved["model"])
-        return IntegerGraph.load(out / "quantize"), model.eval(), str(out)
-    model = build({"kind": "mlp", "inputs": 16, "hidden": 32, "outputs": 4, "levels": 32, "activation": "tansig"},
-                  "nguyen_widrow", 0)
-    hw = SimpleNamespace(input_bits=5, rom1_bits=12, bias1_bits=16, acc1_bits=24, lut_address_bits=8, lut_bits=8,
-                         rom2_bits=8, bias2_bits=16, acc2_bits=24)
-    q = SimpleNamespace(norm="l2", rounding="half_up", overflow="saturate", tensors={})
+        return IntegerGraph.load(out / "quantize"), load_model(out, recipe)[0], str(out)
+    model = build(architecture(recipe), recipe.model.init, 0)
     codes = np.random.default_rng(0).integers(0, 32, (5000, 16))
-    return mlp_core.build_graph(model, codes, hw, q, ["square", "circle", "rectangle", "triangle"]), model.eval(), \
-        "a fresh 16-32-4 network"
+    return mlp_core.build_graph(model, codes, recipe.hardware, recipe.quantize, list(recipe.data.classes)), \
+        model.eval(), "a fresh 16-32-4 network"
 
 
 def int64_reference(graph: IntegerGraph, codes: np.ndarray) -> np.ndarray:

@@ -22,12 +22,10 @@ from types import SimpleNamespace
 import torch
 
 from toolchain import recipe as recipes
-from toolchain.data import image_folder
-from toolchain.features.dataset_codes import encode
 from toolchain.fixedpoint import engine
 from toolchain.hw import mlp_core
 from toolchain.pipelines import SCHEMAS
-from toolchain.pipelines.chaincode import dataset_root, load_model
+from toolchain.pipelines.chaincode import encoded_folder, encoded_split, load_model
 
 SWEEPS = {
     "rom1_bits": [16, 12, 10, 8, 6, 5, 4, 3],
@@ -35,18 +33,6 @@ SWEEPS = {
     "lut_bits": [10, 8, 6, 5, 4, 3],
     "lut_address_bits": [10, 8, 7, 6, 5, 4, 3],
 }
-
-
-def split_codes(recipe, out: Path, classes, name: str):
-    found = image_folder.scan(dataset_root(recipe, out), classes)
-    index = image_folder.split_indices(found.labels, recipe.data.split, recipe.seed)[name]
-    encoded = encode([found.paths[i] for i in index], [found.labels[i] for i in index], recipe)
-    return encoded
-
-
-def folder_codes(recipe, root: Path, classes):
-    found = image_folder.scan(root, classes)
-    return encode(found.paths, found.labels, recipe)
 
 
 def main() -> None:
@@ -57,9 +43,9 @@ def main() -> None:
     args = parser.parse_args()
     recipe = recipes.load(args.recipe, [], SCHEMAS)
     model, saved = load_model(args.out, recipe)
-    calibration = split_codes(recipe, args.out, saved["classes"], "train")
-    test = (folder_codes(recipe, args.data, saved["classes"]) if args.data
-            else split_codes(recipe, args.out, saved["classes"], "test"))
+    calibration = encoded_split(recipe, args.out, saved["classes"], "train")
+    test = (encoded_folder(recipe, args.data, saved["classes"]) if args.data
+            else encoded_split(recipe, args.out, saved["classes"], "test"))
     codes, labels = test.codes[test.found], test.labels[test.found]
     total = len(test.paths)                  # misses count as errors, as in verify
     with torch.no_grad():

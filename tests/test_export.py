@@ -1,15 +1,14 @@
 """Export: exact file syntax, read-back of every format, bad files named, same bytes twice, ONNX."""
 
-from types import SimpleNamespace
-
 import numpy as np
 import onnx
 import onnxruntime
 import pytest
 import torch
+from conftest import paper_core
 
 from toolchain.errors import UserError
-from toolchain.export import hardware_files, memory_files, onnx_mlp, source_headers
+from toolchain.export import hardware_files, memory_files, onnx_mlp, source_headers, test_vectors
 from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.format import Fixed
 from toolchain.hw import mlp_core, rom_layout
@@ -95,9 +94,7 @@ def test_blocked_layout_packs_one_wide_word_per_input():
 def graph_and_codes():
     model = build(ARCH, "nguyen_widrow", 0)
     codes = np.random.default_rng(0).integers(0, 32, (500, 16))
-    hw = SimpleNamespace(input_bits=5, rom1_bits=12, bias1_bits=16, acc1_bits=24, lut_address_bits=8, lut_bits=8,
-                         rom2_bits=8, bias2_bits=16, acc2_bits=24)
-    q = SimpleNamespace(norm="l2", rounding="half_up", overflow="saturate", tensors={})
+    hw, q = paper_core()
     return model, mlp_core.build_graph(model, codes, hw, q, ["a", "b", "c", "d"]), codes
 
 
@@ -115,6 +112,7 @@ def test_export_parse_back_run_gives_identical_integers(tmp_path, graph_and_code
             assert np.array_equal(again.params[name].words, param.words), (source, name)
             assert again.params[name].format == param.format
         assert again.tensors == graph.tensors
+        assert again.describe()["ops"] == graph.describe()["ops"]
         result = engine.run(again, {"codes": codes})
         for name in expected.values:
             assert torch.equal(result.values[name], expected.values[name]), (source, name)
@@ -171,3 +169,15 @@ def test_onnx_model_is_valid_and_matches_pytorch(tmp_path):
     np.testing.assert_allclose(scores, expected, rtol=1e-5, atol=1e-6)
     onnx_mlp.export_mlp(model, tmp_path / "again.onnx")
     assert (tmp_path / "mlp.onnx").read_bytes() == (tmp_path / "again.onnx").read_bytes()
+
+
+def test_test_vectors_hold_the_bus_words_in_order_and_the_engines_answers(tmp_path, graph_and_codes):
+    model, graph, codes = graph_and_codes
+    codes = codes[:7]
+    expected = engine.run(graph, {"codes": codes}).words("class")
+    test_vectors.write(tmp_path, codes, expected, graph.tensors["class"].format.bits)
+    sent = memory_files.read(tmp_path / "vectors_in.mem", "mem", 8, 7 * 16)
+    assert sent == codes.ravel().tolist()                      # sample 0's 16 codes first, then sample 1's
+    assert sent[16:18] == [int(codes[1, 0]), int(codes[1, 1])]
+    assert memory_files.read(tmp_path / "vectors_out.mem", "mem", 2, 7) == expected.tolist()
+    assert (tmp_path / "vectors_in.mem").read_text().splitlines()[-1] == format(int(codes[6, 15]), "02x")

@@ -2,12 +2,13 @@
 slow reference written literally from seed 000's description of the hardware."""
 
 from fractions import Fraction
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import torch
+from conftest import paper_core
 
+from toolchain.errors import UserError
 from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.format import OVERFLOWS, ROUNDINGS, Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
@@ -83,21 +84,25 @@ def ref_shift(value: int, shift: int, rounding: str) -> int:
     return int(exact)                      # toward zero
 
 
-def reference_core(graph: IntegerGraph, codes: list[int]) -> tuple[dict, int]:
-    """The hardware, step by step: serial MACs pre-loaded with the bias, ROM look-ups, the max circuit."""
+def reference_core(graph: IntegerGraph, codes: list[int]) -> tuple[dict, dict]:
+    """The hardware, step by step: serial MACs pre-loaded with the bias, ROM look-ups, the max
+    circuit. Returns every tensor's words and its saturation events."""
     t, prm = graph.tensors, graph.params
-    events = 0
-    x = [ref_fit(c - (1 << (t["codes"].format.bits - 1)), t["x"].format)[0] for c in codes]
+    events = dict.fromkeys(("x", "acc1", "address", "h", "acc2", "class"), 0)
+    x = []
+    for c in codes:
+        word, over = ref_fit(c - (1 << (t["codes"].format.bits - 1)), t["x"].format)
+        events["x"] += over
+        x.append(word)
 
-    def layer(inputs, in_fmt, rom, bias, acc_fmt):
+    def layer(name, inputs, rom, bias, acc_fmt):
         """A saturating MAC counts a clamp at any step; a wrapping one counts a final sum
         that differs from the true sum (a wrap that comes back is harmless)."""
-        nonlocal events
         n_in, n_out = rom.words.shape
         accs, hit, exact = [], [False] * n_out, []
         for j in range(n_out):                           # the MACs of a layer work in parallel
             preload, over = ref_fit(ref_shift(int(bias.words[j]), bias.format.exp - acc_fmt.exp, acc_fmt.rounding), acc_fmt)
-            events += over
+            events[name] += over
             accs.append(preload)
             exact.append(preload)
         for i, value in enumerate(inputs):               # ... on one input per clock
@@ -107,18 +112,18 @@ def reference_core(graph: IntegerGraph, codes: list[int]) -> tuple[dict, int]:
                 hit[j] |= over
         if acc_fmt.overflow == "wrap":
             hit = [ref_fit(e, acc_fmt)[1] for e in exact]
-        events += sum(hit)
+        events[name] += sum(hit)
         return accs
 
-    acc1 = layer(x, t["x"].format, prm["rom1"], prm["bias1"], t["acc1"].format)
+    acc1 = layer("acc1", x, prm["rom1"], prm["bias1"], t["acc1"].format)
     address = []
     for value in acc1:
         word, over = ref_fit(ref_shift(value, t["acc1"].format.exp - t["address"].format.exp,
                                        t["address"].format.rounding), t["address"].format)
-        events += over
+        events["address"] += over
         address.append(word)
     h = [int(prm["rom3"].words[a % (1 << t["address"].format.bits)]) for a in address]
-    acc2 = layer(h, t["h"].format, prm["rom2"], prm["bias2"], t["acc2"].format)
+    acc2 = layer("acc2", h, prm["rom2"], prm["bias2"], t["acc2"].format)
     best = 0
     for k in range(1, len(acc2)):                        # the max circuit keeps the first maximum
         if acc2[k] > acc2[best]:
@@ -149,18 +154,30 @@ def random_core(rng) -> IntegerGraph:
 
 @pytest.mark.parametrize("seed", range(40))
 def test_engine_equals_the_literal_reference_on_random_formats(seed):
+    check_against_reference(seed)
+
+
+@pytest.mark.parametrize("seed", range(0, 40, 4))
+def test_engine_in_int64_equals_the_literal_reference(seed, monkeypatch):
+    # The path for sums beyond 2^53, forced here on every op.
+    monkeypatch.setattr(engine, "exact_dtype", lambda bound: torch.int64)
+    check_against_reference(seed)
+
+
+def check_against_reference(seed):
     rng = np.random.default_rng(seed)
     graph = random_core(rng)
     inputs = graph.tensors["codes"].shape[0]
     codes = rng.integers(0, 1 << graph.tensors["codes"].format.bits, (60, inputs))
     result = engine.run(graph, {"codes": codes}, chunk=17)          # several chunks
-    total_events = 0
+    total_events = dict.fromkeys(result.saturated, 0)
     for n, row in enumerate(codes.tolist()):
         expected, events = reference_core(graph, row)
-        total_events += events
+        for name, count in events.items():
+            total_events[name] += count
         for name, words in expected.items():
             assert result.words(name)[n].tolist() == words, (seed, n, name)
-    assert sum(v for k, v in result.saturated.items() if k != "x") == total_events
+    assert result.saturated == total_events
 
 
 def test_ties_go_to_the_lowest_class_index():
@@ -175,19 +192,12 @@ def test_schedule_of_the_paper():
     assert mlp_core.cycles(16, 32) == {"layer1": 17, "rom3": 1, "layer2": 33, "max": 1, "total": 52}
 
 
-def quantize_settings(**tensors):
-    hw = SimpleNamespace(input_bits=5, rom1_bits=12, bias1_bits=16, acc1_bits=24, lut_address_bits=8, lut_bits=8,
-                         rom2_bits=8, bias2_bits=16, acc2_bits=24)
-    q = SimpleNamespace(norm="l2", rounding="half_up", overflow="saturate", tensors=tensors)
-    return hw, q
-
-
 def test_build_graph_has_the_papers_roms_and_follows_the_float_network():
     torch.manual_seed(0)
     model = build({"kind": "mlp", "inputs": 16, "hidden": 32, "outputs": 4, "levels": 32, "activation": "tansig"},
                   "nguyen_widrow", 0)
     codes = np.random.default_rng(0).integers(0, 32, (3000, 16))
-    hw, q = quantize_settings()
+    hw, q = paper_core()
     graph = mlp_core.build_graph(model, codes, hw, q, ["a", "b", "c", "d"])
     shapes = {name: (p.words.shape, p.format.bits) for name, p in graph.params.items()}
     assert shapes == {"rom1": ((16, 32), 12), "bias1": ((32,), 16), "rom3": ((256,), 8),
@@ -202,9 +212,27 @@ def test_build_graph_has_the_papers_roms_and_follows_the_float_network():
     with torch.no_grad():
         floating = model(torch.from_numpy(codes)).argmax(1).numpy()
     assert (result.words("class") == floating).mean() > 0.97
+    # the graph build_graph wires is the hardware: the literal reference agrees word for word
+    for n, row in enumerate(codes[:20].tolist()):
+        expected, events = reference_core(graph, row)
+        for name, words in expected.items():
+            assert result.words(name)[n].tolist() == words, (n, name)
     # per-tensor overrides reach the formats
-    hw, q = quantize_settings(acc1={"overflow": "wrap", "rounding": None, "exp": None},
+    hw, q = paper_core(acc1={"overflow": "wrap", "rounding": None, "exp": None},
                               rom1={"exp": 11, "rounding": "floor", "overflow": None})
     graph = mlp_core.build_graph(model, codes, hw, q, ["a", "b", "c", "d"])
     assert graph.tensors["acc1"].format.overflow == "wrap"
     assert graph.params["rom1"].format == Fixed(12, 11, rounding="floor")
+
+
+@pytest.mark.parametrize("tensors, message", [
+    ({"rom3": {"exp": 3}}, "'rom3' has no format of its own"),
+    ({"codes": {"rounding": "floor"}}, "'codes' has no format of its own"),
+    ({"acc2": {"exp": 9, "rounding": None, "overflow": None}}, "quantize.tensors.acc2.exp: an accumulator's exponent"),
+])
+def test_overrides_the_core_cannot_apply_are_user_errors(tensors, message):
+    model = build({"kind": "mlp", "inputs": 4, "hidden": 3, "outputs": 2, "levels": 32, "activation": "tansig"},
+                  "nguyen_widrow", 0)
+    hw, q = paper_core(**tensors)
+    with pytest.raises(UserError, match=message):
+        mlp_core.build_graph(model, np.zeros((4, 4), np.int64), hw, q, ["a", "b"])

@@ -130,7 +130,6 @@ def test_duplicate_keys_are_an_error(tmp_path):
 def test_base_recipe_supplies_the_keys_a_recipe_leaves_out(tmp_path):
     (tmp_path / "base.yaml").write_text("task: chaincode\ntrain:\n  lr: 0.3\n  epochs: 9\nseed: 4\n")
     (tmp_path / "child.yaml").write_text("base: base.yaml\ntrain:\n  epochs: 2\n  epoch: 1\n")
-    r = None
     with pytest.raises(UserError) as info:
         recipes.load(tmp_path / "child.yaml", [], SCHEMAS)
     assert info.value.problems == [f"{tmp_path / 'child.yaml'}:4: train.epoch: unknown key; did you mean train.epochs?"]

@@ -76,21 +76,25 @@ def write(image: Image, path: Path, kind: str) -> None:
 def read(path: Path, kind: str, width: int, depth: int) -> list[int]:
     """The words of a memory file, which must hold `depth` words of `width` bits."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="ascii")
-    except FileNotFoundError:
-        raise UserError(f"{path}: missing (the manifest lists it)") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"{path}: cannot read: {exc}") from None
-    lines = text.splitlines()
-    comment = {"coe": ";", "mem": "//", "mif": "--"}[kind]
-    if not lines or not lines[0].startswith(f"{comment} {MAGIC}"):
-        raise UserError(f"{path}:1: not a {MAGIC.rsplit(' ', 1)[0]} file of version 1 "
-                        f"(expected the header comment '{comment} {MAGIC}: ...')")
+    lines = read_tagged(path, {"coe": ";", "mem": "//", "mif": "--"}[kind]).splitlines()
     words = {"coe": _read_coe, "mem": _read_mem, "mif": _read_mif}[kind](path, lines, width)
     if len(words) != depth:
         raise UserError(f"{path}:{len(lines)}: holds {len(words)} words, the manifest says {depth} (truncated?)")
     return words
+
+
+def read_tagged(path: Path, comment: str) -> str:
+    """The text of a file this toolchain wrote: ASCII, opening with the `MAGIC` header comment."""
+    try:
+        text = Path(path).read_text(encoding="ascii")
+    except FileNotFoundError:
+        raise UserError(f"{path}: missing (the manifest lists it)") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{path}: cannot read: {exc}") from None
+    if not text.startswith(f"{comment} {MAGIC}"):
+        raise UserError(f"{path}:1: not a {MAGIC.rsplit(' ', 1)[0]} file of version 1 "
+                        f"(expected the header comment '{comment} {MAGIC}: ...')")
+    return text
 
 
 def _word(path: Path, number: int, text: str, width: int) -> int:

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from toolchain.errors import UserError
-from toolchain.export.memory_files import MAGIC
+from toolchain.export.memory_files import MAGIC, read_tagged
 from toolchain.fixedpoint.graph import IntegerGraph
 
 
@@ -89,16 +89,6 @@ def vhdl_package(graph: IntegerGraph, name: str, version: str) -> str:
     return "\n".join(lines + [f"end package {package};", ""])
 
 
-def _read_text(path: Path, comment: str) -> str:
-    try:
-        text = Path(path).read_text(encoding="ascii")
-    except FileNotFoundError:
-        raise UserError(f"{path}: missing (the manifest lists it)") from None
-    if not text.startswith(f"{comment} {MAGIC}"):
-        raise UserError(f"{path}:1: not a {MAGIC} file (expected the header comment '{comment} {MAGIC}: ...')")
-    return text
-
-
 def _parse_numbers(path: Path, text: str, start: int, body: str, depth: int, what: str) -> np.ndarray:
     line = text.count("\n", 0, start) + 1
     items = [item.strip() for item in body.replace("\n", " ").split(",") if item.strip()]
@@ -113,7 +103,7 @@ def _parse_numbers(path: Path, text: str, start: int, body: str, depth: int, wha
 
 
 def read_c(path: Path, param: str) -> np.ndarray:
-    text = _read_text(path, "/*")
+    text = read_tagged(path, "/*")
     p = _identifier(param)
     match = re.search(rf"static const int\d+_t {p}\[(\d+)\] = \{{(.*?)\}};", text, re.S)
     if not match:
@@ -122,7 +112,7 @@ def read_c(path: Path, param: str) -> np.ndarray:
 
 
 def read_vhdl(path: Path, param: str) -> np.ndarray:
-    text = _read_text(path, "--")
+    text = read_tagged(path, "--")
     p = _identifier(param)
     match = re.search(rf"array \(0 to (\d+)\) of integer range -?\d+ to -?\d+;\s*constant {p} : \w+ := \((.*?)\);",
                       text, re.S)

@@ -21,7 +21,7 @@ def write(folder: Path, codes: np.ndarray, expected: np.ndarray, class_bits: int
     count, parts = codes.shape
     inputs = memory_files.Image("vectors_in", BUS_BITS, [int(c) for c in codes.ravel()],
                                 f"{count} samples x {parts} bus words, sent in order")
-    outputs = memory_files.Image("vectors_out", max(class_bits, 1), [int(c) for c in expected],
+    outputs = memory_files.Image("vectors_out", class_bits, [int(c) for c in expected],
                                  f"{count} expected class codes")
     memory_files.write(inputs, Path(folder) / "vectors_in.mem", "mem")
     memory_files.write(outputs, Path(folder) / "vectors_out.mem", "mem")

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from toolchain.fixedpoint import format
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op
 
@@ -102,33 +103,21 @@ def wrap(words: torch.Tensor, fmt: Fixed) -> torch.Tensor:
 
 def shift_round(words: torch.Tensor, shift: int, rounding: str) -> torch.Tensor:
     """words * 2^-shift, rounded; exact for integers held in any of the exact types."""
+    if not words.is_floating_point():           # int64: the format's own integer shifts
+        return torch.from_numpy(format.shift_round(words.numpy(), shift, rounding))
     if shift <= 0:
-        return words * (1 << -shift) if words.dtype == torch.int64 else words * float(2 ** -shift)
-    if words.is_floating_point():
-        # Scaling by a power of two is exact, and so is adding 1/2 to a value below 2^23
-        # (float32) or 2^52 (float64), which the exact types guarantee.
-        scaled = words * float(2.0 ** -shift)
-        if rounding == "floor":
-            return torch.floor(scaled)
-        if rounding == "half_up":
-            return torch.floor(scaled + 0.5)
-        if rounding == "toward_zero":
-            return torch.trunc(scaled)
-        if rounding == "half_even":
-            return torch.round(scaled)
-        raise ValueError(f"unknown rounding {rounding!r}")
-    scale = 1 << shift
+        return words * float(2 ** -shift)
+    # Scaling by a power of two is exact, and so is adding 1/2 to a value below 2^23
+    # (float32) or 2^52 (float64), which the exact types guarantee.
+    scaled = words * float(2.0 ** -shift)
     if rounding == "floor":
-        return torch.div(words, scale, rounding_mode="floor")
+        return torch.floor(scaled)
     if rounding == "half_up":
-        return torch.div(words + scale // 2, scale, rounding_mode="floor")
+        return torch.floor(scaled + 0.5)
     if rounding == "toward_zero":
-        return torch.div(words, scale, rounding_mode="trunc")
+        return torch.trunc(scaled)
     if rounding == "half_even":
-        low = torch.div(words, scale, rounding_mode="floor")
-        rest = words - low * scale
-        up = (rest > scale // 2) | ((rest == scale // 2) & (torch.remainder(low, 2) == 1))
-        return low + up.to(low.dtype)
+        return torch.round(scaled)
     raise ValueError(f"unknown rounding {rounding!r}")
 
 

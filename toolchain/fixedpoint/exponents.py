@@ -39,7 +39,7 @@ def best_exponent(values, fmt: Fixed, norm: str = "l2", span: int = 8) -> int:
     biggest = float(np.abs(values).max(initial=0.0))
     if biggest == 0.0:
         return fmt.bits - 1 if fmt.signed else fmt.bits
-    no_saturation = math.floor(math.log2(fmt.max_int / biggest)) if biggest > 0 else 0
+    no_saturation = math.floor(math.log2(fmt.max_int / biggest))
     best, best_error = None, math.inf
     for exp in range(no_saturation - span, no_saturation + span + 1):
         error = quantization_error(values, fmt.with_(exp=exp), norm)

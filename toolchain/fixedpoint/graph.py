@@ -65,9 +65,6 @@ class IntegerGraph:
     def param(self, op: Op, role: str) -> Param:
         return self.params[op.params[role]]
 
-    def op(self, name: str) -> Op:
-        return next(op for op in self.ops if op.name == name)
-
     # -- disk form ---------------------------------------------------------------------
     def describe(self) -> dict:
         """Everything but the parameter words, as JSON-ready data."""

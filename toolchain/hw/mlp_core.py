@@ -34,6 +34,10 @@ from toolchain.models.mlp import ACTIVATIONS, MLP
 
 TENSORS = ("codes", "x", "acc1", "address", "h", "acc2", "class")
 PARAMS = ("rom1", "bias1", "rom3", "rom2", "bias2")
+# What `quantize.tensors.<name>` may override. The input formats follow from input_bits,
+# ROM3 holds words of h's format, and an accumulator's exponent is input + weight.
+OVERRIDABLE = ("rom1", "bias1", "acc1", "address", "h", "rom2", "bias2", "acc2")
+DERIVED_EXPONENTS = ("acc1", "acc2")
 
 
 def cycles(inputs: int, hidden: int) -> dict:
@@ -54,10 +58,14 @@ def build_graph(model: MLP, calibration_codes: np.ndarray, hardware, quantize, c
     if levels != 1 << hardware.input_bits:
         raise UserError(f"hardware.input_bits={hardware.input_bits} carries {1 << hardware.input_bits} codes, "
                         f"but the network was trained on features.levels={levels}")
-    unknown = set(quantize.tensors) - set(TENSORS) - set(PARAMS)
+    unknown = set(quantize.tensors) - set(OVERRIDABLE)
     if unknown:
-        raise UserError(f"quantize.tensors: unknown tensor {sorted(unknown)[0]!r}; "
-                        f"the core has {', '.join(TENSORS + PARAMS)}")
+        raise UserError(f"quantize.tensors: {sorted(unknown)[0]!r} has no format of its own to override; "
+                        f"the core's are {', '.join(OVERRIDABLE)}")
+    for name in DERIVED_EXPONENTS:
+        if quantize.tensors.get(name, {}).get("exp") is not None:
+            raise UserError(f"quantize.tensors.{name}.exp: an accumulator's exponent is its input's plus its "
+                            f"weights'; set theirs instead")
     w1 = model.hidden.weight.detach().double().numpy().T        # (inputs, hidden): one block per input
     b1 = model.hidden.bias.detach().double().numpy()
     w2 = model.output.weight.detach().double().numpy().T        # (hidden, outputs)
@@ -65,10 +73,10 @@ def build_graph(model: MLP, calibration_codes: np.ndarray, hardware, quantize, c
     activation = ACTIVATIONS[model.activation]
     norm = quantize.norm
 
-    def fmt(name: str, bits: int, values=None, exp=None, signed=True) -> Fixed:
+    def fmt(name: str, bits: int, values=None, exp=None) -> Fixed:
         """The format of one tensor: recipe defaults, then its override, then the exponent."""
         own = quantize.tensors.get(name, {})
-        base = Fixed(bits, 0, signed, own.get("rounding") or quantize.rounding, own.get("overflow") or quantize.overflow)
+        base = Fixed(bits, 0, True, own.get("rounding") or quantize.rounding, own.get("overflow") or quantize.overflow)
         if own.get("exp") is not None:
             return base.with_(exp=own["exp"])
         return base.with_(exp=exp if exp is not None else best_exponent(values, base, norm))

@@ -92,11 +92,8 @@ def train(recipe, out: Path) -> str:
         raise UserError(f"{found.root}: no training image has an object of the target colour "
                         f"(check features.colour against the images)")
 
-    arch = {"kind": "mlp", "inputs": recipe.features.parts, "hidden": recipe.model.hidden,
-            "outputs": len(recipe.data.classes), "levels": recipe.features.levels,
-            "activation": recipe.model.activation}
     torch.manual_seed(recipe.seed)
-    model = build(arch, recipe.model.init, recipe.seed)
+    model = build(architecture(recipe), recipe.model.init, recipe.seed)
     run_digest = checkpoint.digest(_training_inputs(recipe), [str(p) for p in found.paths])
     result = fit(model, tensors, recipe.train, recipe.seed, folder / "last.pt", run_digest, recipe.device)
     model.cpu()
@@ -120,6 +117,13 @@ def train(recipe, out: Path) -> str:
     resumed = f", resumed at epoch {result.resumed_from}" if result.resumed_from else ""
     return (f"train: test accuracy {report['accuracy']:.4f} ({report['correct']}/{report['count']}), "
             f"MSE {report['mse']:.4f}, best epoch {result.best_epoch} of {result.epochs_run}{resumed} -> {folder}")
+
+
+def architecture(recipe) -> dict:
+    """The MLP the recipe describes: parts inputs, one output per class."""
+    return {"kind": "mlp", "inputs": recipe.features.parts, "hidden": recipe.model.hidden,
+            "outputs": len(recipe.data.classes), "levels": recipe.features.levels,
+            "activation": recipe.model.activation}
 
 
 def _training_inputs(recipe) -> dict:
@@ -157,20 +161,31 @@ def load_model(out: Path, recipe) -> tuple[MLP, dict]:
     return model, saved
 
 
+def encoded_split(recipe, out: Path, classes: list[str], split: str) -> Encoded:
+    """One split (train, val or test) of the recipe's dataset, pre-processed; what is left out is printed."""
+    found = image_folder.scan(dataset_root(recipe, out), classes)
+    _print_ignored(found)
+    index = image_folder.split_indices(found.labels, recipe.data.split, recipe.seed)[split]
+    return encode([found.paths[i] for i in index], [found.labels[i] for i in index], recipe)
+
+
+def encoded_folder(recipe, folder: Path, classes: list[str]) -> Encoded:
+    """Every image of an image folder (one sub-folder per class), pre-processed; what is left out is printed."""
+    found = image_folder.scan(Path(folder), classes)
+    _print_ignored(found)
+    return encode(found.paths, found.labels, recipe)
+
+
+def _print_ignored(found: image_folder.ImageFolder) -> None:
+    for line in found.ignored:
+        print(f"skipped {line}")
+
+
 def _evaluation_set(recipe, out: Path, classes: list[str], data_dir: Path | None):
     """The test split of the dataset, or every image of `data_dir`: (encoded, folder suffix, what)."""
     if data_dir is not None:
-        found = image_folder.scan(Path(data_dir), classes)
-        index = np.arange(len(found.paths))
-        suffix, what = f"-{Path(data_dir).resolve().name}", str(data_dir)
-    else:
-        found = image_folder.scan(dataset_root(recipe, out), classes)
-        index = image_folder.split_indices(found.labels, recipe.data.split, recipe.seed)["test"]
-        suffix, what = "", "test split"
-    for line in found.ignored:
-        print(f"skipped {line}")
-    encoded = encode([found.paths[i] for i in index], [found.labels[i] for i in index], recipe)
-    return encoded, suffix, what
+        return encoded_folder(recipe, data_dir, classes), f"-{Path(data_dir).resolve().name}", str(data_dir)
+    return encoded_split(recipe, out, classes, "test"), "", "test split"
 
 
 def _preprocessing(encoded) -> dict:
@@ -196,12 +211,10 @@ def quantize(recipe, out: Path) -> str:
     """Dynamic fixed point of the trained MLP into the core's integer graph (calibrated on train)."""
     folder = out / "quantize"
     model, saved = load_model(out, recipe)
-    found = image_folder.scan(dataset_root(recipe, out), saved["classes"])
-    train_split = image_folder.split_indices(found.labels, recipe.data.split, recipe.seed)["train"]
-    encoded = encode([found.paths[i] for i in train_split], [found.labels[i] for i in train_split], recipe)
+    encoded = encoded_split(recipe, out, saved["classes"], "train")
     codes = encoded.codes[encoded.found]
     if not len(codes):
-        raise UserError(f"{found.root}: no training image gives codes to calibrate on")
+        raise UserError(f"{dataset_root(recipe, out)}: no training image gives codes to calibrate on")
     graph = mlp_core.build_graph(model, codes, recipe.hardware, recipe.quantize, saved["classes"])
     graph.save(folder)
     deployed = engine.run(graph, {"codes": codes})

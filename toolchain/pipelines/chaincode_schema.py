@@ -8,6 +8,7 @@ from toolchain.data.wooden_pieces import PAINTS, SHAPES, STYLES
 from toolchain.export.hardware_files import SOURCES
 from toolchain.fixedpoint.exponents import NORMS
 from toolchain.fixedpoint.format import OVERFLOWS, ROUNDINGS
+from toolchain.hw.mlp_core import OVERRIDABLE
 from toolchain.hw.rom_layout import LAYOUTS
 from toolchain.features.slope_codes import ENCODINGS
 from toolchain.models.mlp import ACTIVATIONS
@@ -82,7 +83,8 @@ SCHEMA = Section(
     ),
     hardware=Section(
         "the MLP core of seed 000: word lengths of its buses, ROMs and accumulators",
-        input_bits=Key(int, 5, "bits of an input code on the bus (2^input_bits = features.levels)", low=1, high=16),
+        input_bits=Key(int, 5, "bits of an input code on the 8-bit bus (2^input_bits = features.levels)", low=1,
+                       high=8),
         rom1_bits=Key(int, 12, "ROM1 word: hidden-layer weights", low=2, high=32),
         bias1_bits=Key(int, 16, "hidden-layer bias words (pre-loaded into the MACs)", low=2, high=32),
         acc1_bits=Key(int, 24, "hidden MAC accumulators", low=2, high=48),
@@ -100,7 +102,7 @@ SCHEMA = Section(
         rounding=Key(str, "half_up", "default rounding: floor, half_up (add half, shift), half_even, toward_zero",
                      choices=ROUNDINGS),
         overflow=Key(str, "saturate", "default overflow: saturate or wrap", choices=OVERFLOWS),
-        tensors=Table("per-tensor overrides, by name (rom1, bias1, acc1, address, h, rom3, rom2, bias2, acc2)",
+        tensors=Table(f"per-tensor overrides, by name ({', '.join(OVERRIDABLE)}; h is also ROM3's word)",
                       Section("overrides of one tensor",
                               rounding=Key(str, None, "rounding of this tensor", choices=ROUNDINGS, nullable=True),
                               overflow=Key(str, None, "overflow of this tensor", choices=OVERFLOWS, nullable=True),
