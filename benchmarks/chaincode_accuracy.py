@@ -16,7 +16,6 @@ ratio, more circle).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import cv2
 import numpy as np
 
 from toolchain import recipe as recipes
+from toolchain.artifacts import read_json
 from toolchain.cli import main as toolchain
 from toolchain.data import image_folder
 from toolchain.features.colour_filter import colour_mask
@@ -61,10 +61,6 @@ def opencv_accuracy(root: Path, recipe, index=None) -> float:
     return right / len(index)
 
 
-def metrics(path: Path) -> dict:
-    return json.loads(path.read_text())
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("exports/bench-chaincode"))
@@ -90,8 +86,8 @@ def main() -> None:
         checks.append(toolchain(["eval", RECIPE, *common, "--data", str(shifted / "data" / "images")]))
         if any(checks):
             sys.exit("a toolchain command failed")
-        rows.append((name, metrics(out / "eval" / "metrics.json")["accuracy"],
-                     metrics(out / "eval-images" / "metrics.json")["accuracy"]))
+        rows.append((name, read_json(out / "eval" / "metrics.json")["accuracy"],
+                     read_json(out / "eval-images" / "metrics.json")["accuracy"]))
 
     lab_root = lab / "data" / "images"
     found = image_folder.scan(lab_root, recipe.data.classes)

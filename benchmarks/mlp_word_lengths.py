@@ -19,13 +19,12 @@ import argparse
 from pathlib import Path
 from types import SimpleNamespace
 
-import torch
 
 from toolchain import recipe as recipes
 from toolchain.fixedpoint import engine
 from toolchain.hw import mlp_core
 from toolchain.pipelines import SCHEMAS
-from toolchain.pipelines.chaincode import encoded_folder, encoded_split, load_model
+from toolchain.pipelines.chaincode import encoded_folder, encoded_split, float_classes, load_model
 
 SWEEPS = {
     "rom1_bits": [16, 12, 10, 8, 6, 5, 4, 3],
@@ -48,8 +47,7 @@ def main() -> None:
             else encoded_split(recipe, args.out, saved["classes"], "test"))
     codes, labels = test.codes[test.found], test.labels[test.found]
     total = len(test.paths)                  # misses count as errors, as in verify
-    with torch.no_grad():
-        floating = model(torch.from_numpy(codes)).argmax(1).numpy()
+    floating = float_classes(model, codes)
     float_accuracy = (floating == labels).sum() / total
     paper = {k: recipe.hardware[k] for k in recipe.hardware}
 

@@ -147,6 +147,12 @@ def _report(model: MLP, encoded: Encoded, index: np.ndarray, recipe, classes=Non
     return report
 
 
+@torch.no_grad()
+def float_classes(model: MLP, codes: np.ndarray) -> np.ndarray:
+    """The float network's class per code vector (argmax; the first of equal scores)."""
+    return model(torch.from_numpy(codes)).argmax(1).numpy()
+
+
 def load_model(out: Path, recipe) -> tuple[MLP, dict]:
     saved = checkpoint.load(out / "train" / "model.pt")
     model = MLP.from_arch(saved["arch"])
@@ -218,8 +224,7 @@ def quantize(recipe, out: Path) -> str:
     graph = mlp_core.build_graph(model, codes, recipe.hardware, recipe.quantize, saved["classes"])
     graph.save(folder)
     deployed = engine.run(graph, {"codes": codes})
-    with torch.no_grad():
-        floating = model(torch.from_numpy(codes)).argmax(1).numpy()
+    floating = float_classes(model, codes)
     agreement = float((deployed.words("class") == floating).mean())
     cycles = graph.meta["cycles"]
     metrics = {
@@ -274,8 +279,7 @@ def verify(recipe, out: Path, data_dir: Path | None = None) -> str:
     floating = np.full(len(encoded.paths), MISS, np.int64)
     run_ = engine.run(graph, {"codes": encoded.codes[found]})
     deployed[found] = run_.words("class")
-    with torch.no_grad():
-        floating[found] = model(torch.from_numpy(encoded.codes[found])).argmax(1).numpy()
+    floating[found] = float_classes(model, encoded.codes[found])
     deployed_report = classification_report(encoded.labels, deployed, classes)
     float_report = classification_report(encoded.labels, floating, classes)
     agreement = float((deployed[found] == floating[found]).mean()) if found.any() else 0.0
