@@ -19,7 +19,6 @@ import argparse
 from pathlib import Path
 from types import SimpleNamespace
 
-
 from toolchain import recipe as recipes
 from toolchain.fixedpoint import engine
 from toolchain.hw import mlp_core
