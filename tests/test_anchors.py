@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from toolchain.data.anchors import box_shapes, dataset_anchors, kmeans_anchors, set_anchors, shape_iou
+from toolchain.data.anchors import box_shapes, dataset_anchors, kmeans_anchors, mean_iou, set_anchors, shape_iou
 from toolchain.data.detection_formats import LabelledImage
 from toolchain.errors import UserError
 from toolchain.models.darknet_cfg import parse_cfg, read_cfg, write_cfg, yolo_heads
@@ -26,8 +26,16 @@ def test_kmeans_finds_the_clusters_sorted_by_area():
     anchors = kmeans_anchors(shapes, 3, seed=1)
     assert np.allclose(anchors.sizes, centres, rtol=0.03)
     assert np.all(np.diff(anchors.sizes.prod(1)) > 0)
-    assert anchors.mean_iou == pytest.approx(shape_iou(shapes, anchors.sizes).max(1).mean())
+    assert anchors.mean_iou == pytest.approx(mean_iou(shapes, anchors.sizes))
     assert anchors.mean_iou > 0.9
+
+
+def test_shape_iou_and_mean_iou_by_hand():
+    # 2 x 3 on 3 x 2, same centre: intersection 2 x 2 = 4, union 6 + 6 - 4 = 8
+    assert shape_iou(np.array([[2.0, 3.0]]), np.array([[3.0, 2.0]])).tolist() == [[0.5]]
+    # each box against its best anchor: 2 x 3 -> 3 x 2 (0.5) or 1 x 1 (1/6); 1 x 1 -> 1 x 1 (1)
+    assert mean_iou(np.array([[2.0, 3.0], [1.0, 1.0]]), np.array([[3.0, 2.0], [1.0, 1.0]])) == 0.75
+    assert mean_iou(np.zeros((0, 2)), np.array([[3.0, 2.0]])) == 0.0
 
 
 def test_kmeans_is_deterministic_by_seed():

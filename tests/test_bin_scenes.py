@@ -145,6 +145,15 @@ def test_yolo_files_read_back_exactly(written):
             index += 1
 
 
+def test_an_unrelated_folder_is_never_replaced(tmp_path):
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "photo.jpg").write_bytes(b"precious")
+    with pytest.raises(UserError, match="not a YOLO dataset"):
+        bin_scenes.write_dataset(tmp_path / "mine", 1, (1, 0, 0), 0, 64, 64, "lab", 1)
+    assert (tmp_path / "mine" / "photo.jpg").read_bytes() == b"precious"
+    assert not list(tmp_path.glob(".*tmp*")), "no temporary folder left behind"
+
+
 def test_split_counts_and_bad_arguments(tmp_path):
     assert bin_scenes.split_counts(10, (0.6, 0.2, 0.2)) == {"train": 6, "val": 2, "test": 2}
     assert bin_scenes.split_counts(7, (1, 0, 0)) == {"train": 7, "val": 0, "test": 0}

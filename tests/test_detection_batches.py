@@ -5,22 +5,22 @@ import numpy as np
 import pytest
 import torch
 
-from toolchain.data.detection_batches import (
-    Augment, DetectionImages, collate, epoch_order, letterbox_geometry,
-)
+from toolchain.data.detection_batches import Augment, DetectionImages, epoch_order, letterbox_geometry
 from toolchain.data.detection_formats import LabelledImage
 
 RECT = (50, 30, 130, 70)    # x0, y0, x1, y1 pixel edges of the white rectangle in a 200 x 120 image
+# Three other rectangles, so samples that are mixed up show it.
+RECTS = [(50, 30, 130, 70), (10, 10, 60, 50), (120, 50, 190, 110)]
 
 
-def rectangle_sample(tmp_path, name="rect.png", width=200, height=120, rect=RECT) -> LabelledImage:
+def rectangle_sample(tmp_path, name="rect.png", width=200, height=120, rect=RECT, cls=1) -> LabelledImage:
     image = np.zeros((height, width, 3), np.uint8)
     x0, y0, x1, y1 = rect
     image[y0:y1, x0:x1] = 255
     path = tmp_path / name
     cv2.imwrite(str(path), image)
     box = np.array([[(x0 + x1) / 2 / width, (y0 + y1) / 2 / height, (x1 - x0) / width, (y1 - y0) / height]], np.float32)
-    return LabelledImage(path, box, np.array([1]), width, height)
+    return LabelledImage(path, box, np.array([cls]), width, height)
 
 
 def white_box(image: np.ndarray):
@@ -33,23 +33,25 @@ def label_box(labels: np.ndarray, net_w: int, net_h: int):
     return np.array([(cx - w / 2) * net_w, (cy - h / 2) * net_h, (cx + w / 2) * net_w, (cy + h / 2) * net_h])
 
 
-def test_letterbox_is_darknets_and_round_trips_boxes():
+def test_letterbox_is_darknets_and_maps_boxes_back():
+    # 200 x 120 into 96 x 96: width is the tighter fit (96/200 < 96/120), so 96 x (120 * 96 // 200 = 57),
+    # centred (96 - 57) // 2 = 19 px down.
     box = letterbox_geometry(200, 120, 96, 96)
-    assert (box.pad_x, box.pad_y, round(box.scale_y * 120)) == (0, 19, 57)     # new_h = 120 * 96 // 200
-    rng = np.random.default_rng(0)
-    corners = np.sort(rng.uniform(0, 1, (50, 4)), 1)[:, [0, 1, 2, 3]] * [200, 120, 200, 120]
-    corners = np.column_stack([np.minimum(corners[:, 0], corners[:, 2]), np.minimum(corners[:, 1], corners[:, 3]),
-                               np.maximum(corners[:, 0], corners[:, 2]), np.maximum(corners[:, 1], corners[:, 3])])
-    assert np.abs(box.to_original(box.to_network(corners)) - corners).max() < 1e-5
+    assert (box.pad_x, box.pad_y, round(box.scale_y * 120)) == (0, 19, 57)
+    assert (box.scale_x, box.scale_y) == (0.48, 0.475)                        # 96 / 200, 57 / 120
+    # RECT in network pixels: x * 0.48, y * 0.475 + 19; and what lies beyond the image is clipped to it.
+    assert np.allclose(box.to_original([[24, 33.25, 62.4, 52.25]]), [RECT])
+    assert np.allclose(box.to_original([[-5, 0, 100, 96]]), [[0, 0, 200, 120]])
+    # 90 x 300 into 64 x 128: height is the tighter fit, so (90 * 128 // 300 = 38) x 128, (64 - 38) // 2 = 13 px right.
     tall = letterbox_geometry(90, 300, 64, 128)
-    assert (tall.pad_x, tall.pad_y) == ((64 - 90 * 128 // 300) // 2, 0)
+    assert (tall.pad_x, tall.pad_y) == (13, 0)
 
 
 def test_letterboxed_image_and_labels_agree(tmp_path):
     data = DetectionImages([rectangle_sample(tmp_path)], 96, 96)
     image, labels = data[0]
     assert image.shape == (96, 96, 3) and image[0, 0, 0] == 127                # grey padding above
-    expected = data.letterboxes[0].to_network(np.array([RECT]))[0]
+    expected = np.array([24, 33.25, 62.4, 52.25])      # RECT at x * 0.48, y * 0.475 + 19 (see above)
     assert np.abs(label_box(labels, 96, 96) - expected).max() < 1e-5
     assert np.abs(np.array(white_box(image)) - expected).max() <= 1.0
 
@@ -88,13 +90,17 @@ def test_boxes_pushed_out_of_the_image_are_clipped_or_dropped(tmp_path):
 
 
 def test_augmentation_is_deterministic_per_seed_epoch_and_index(tmp_path):
-    samples = [rectangle_sample(tmp_path, f"{k}.png") for k in range(3)]
+    samples = [rectangle_sample(tmp_path, f"{k}.png", rect=rect) for k, rect in enumerate(RECTS)]
     a = DetectionImages(samples, 64, 64, Augment(), seed=7)
-    b = DetectionImages(samples[::-1], 64, 64, Augment(), seed=7)     # other order: index, not call order, counts
+    b = DetectionImages(samples[::-1], 64, 64, Augment(), seed=7)     # the middle sample keeps index 1
     a.set_epoch(2)
     b.set_epoch(2)
-    first, again = a[1], b[1]
+    first = a[1]                                   # a's first draw
+    other_index = b[0]                             # b draws twice before its index 1: call order must not count
+    b[2]
+    again = b[1]
     assert np.array_equal(first[0], again[0]) and np.array_equal(first[1], again[1])
+    assert not np.array_equal(other_index[0], a[2][0])    # the same image at another index: another draw
     a.set_epoch(3)
     assert not np.array_equal(a[1][0], first[0])
     assert np.array_equal(epoch_order(10, 1, 4), epoch_order(10, 1, 4))
@@ -102,16 +108,28 @@ def test_augmentation_is_deterministic_per_seed_epoch_and_index(tmp_path):
 
 
 def test_batch_is_float_channels_last_with_indexed_targets(tmp_path):
-    samples = [rectangle_sample(tmp_path, f"{k}.png") for k in range(3)]
+    # 200 x 100 into 64 x 64: scale 0.32 both ways, 64 x 32 placed 16 px down: x_net = 0.32 x, y_net = 0.32 y + 16.
+    rects = [(50, 25, 150, 75), (0, 0, 100, 50), (100, 50, 200, 100)]
+    samples = [rectangle_sample(tmp_path, f"{k}.png", 200, 100, rect, cls=k) for k, rect in enumerate(rects)]
     data = DetectionImages(samples, 64, 64)
     images, targets = data.batch([2, 0, 1])
     assert images.shape == (3, 3, 64, 64) and images.dtype == torch.float32
     assert images.is_contiguous(memory_format=torch.channels_last)
     assert 0 <= float(images.min()) and float(images.max()) <= 1
     assert targets.shape == (3, 6) and targets[:, 0].tolist() == [0, 1, 2]
-    same_images, same_targets = collate([data[2], data[0], data[1]])
-    assert torch.equal(images, same_images) and torch.equal(targets, same_targets)
-    assert images[0, 0, 32, 32] == pytest.approx(1.0)          # RGB white inside the rectangle
+    # network boxes: rect 2 (32, 32)-(64, 48), rect 0 (16, 24)-(48, 40), rect 1 (0, 16)-(32, 32); / 64
+    assert np.allclose(targets.numpy(), [[0, 2, 0.75, 0.625, 0.5, 0.25],
+                                         [1, 0, 0.5, 0.5, 0.5, 0.25],
+                                         [2, 1, 0.25, 0.375, 0.5, 0.25]], atol=1e-6)
+    for k, index in enumerate([2, 0, 1]):                        # as the samples one by one
+        image, labels = data[index]
+        assert np.array_equal(np.rint(images[k].permute(1, 2, 0).numpy() * 255), image)
+        assert np.allclose(targets[k, 1:].numpy(), labels[0])
+    # white inside each rectangle, black beside it in the image, grey padding above
+    assert images[0, :, 40, 48].tolist() == [1.0, 1.0, 1.0] and images[0, :, 20, 10].tolist() == [0.0, 0.0, 0.0]
+    assert images[1, :, 32, 32].tolist() == [1.0, 1.0, 1.0] and images[1, :, 20, 10].tolist() == [0.0, 0.0, 0.0]
+    assert images[2, :, 24, 16].tolist() == [1.0, 1.0, 1.0] and images[2, :, 40, 48].tolist() == [0.0, 0.0, 0.0]
+    assert images[0, 0, 5, 5] == pytest.approx(127 / 255)
 
 
 def test_detections_map_back_to_original_pixels():

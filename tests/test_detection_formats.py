@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from toolchain.data.detection_formats import (LabelledImage, coco_names, convert_to_yolo, read_coco, read_labelme,
-                                              read_yolo, yolo_names)
+                                              read_yolo, yolo_label_text, yolo_names)
 from toolchain.errors import UserError
 
 SKIPPED = "(image skipped)"
@@ -68,6 +68,16 @@ def test_yolo_list_split_and_clipping(yolo):
     np.testing.assert_allclose(samples[0].boxes, [[0.5, 0.5, 1.0, 0.5]], atol=1e-7)
 
 
+def test_yolo_polygon_line_gives_its_box(yolo):
+    # a triangle (0.1, 0.2), (0.5, 0.2), (0.3, 0.6), as segmentation exports write it: x 0.1..0.5, y 0.2..0.6
+    text(yolo / "labels/train/b.txt", "1 0.1 0.2 0.5 0.2 0.3 0.6\n")
+    samples, problems = read_yolo(yolo, "train")
+    assert problems == []
+    b = samples[1]
+    assert b.image.name == "b.png" and b.classes.tolist() == [1]
+    np.testing.assert_allclose(b.boxes, [[0.3, 0.4, 0.4, 0.4]], atol=1e-7)
+
+
 def test_yolo_path_key_and_names_list(tmp_path):
     text(tmp_path / "data.yaml", "path: inner\nnames: [blank]\nnc: 1\ntrain: images\n")
     image(tmp_path / "inner/images/x.jpg")
@@ -89,6 +99,8 @@ def test_yolo_roboflow_style_entries(tmp_path):
     ("0 0.9 0.5 0.4 0.2", ["outside", "fractions of the image size"]),
     ("0 320 240 50 50", ["outside"]),
     ("0 0.5 0.5 0.2", ["got 4 fields"]),
+    ("0 0.1 0.2 0.5 0.2 0.3", ["got 6 fields"]),               # neither a box nor whole points
+    ("0 0.1 0.2 0.5 0.2 0.3 0.6 0.4", ["got 8 fields"]),
     ("0 0.5 zero 0.2 0.2", ["not all numbers"]),
     ("0.5 0.5 0.5 0.2 0.2", ["not a whole number"]),
     ("0 0.5 0.5 0 0.2", ["no width or height"]),
@@ -155,6 +167,11 @@ def test_yolo_whole_dataset_mistakes_raise(yolo, tmp_path):
     text(yolo / "data.yaml", "names: {0: a, 2: b}\ntrain: images/train\n")
     with pytest.raises(UserError, match=r"data.yaml:1: names: class ids must run 0..1"):
         read_yolo(yolo, "train")
+    text(yolo / "data.yaml", "names: [a, b]\nnc: 3\ntrain: images/train\n")
+    with pytest.raises(UserError, match=r"data.yaml:2: nc is 3 but names lists 2 classes"):
+        read_yolo(yolo, "train")
+    with pytest.raises(UserError, match=r"nc is 3 but names lists 2 classes"):
+        yolo_names(yolo)
     text(yolo / "data.yaml", "names: [a\ntrain: images/train\n")
     with pytest.raises(UserError, match="not valid YAML"):
         read_yolo(yolo, "train")
@@ -321,6 +338,16 @@ def test_coco_unreadable_image_and_stray_annotation(coco):
     assert [s.image.name for s in samples] == ["b.png", "empty.png"]
 
 
+def test_coco_duplicate_image_ids_skip_every_image_of_that_id(coco):
+    path, images, data = coco
+    data["images"].append({"id": 1, "file_name": "empty.png", "width": 100, "height": 50})
+    path, images = write_coco(coco)
+    samples, problems = read_coco(path, images)
+    one_problem(problems, f"{path}: images[3]: ", "image id 1 appears twice (all its images skipped)")
+    assert len(problems) == 2                      # and the crowd count: id 1's annotations are not orphans
+    assert [s.image.name for s in samples] == ["b.png", "empty.png"]
+
+
 def test_coco_file_mistakes_raise(tmp_path):
     text(tmp_path / "bad.json", '{"images": [\n  {"id": 1,\n}')
     with pytest.raises(UserError, match=r"bad.json:3: not valid JSON"):
@@ -366,6 +393,12 @@ def test_coco_to_yolo_round_trip_with_splits_and_copies(coco, tmp_path):
     same_samples(train + val, samples)
     assert os.stat(out / "images/train/a.png").st_ino != os.stat(images / "a.png").st_ino     # copied
     assert not (tmp_path / ".yolo.tmp").exists()
+
+
+def test_label_text_by_hand():
+    assert yolo_label_text([2, 0], [[0.5, 0.25, 0.125, 1 / 3], [0.1, 0.9, 0.0000004, 1.0]]) == \
+        "2 0.500000 0.250000 0.125000 0.333333\n0 0.100000 0.900000 0.000000 1.000000\n"
+    assert yolo_label_text([], np.zeros((0, 4))) == ""
 
 
 def test_conversion_keeps_clashing_names_apart(tmp_path):

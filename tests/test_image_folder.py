@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from toolchain.data.image_folder import read_image, scan, split_indices
+from toolchain.data.image_folder import read_image, scan, split_counts, split_indices, split_order
 from toolchain.errors import UserError
 
 
@@ -47,3 +47,13 @@ def test_split_is_per_class_seeded_and_complete():
     assert all(np.array_equal(split[k], again[k]) for k in split)
     other = split_indices(labels, [0.6, 0.2, 0.2], seed=4)
     assert not np.array_equal(split["test"], other["test"])
+
+
+def test_split_order_cuts_in_order_by_the_one_split_rule():
+    parts = split_order(np.arange(10)[::-1], (0.6, 0.2, 0.2))
+    assert {k: v.tolist() for k, v in parts.items()} == {"train": [9, 8, 7, 6, 5, 4], "val": [3, 2], "test": [1, 0]}
+    # 3 x 0.5 rounds to 2 (half to even) twice: val gets what train leaves, test nothing
+    assert split_counts(3, (0.5, 0.5, 0)) == {"train": 2, "val": 1, "test": 0}
+    assert split_counts(7, [3, 1, 1]) == {"train": 4, "val": 1, "test": 2}     # fractions need not add up to 1
+    with pytest.raises(UserError, match="three non-negative"):
+        split_order(np.arange(4), (0, 0, 0))

@@ -1,7 +1,8 @@
 """Writing a run's output folder without ever leaving a half-written file.
 
 Every file goes to a temporary name beside its target and is renamed over it, so a crash
-or Ctrl-C leaves either the old file or the new one. Each stage writes into its own
+or Ctrl-C leaves either the old file or the new one; a whole folder (a dataset) is filled
+beside its place and moved in likewise (`staged_folder`). Each stage writes into its own
 sub-folder of the run (`<out>/train`, `<out>/eval`, ...) the resolved recipe it ran with
 (`recipe.yaml`) and its figures (`metrics.json`); later stages read earlier stages' files
 from the same run folder.
@@ -13,6 +14,8 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +67,34 @@ def replace_folder(tmp: Path, final: Path) -> None:
     os.replace(tmp, final)
     if old.exists():
         shutil.rmtree(old)
+
+
+@contextmanager
+def staged_folder(final: Path) -> Iterator[Path]:
+    """An empty folder beside `final` to fill; moved over `final` when the block ends without error.
+
+    A crash or Ctrl-C while it is filled leaves `final` as it was (and the half-written
+    folder, which the next call clears).
+    """
+    final = Path(final)
+    tmp = final.with_name(f".{final.name}.tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    yield tmp
+    replace_folder(tmp, final)
+
+
+def refuse_to_replace(root: Path, marker: str, what: str, instead: str = "an empty or new folder") -> None:
+    """Writing a dataset replaces its folder; refuse when that folder holds something else.
+
+    A folder holding `marker` (the file every such dataset has) was written by us and may go;
+    `what` names the kind of dataset and `instead` what to choose, in the message.
+    """
+    root = Path(root)
+    if root.is_dir() and any(root.iterdir()) and not (root / marker).is_file():
+        raise UserError(f"{root}: exists and is not {what} (no {marker}); refusing to replace it, "
+                        f"choose {instead}")
 
 
 def read_json(path: Path) -> dict:

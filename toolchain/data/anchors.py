@@ -57,6 +57,11 @@ def shape_iou(shapes: np.ndarray, centres: np.ndarray) -> np.ndarray:
     return inter / union
 
 
+def mean_iou(shapes: np.ndarray, anchors: np.ndarray) -> float:
+    """How well `anchors` (k, 2) fit the box `shapes` (n, 2): the mean of each box's best IoU; 0 for no boxes."""
+    return float(shape_iou(shapes, anchors).max(1).mean()) if len(shapes) else 0.0
+
+
 def kmeans_anchors(shapes: np.ndarray, count: int, seed: int = 0) -> Anchors:
     """`count` anchors for the box `shapes` (n, 2), pixels."""
     shapes = np.asarray(shapes, np.float64).reshape(-1, 2)
@@ -67,11 +72,11 @@ def kmeans_anchors(shapes: np.ndarray, count: int, seed: int = 0) -> Anchors:
     best = None
     for _ in range(RESTARTS):
         centres = _cluster(shapes, _kmeans_plus_plus(shapes, count, rng), rng)
-        score = shape_iou(shapes, centres).max(1).mean()
+        score = mean_iou(shapes, centres)
         if best is None or score > best[1]:
             best = (centres, score)
     centres, score = best
-    return Anchors(centres[np.argsort(centres.prod(1), kind="stable")], float(score))
+    return Anchors(centres[np.argsort(centres.prod(1), kind="stable")], score)
 
 
 def dataset_anchors(samples: list[LabelledImage], count: int, net_w: int, net_h: int, seed: int = 0) -> Anchors:
@@ -103,9 +108,9 @@ def _cluster(shapes: np.ndarray, centres: np.ndarray, rng: np.random.Generator) 
     return centres
 
 
-def set_anchors(sections: list[Section], anchors: Anchors, decimals: int = 0) -> list[Section]:
+def set_anchors(sections: list[Section], anchors: Anchors) -> list[Section]:
     """The cfg with every [yolo] given these anchors (num = their count); masks must still fit."""
-    values = anchors.as_cfg_values(decimals)
+    values = anchors.as_cfg_values()
     count = len(anchors.sizes)
     edited = list(sections)
     for head in yolo_heads(sections):

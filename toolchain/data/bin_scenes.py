@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import shutil
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -39,8 +38,9 @@ import cv2
 import numpy as np
 import yaml
 
-from toolchain.artifacts import replace_folder
-from toolchain.data.detection_formats import refuse_to_replace
+from toolchain.artifacts import refuse_to_replace, staged_folder
+from toolchain.data.detection_formats import yolo_label_text
+from toolchain.data.image_folder import split_counts
 from toolchain.errors import UserError
 from toolchain.parallel import ordered_map
 
@@ -123,7 +123,11 @@ class Placed:
     area: int                  # pixels it covers before anything lies on it
     visible: int               # pixels of it left visible
     box: tuple | None          # (x0, y0, x1, y1) of its visible pixels, pixel edges; None if hidden
-    labelled: bool             # visible / area >= MIN_VISIBLE
+
+    @property
+    def labelled(self) -> bool:
+        """The drop rule: labelled when at least MIN_VISIBLE of it is visible."""
+        return self.area > 0 and self.visible >= MIN_VISIBLE * self.area
 
 
 @dataclass
@@ -136,13 +140,10 @@ class Scene:
     def label_lines(self) -> str:
         """The YOLO label file: `class cx cy w h`, normalised, one line per labelled object."""
         height, width = self.owner.shape
-        lines = []
-        for placed in self.objects:
-            if placed.labelled:
-                x0, y0, x1, y1 = placed.box
-                lines.append(f"{CLASSES.index(placed.kind)} {(x0 + x1) / 2 / width:.6f} {(y0 + y1) / 2 / height:.6f} "
-                             f"{(x1 - x0) / width:.6f} {(y1 - y0) / height:.6f}\n")
-        return "".join(lines)
+        labelled = [placed for placed in self.objects if placed.labelled]
+        boxes = [((x0 + x1) / 2 / width, (y0 + y1) / 2 / height, (x1 - x0) / width, (y1 - y0) / height)
+                 for x0, y0, x1, y1 in (placed.box for placed in labelled)]
+        return yolo_label_text([CLASSES.index(placed.kind) for placed in labelled], boxes)
 
 
 # ---- shapes -------------------------------------------------------------------------------
@@ -310,7 +311,8 @@ def _extent(body: Body) -> tuple[np.ndarray, np.ndarray]:
 # ---- the bin --------------------------------------------------------------------------------
 
 @lru_cache(maxsize=4)
-def _grid(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+def pixel_grid(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Read-only float32 (y, x) pixel coordinates of an image, kept for the next image of its size."""
     yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
     yy.flags.writeable = xx.flags.writeable = False
     return yy, xx
@@ -472,9 +474,8 @@ def _draw(image, owner, body: Body, index: int, light_at, texture) -> tuple[int,
     return int(np.count_nonzero(solid)), (x0, y0, x1, y1), union
 
 
-def visible_objects(owner: np.ndarray, kinds: list, areas: list, regions: list | None = None,
-                    min_visible: float = MIN_VISIBLE) -> list:
-    """Placed objects from the occlusion map: each one's visible pixels, their box, and the drop rule.
+def visible_objects(owner: np.ndarray, kinds: list, areas: list, regions: list | None = None) -> list:
+    """Placed objects from the occlusion map: each one's visible pixels and their box.
 
     `regions` (x0, y0, x1, y1), where given, bound where each object can be: a faster search.
     """
@@ -485,7 +486,7 @@ def visible_objects(owner: np.ndarray, kinds: list, areas: list, regions: list |
         ys, xs = np.nonzero(owner[y0:y1, x0:x1] == index)
         box = (x0 + int(xs.min()), y0 + int(ys.min()), x0 + int(xs.max()) + 1, y0 + int(ys.max()) + 1) \
             if len(xs) else None
-        placed.append(Placed(kind, int(area), len(xs), box, area > 0 and len(xs) >= min_visible * area))
+        placed.append(Placed(kind, int(area), len(xs), box))
     return placed
 
 
@@ -535,7 +536,7 @@ def _lighting(rng, style: Style, width: int, height: int):
     gradient = rng.uniform(*style.gradient)
     # The light varies slowly: work it out on a coarse grid and upscale.
     step = 8
-    yy, xx = _grid((height + step - 1) // step + 1, (width + step - 1) // step + 1)
+    yy, xx = pixel_grid((height + step - 1) // step + 1, (width + step - 1) // step + 1)
     xx, yy = xx * step, yy * step
     ramp = ((xx - width / 2) * math.cos(heading) + (yy - height / 2) * math.sin(heading)) * np.float32(1 / side)
     pool = np.exp(((xx - lamp[0]) ** 2 + (yy - lamp[1]) ** 2) * np.float32(-0.5 / reach ** 2))
@@ -632,17 +633,6 @@ def _render_file(job) -> tuple[bytes, str]:
     return data.tobytes(), scene.label_lines()
 
 
-def split_counts(count: int, splits) -> dict:
-    """Images per split: train and val are round(fraction * count), test takes the rest."""
-    fractions = [float(f) for f in splits]
-    if len(fractions) != 3 or min(fractions) < 0 or sum(fractions) <= 0:
-        raise UserError(f"data.split: give three non-negative train / val / test fractions, not {list(splits)}")
-    total = sum(fractions)
-    n_train = int(round(fractions[0] / total * count))
-    n_val = min(int(round(fractions[1] / total * count)), count - n_train)
-    return {"train": n_train, "val": n_val, "test": count - n_train - n_val}
-
-
 def write_dataset(root: Path, count: int, splits, seed: int, width: int, height: int, style: str,
                   workers: int) -> dict:
     """Render `count` scenes into the YOLO layout under `root`; return the dataset card.
@@ -659,20 +649,25 @@ def write_dataset(root: Path, count: int, splits, seed: int, width: int, height:
                         f"{width} x {height}")
     counts = split_counts(count, splits)
     root = Path(root)
-    refuse_to_replace(root)
+    refuse_to_replace(root, marker="data.yaml", what="a YOLO dataset")
     jobs = [(i, seed, width, height, style) for i in range(count)]
     files = ordered_map(_render_file, jobs, workers, "render bin scenes")
-    tmp = root.with_name(f".{root.name}.tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    names = [name for name, n in counts.items() for _ in range(n)]
-    for split in SPLITS:
-        (tmp / "images" / split).mkdir(parents=True)
-        (tmp / "labels" / split).mkdir(parents=True)
-    for (index, *_), split, (jpeg, labels) in zip(jobs, names, files):
-        (tmp / "images" / split / f"{index:06d}.jpg").write_bytes(jpeg)
-        (tmp / "labels" / split / f"{index:06d}.txt").write_text(labels)
-    card = {
+    card = _card(counts, width, height, style, seed)
+    with staged_folder(root) as tmp:
+        for split in SPLITS:
+            (tmp / "images" / split).mkdir(parents=True)
+            (tmp / "labels" / split).mkdir(parents=True)
+        names = [name for name, n in counts.items() for _ in range(n)]
+        for (index, *_), split, (jpeg, labels) in zip(jobs, names, files):
+            (tmp / "images" / split / f"{index:06d}.jpg").write_bytes(jpeg)
+            (tmp / "labels" / split / f"{index:06d}.txt").write_text(labels)
+        (tmp / "data.yaml").write_text(yaml.safe_dump(card, sort_keys=False, default_flow_style=None))
+    return card
+
+
+def _card(counts: dict, width: int, height: int, style: str, seed: int) -> dict:
+    """The data.yaml of a rendered dataset: what Darknet and Ultralytics read, and how it was made."""
+    return {
         "dataset": "bin-scenes",
         "what": "synthetic top views into a bin of forged workpieces lying at random, dim uneven light, "
                 "sometimes a gloved hand reaching in (seed 001's bin-picking setting)",
@@ -689,6 +684,3 @@ def write_dataset(root: Path, count: int, splits, seed: int, width: int, height:
         "seed": seed,
         "generator": {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(STYLES[style]).items()},
     }
-    (tmp / "data.yaml").write_text(yaml.safe_dump(card, sort_keys=False, default_flow_style=None))
-    replace_folder(tmp, root)
-    return card

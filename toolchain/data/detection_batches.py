@@ -29,9 +29,9 @@ so any image of any epoch comes out the same in any process and after a resume:
   shows too little of its object to be learnt).
 Mosaic is left out: the scenes are full of objects already, and it costs a second warp.
 
-`collate` gives images float [0, 1] NCHW in channels_last memory order (free: the uint8
-batch is NHWC) and targets (K, 6) [batch_index, class, cx, cy, w, h] normalised to the
-network input.
+`DetectionImages.batch` gives images float [0, 1] NCHW in channels_last memory order (free:
+the uint8 batch is NHWC) and targets (K, 6) [batch_index, class, cx, cy, w, h] normalised
+to the network input.
 """
 
 from __future__ import annotations
@@ -72,14 +72,6 @@ class Letterbox:
         out[:, 1::2] = np.clip(y, 0, self.height)
         return out
 
-    def to_network(self, boxes: np.ndarray) -> np.ndarray:
-        """(N, 4) x1, y1, x2, y2 in original pixels -> network pixels."""
-        boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
-        out = np.empty_like(boxes)
-        out[:, 0::2] = boxes[:, 0::2] * self.scale_x + self.pad_x
-        out[:, 1::2] = boxes[:, 1::2] * self.scale_y + self.pad_y
-        return out
-
 
 def letterbox_geometry(width: int, height: int, net_w: int, net_h: int) -> Letterbox:
     """Darknet's letterbox_image arithmetic (integer sizes and offsets)."""
@@ -93,7 +85,7 @@ def letterbox_geometry(width: int, height: int, net_w: int, net_h: int) -> Lette
 
 @dataclass(frozen=True)
 class Augment:
-    """Strengths of the training augmentation; `Augment.off()` for none."""
+    """Strengths of the training augmentation (`DetectionImages` without one augments nothing)."""
 
     flip: float = 0.5             # chance of a horizontal flip
     flip_vertical: float = 0.0    # chance of a vertical flip
@@ -105,11 +97,6 @@ class Augment:
     translate: float = 0.1        # shift up to this fraction of the network size
     min_box_pixels: float = 2.0   # a box narrower or lower than this after augmentation is dropped
     min_box_kept: float = 0.2     # a box that keeps less of its area inside the image is dropped
-
-    @classmethod
-    def off(cls) -> "Augment":
-        return cls(flip=0.0, flip_vertical=0.0, hue=0.0, saturation=1.0, exposure=1.0, scale=0.0, aspect=0.0,
-                   translate=0.0)
 
 
 class DetectionImages(torch.utils.data.Dataset):
@@ -165,7 +152,8 @@ class DetectionImages(torch.utils.data.Dataset):
             matrix = _random_affine(rng, self.augment, image.shape[1], image.shape[0], self.net_w, self.net_h)
         _warp(image_out, matrix, canvas)
         corners = _moved_corners(corners, matrix)
-        keep = _kept_boxes(corners, self.net_w, self.net_h, self.augment or Augment.off())
+        # Without augmentation only the default box-keeping thresholds apply (nothing else is read).
+        keep = _kept_boxes(corners, self.net_w, self.net_h, self.augment or Augment())
         return _yolo_labels(corners[keep], classes[keep], self.net_w, self.net_h)
 
     def _placement(self, index: int) -> np.ndarray:
@@ -173,7 +161,7 @@ class DetectionImages(torch.utils.data.Dataset):
         return np.array([[1.0, 0.0, box.pad_x], [0.0, 1.0, box.pad_y]])
 
     def batch(self, indices) -> tuple[torch.Tensor, torch.Tensor]:
-        """Images and targets of `indices`, as `collate` makes them, without per-item copies."""
+        """(images (N, 3, H, W) float [0, 1] channels_last, targets (K, 6)) of `indices`, in that order."""
         canvas = np.empty((len(indices), self.net_h, self.net_w, 3), np.uint8)
         labels = [self.render(int(i), canvas[k]) for k, i in enumerate(indices)]
         return _to_tensor(canvas), _targets(labels)
@@ -286,12 +274,6 @@ def _targets(labels: list[np.ndarray]) -> torch.Tensor:
     rows = np.concatenate(labels) if labels else np.zeros((0, 5), np.float32)
     index = np.repeat(np.arange(len(labels), dtype=np.float32), counts)
     return torch.from_numpy(np.column_stack([index, rows]).astype(np.float32)).reshape(-1, 6)
-
-
-def collate(items: list[tuple[np.ndarray, np.ndarray]]) -> tuple[torch.Tensor, torch.Tensor]:
-    """[(image HWC uint8, labels (k, 5))] -> (images (N, 3, H, W) float [0, 1], targets (K, 6))."""
-    canvas = np.stack([image for image, _ in items])
-    return _to_tensor(canvas), _targets([labels for _, labels in items])
 
 
 def epoch_order(count: int, seed: int, epoch: int) -> np.ndarray:

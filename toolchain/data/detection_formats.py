@@ -38,7 +38,7 @@ from pathlib import Path, PureWindowsPath
 import numpy as np
 import yaml
 
-from toolchain.artifacts import replace_folder
+from toolchain.artifacts import refuse_to_replace, staged_folder
 from toolchain.data.image_folder import IMAGE_SUFFIXES, read_image
 from toolchain.errors import UserError
 from toolchain.parallel import ordered_map
@@ -369,6 +369,30 @@ def _json_file(path: Path):
         raise _Bad(f"{path}: cannot read: {exc.strerror}") from None
 
 
+def _entry_image(where: str, entry: dict, keys: tuple, folder: Path, base: Path,
+                 missing_from: Path | None = None) -> tuple:
+    """(image, declared width, height) of a JSON entry (Labelme file, COCO image) that names its image.
+
+    `keys` are the entry's (path, width, height) keys. The path, relative to `base`, must lead
+    to an image file inside `folder`; the size may be left out, else both are positive whole
+    numbers. `missing_from`, where given, is named when the image is not there.
+    """
+    path_key, width_key, height_key = keys
+    try:
+        image = _inside(folder, entry.get(path_key), base)
+    except _Bad as bad:
+        raise _Bad(f"{where}: {path_key}: {bad}") from None
+    if not image.is_file():
+        searched = f" in {missing_from}" if missing_from is not None else ""
+        raise _Bad(f"{where}: {path_key}: {entry[path_key]!r}: no such image{searched}")
+    width, height = entry.get(width_key), entry.get(height_key)
+    if width is not None or height is not None:
+        if not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in (width, height)):
+            raise _Bad(f"{where}: {width_key} / {height_key} must be positive whole numbers, "
+                       f"not {width!r} / {height!r}")
+    return image, width, height
+
+
 def _point_list(where: str, points) -> np.ndarray:
     try:
         array = np.array(points, float)
@@ -401,16 +425,8 @@ def _labelme_file(path: Path, folder: Path, names: list) -> tuple:
     data = _json_file(path)
     if not isinstance(data, dict) or not isinstance(data.get("shapes"), list):
         raise _Bad(f"{path}: not a Labelme file (no 'shapes' list)")
-    try:
-        image = _inside(folder, data.get("imagePath"), path.parent)
-    except _Bad as bad:
-        raise _Bad(f"{path}: imagePath: {bad}") from None
-    if not image.is_file():
-        raise _Bad(f"{path}: imagePath: {data['imagePath']!r}: no such image")
-    width, height = data.get("imageWidth"), data.get("imageHeight")
-    if width is not None or height is not None:
-        if not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in (width, height)):
-            raise _Bad(f"{path}: imageWidth / imageHeight must be positive whole numbers, not {width!r} / {height!r}")
+    image, width, height = _entry_image(str(path), data, ("imagePath", "imageWidth", "imageHeight"), folder,
+                                        path.parent)
     rows = []
     for k, shape in enumerate(data["shapes"]):
         where = f"{path}: shapes[{k}]"
@@ -551,7 +567,8 @@ def read_coco(json_path: Path, images_dir: Path, names: list | None = None, chec
     categories = _categories(data, json_path)
     names = [str(n) for n in names] if names is not None else [name for _, name in categories]
     class_of = {cid: names.index(name) for cid, name in categories if name in names}
-    problems, images, broken = [], {}, {}
+    problems, images = [], {}
+    broken = set()          # ids of images skipped whole: their annotations are neither used nor orphans
     for k, entry in enumerate(data["images"]):
         where = f"{json_path}: images[{k}]"
         try:
@@ -559,11 +576,11 @@ def read_coco(json_path: Path, images_dir: Path, names: list | None = None, chec
         except _Bad as bad:
             problems.append(f"{bad}{SKIPPED}")
             if isinstance(entry, dict) and isinstance(entry.get("id"), int):
-                broken[entry["id"]] = None           # its annotations are not orphans
+                broken.add(entry["id"])
             continue
         if image_id in images or image_id in broken:
             problems.append(f"{where}: image id {image_id} appears twice (all its images skipped)")
-            broken[image_id] = None
+            broken.add(image_id)
             images.pop(image_id, None)
             continue
         images[image_id] = (where, image, width, height, [])
@@ -583,7 +600,7 @@ def read_coco(json_path: Path, images_dir: Path, names: list | None = None, chec
             row = _coco_row(where, annotation, class_of, names)
         except _Bad as bad:
             problems.append(f"{bad}{SKIPPED}")
-            broken[image_id] = None
+            broken.add(image_id)
             del images[image_id]
             continue
         if row is None:
@@ -592,23 +609,15 @@ def read_coco(json_path: Path, images_dir: Path, names: list | None = None, chec
             images[image_id][4].append(row)
     if crowd:
         problems.append(f"{json_path}: {crowd} crowd annotations (iscrowd: 1) left out; their images are kept")
-    parsed = [(where, image, width, height, rows) for where, image, width, height, rows in images.values()]
-    return _checked(parsed, problems, check_images, workers, "width x height"), problems
+    return _checked(list(images.values()), problems, check_images, workers, "width x height"), problems
 
 
 def _coco_image(where: str, entry, images_dir: Path) -> tuple:
+    """(id, image, declared width, height) of one entry of a COCO file's images list."""
     if not isinstance(entry, dict) or not isinstance(entry.get("id"), int):
         raise _Bad(f"{where}: needs a whole-number id")
-    try:
-        image = _inside(images_dir, entry.get("file_name"), images_dir)
-    except _Bad as bad:
-        raise _Bad(f"{where}: file_name: {bad}") from None
-    if not image.is_file():
-        raise _Bad(f"{where}: file_name: {entry['file_name']!r}: no such image in {images_dir}")
-    width, height = entry.get("width"), entry.get("height")
-    if width is not None or height is not None:
-        if not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in (width, height)):
-            raise _Bad(f"{where}: width / height must be positive whole numbers, not {width!r} / {height!r}")
+    image, width, height = _entry_image(where, entry, ("file_name", "width", "height"), images_dir, images_dir,
+                                        missing_from=images_dir)
     return entry["id"], image, width, height
 
 
@@ -646,19 +655,7 @@ def convert_to_yolo(samples, names: list, out_root: Path, split: str = "train", 
         if not re.fullmatch(r"[A-Za-z0-9_-]+", name):
             raise UserError(f"split name {name!r}: use letters, digits, '-' and '_' only")
     out_root = Path(out_root)
-    refuse_to_replace(out_root)
-    tmp = out_root.with_name(f".{out_root.name}.tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    for name, items in splits.items():
-        images, labels = tmp / "images" / name, tmp / "labels" / name
-        images.mkdir(parents=True)
-        labels.mkdir(parents=True)
-        taken = set()
-        for sample in items:
-            stem = _free_stem(sample.image.stem, taken)
-            _link_or_copy(sample.image, images / (stem + sample.image.suffix), link)
-            (labels / f"{stem}.txt").write_text(_yolo_lines(sample, len(names)))
+    refuse_to_replace(out_root, marker="data.yaml", what="a YOLO dataset")
     card = {
         "dataset": out_root.name,
         "what": f"converted to YOLO by toolchain{' from ' + source if source else ''}",
@@ -667,16 +664,23 @@ def convert_to_yolo(samples, names: list, out_root: Path, split: str = "train", 
         **{name: f"images/{name}" for name in splits},
         "images": {name: len(items) for name, items in splits.items()},
     }
-    (tmp / "data.yaml").write_text(yaml.safe_dump(card, sort_keys=False, default_flow_style=None))
-    replace_folder(tmp, out_root)
+    with staged_folder(out_root) as tmp:
+        for name, items in splits.items():
+            _write_split(tmp, name, items, len(names), link)
+        (tmp / "data.yaml").write_text(yaml.safe_dump(card, sort_keys=False, default_flow_style=None))
     return card
 
 
-def refuse_to_replace(root: Path) -> None:
-    """Writing a dataset replaces its folder; refuse when that folder holds something else."""
-    if root.is_dir() and any(root.iterdir()) and not (root / "data.yaml").is_file():
-        raise UserError(f"{root}: exists and is not a YOLO dataset (no data.yaml); refusing to replace it, "
-                        f"choose an empty or new folder")
+def _write_split(root: Path, split: str, samples: list, count: int, link: bool) -> None:
+    """One split's images (linked or copied, clashing names made unique) and label files under `root`."""
+    images, labels = root / "images" / split, root / "labels" / split
+    images.mkdir(parents=True)
+    labels.mkdir(parents=True)
+    taken = set()
+    for sample in samples:
+        stem = _free_stem(sample.image.stem, taken)
+        _link_or_copy(sample.image, images / (stem + sample.image.suffix), link)
+        (labels / f"{stem}.txt").write_text(_label_text(sample, count))
 
 
 def _free_stem(stem: str, taken: set) -> str:
@@ -698,10 +702,22 @@ def _link_or_copy(source: Path, target: Path, link: bool) -> None:
     shutil.copyfile(source, target)
 
 
-def _yolo_lines(sample: LabelledImage, count: int) -> str:
-    boxes, classes = np.asarray(sample.boxes, np.float64).reshape(-1, 4), np.asarray(sample.classes).reshape(-1)
+def _label_text(sample: LabelledImage, count: int) -> str:
+    """The label file of a sample, whose class ids must lie in 0..count - 1 (a bug upstream if not)."""
+    boxes, classes = np.asarray(sample.boxes).reshape(-1, 4), np.asarray(sample.classes).reshape(-1)
     if len(boxes) != len(classes):
         raise ValueError(f"{sample.image}: {len(boxes)} boxes but {len(classes)} class ids")
     if len(classes) and (classes.min() < 0 or classes.max() >= count):
         raise ValueError(f"{sample.image}: class ids {classes.tolist()} outside 0..{count - 1}")
+    return yolo_label_text(classes, boxes)
+
+
+def yolo_label_text(classes, boxes) -> str:
+    """A YOLO label file: one `class cx cy w h` line per box (normalised, 6 decimals), in the given order.
+
+    Every YOLO writer goes through here, so rendered and converted datasets format alike.
+    """
+    # float64, never float32: the scenes' boxes are float64 fractions, and rounding them to
+    # float32 first would change some sixth decimals.
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
     return "".join(f"{int(c)} {cx:.6f} {cy:.6f} {w:.6f} {h:.6f}\n" for c, (cx, cy, w, h) in zip(classes, boxes))

@@ -71,21 +71,40 @@ def image_problem(path: Path) -> str | None:
     return read_image(path)[1]
 
 
+def split_counts(count: int, splits) -> dict:
+    """Items per split: train and val are round(fraction * count), test takes the rest.
+
+    The one split rule of the toolchain: rendered, converted and image-folder datasets all
+    follow it, so one recipe key means the same counts wherever it is used.
+    """
+    fractions = [float(f) for f in splits]
+    if len(fractions) != 3 or min(fractions) < 0 or sum(fractions) <= 0:
+        raise UserError(f"data.split: give three non-negative train / val / test fractions, not {list(splits)}")
+    total = sum(fractions)
+    n_train = int(round(fractions[0] / total * count))
+    n_val = min(int(round(fractions[1] / total * count)), count - n_train)
+    return {"train": n_train, "val": n_val, "test": count - n_train - n_val}
+
+
+def split_order(order: np.ndarray, splits) -> dict[str, np.ndarray]:
+    """Cut a (shuffled) order of items into train / val / test, in that order, by `split_counts`."""
+    parts, start = {}, 0
+    for name, n in split_counts(len(order), splits).items():
+        parts[name], start = order[start:start + n], start + n
+    return parts
+
+
 def split_indices(labels: list[int], fractions, seed: int) -> dict[str, np.ndarray]:
     """Per-class seeded split into train / val / test index arrays (the paper's 60/20/20).
 
-    Each class is shuffled on its own and cut at round(fraction * count), so every split
-    keeps the class balance and adding images to one class does not move the others.
+    Each class is shuffled on its own and cut by `split_counts`, so every split keeps the
+    class balance and adding images to one class does not move the others.
     """
     labels = np.asarray(labels)
     parts = {"train": [], "val": [], "test": []}
-    total = sum(fractions)
     for label in np.unique(labels):
         members = np.flatnonzero(labels == label)
         order = members[np.random.default_rng([seed, int(label)]).permutation(len(members))]
-        n_train = int(round(fractions[0] / total * len(order)))
-        n_val = int(round(fractions[1] / total * len(order)))
-        parts["train"].append(order[:n_train])
-        parts["val"].append(order[n_train:n_train + n_val])
-        parts["test"].append(order[n_train + n_val:])
+        for name, chunk in split_order(order, fractions).items():
+            parts[name].append(chunk)
     return {name: np.sort(np.concatenate(chunks)) if chunks else np.zeros(0, int) for name, chunks in parts.items()}

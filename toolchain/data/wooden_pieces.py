@@ -16,16 +16,15 @@ a dataset renders the same bits in any order or process.
 from __future__ import annotations
 
 import math
-import shutil
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 
 import cv2
 import numpy as np
 import yaml
 
-from toolchain.artifacts import replace_folder
+from toolchain.artifacts import refuse_to_replace, staged_folder
+from toolchain.data.bin_scenes import pixel_grid
 from toolchain.errors import UserError
 from toolchain.parallel import ordered_map
 
@@ -139,15 +138,8 @@ def _paint_bgr(paint: str, rng) -> np.ndarray:
     return _hsv_to_bgr(h + rng.uniform(-3, 3), s + rng.uniform(-25, 25), v + rng.uniform(-20, 20))
 
 
-@lru_cache(maxsize=4)
-def _grid(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
-    yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
-    yy.flags.writeable = xx.flags.writeable = False
-    return yy, xx
-
-
 def _table(kind: str, height: int, width: int, rng) -> np.ndarray:
-    yy, xx = _grid(height, width)
+    yy, xx = pixel_grid(height, width)
     theta = rng.uniform(0, math.pi)
     u = xx * math.cos(theta) + yy * math.sin(theta)
     v = -xx * math.sin(theta) + yy * math.cos(theta)
@@ -259,7 +251,7 @@ def _render_once(shape, rng, width, height, target, distractors, style) -> Scene
         if piece is target_piece:
             target_top[y0:y1, x0:x1] = top > 0.5
 
-    yy, xx = _grid(height, width)
+    yy, xx = pixel_grid(height, width)
     level = rng.uniform(*style.dim) if rng.random() < style.dim_chance else rng.uniform(*style.bright)
     g_angle = rng.uniform(0, 2 * math.pi)
     ramp = ((xx - width / 2) * math.cos(g_angle) + (yy - height / 2) * math.sin(g_angle)) / max(width, height)
@@ -311,19 +303,10 @@ def write_dataset(root: Path, classes: list[str], per_class: int, seed: int, wid
         raise UserError(f"data.classes: the scene generator renders {', '.join(SHAPES)}, not {', '.join(unknown)}; "
                         f"set data.path to a folder of your own images for other classes")
     root = Path(root)
-    if root.is_dir() and any(root.iterdir()) and not (root / "card.yaml").is_file():
-        raise UserError(f"{root}: exists and is not a rendered dataset (no card.yaml); refusing to replace it, "
-                        f"choose another --out")
+    refuse_to_replace(root, marker="card.yaml", what="a rendered dataset", instead="another --out")
     jobs = [(label, i, shape, seed, width, height, target, tuple(distractors), style)
             for label, shape in enumerate(classes) for i in range(per_class)]
     files = ordered_map(_render_file, jobs, workers, "render scenes")
-    tmp = root.with_name(f".{root.name}.tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    for (label, i, *_), data in zip(jobs, files):
-        path = tmp / classes[label] / f"{classes[label]}_{i:05d}.jpg"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_bytes(data)
     card = {
         "dataset": "wooden-pieces",
         "what": "synthetic top views of coloured wooden pieces; the class is the top face of the one piece of the target colour",
@@ -336,6 +319,10 @@ def write_dataset(root: Path, classes: list[str], per_class: int, seed: int, wid
         "style": style,
         "seed": seed,
     }
-    (tmp / "card.yaml").write_text(yaml.safe_dump(card, sort_keys=False))
-    replace_folder(tmp, root)
+    with staged_folder(root) as tmp:
+        for (label, i, *_), data in zip(jobs, files):
+            path = tmp / classes[label] / f"{classes[label]}_{i:05d}.jpg"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)
+        (tmp / "card.yaml").write_text(yaml.safe_dump(card, sort_keys=False))
     return card
