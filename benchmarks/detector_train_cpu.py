@@ -40,10 +40,10 @@ from toolchain import recipe as recipes  # noqa: E402
 from toolchain.data.bin_scenes import CLASSES, write_dataset  # noqa: E402
 from toolchain.data.detection_batches import DetectionImages  # noqa: E402
 from toolchain.data.detection_formats import read_yolo  # noqa: E402
-from toolchain.metrics.detection import evaluate  # noqa: E402
+from toolchain.data.image_folder import split_counts  # noqa: E402
 from toolchain.models.darknet import DarknetModel, count_parameters  # noqa: E402
 from toolchain.models.darknet_cfg import darknet_bflops  # noqa: E402
-from toolchain.models.yolo_postprocess import predict_images, truths_in_pixels  # noqa: E402
+from toolchain.models.yolo_postprocess import evaluate_images, predict_images  # noqa: E402
 from toolchain.pipelines import SCHEMAS  # noqa: E402
 from toolchain.pipelines.detector import build_model  # noqa: E402
 from toolchain.train.detector import DetectorSettings, detector_settings, train_detector  # noqa: E402
@@ -62,15 +62,11 @@ def recipe_model(recipe, train: list) -> DarknetModel:
     return build_model(recipe, list(CLASSES), train)[0]
 
 
-def split_counts(recipe) -> tuple[int, int, int]:
-    scenes = recipe.data.scenes
-    return tuple(round(scenes.count * f) for f in scenes.split)
-
-
 def datasets(root: Path, recipe, seed: int) -> dict:
     """train / val / test (lab) and test (shifted) samples, rendered on first use."""
     lab, shifted = root / "lab", root / "shifted"
-    counts, width, height = split_counts(recipe), recipe.data.scenes.width, recipe.data.scenes.height
+    scenes = recipe.data.scenes
+    counts, width, height = tuple(split_counts(scenes.count, scenes.split).values()), scenes.width, scenes.height
     if not (lab / "data.yaml").exists():
         write_dataset(lab, sum(counts), counts, seed, width, height, "lab", 0)
     if not (shifted / "data.yaml").exists():
@@ -113,8 +109,7 @@ def predict_speed(model: DarknetModel, images: DetectionImages, batch_size: int 
 
 
 def scores(model: DarknetModel, samples: list, size: int) -> dict:
-    images = DetectionImages(samples, size, size)
-    report = evaluate(predict_images(model, images), truths_in_pixels(images), len(CLASSES), list(CLASSES))
+    report = evaluate_images(model, DetectionImages(samples, size, size), list(CLASSES)).report
     return {"map50": round(report["map50"], 4), "map50_95": round(report["map50_95"], 4),
             "ap50": {name: round(report["per_class"][name]["ap50"], 4) for name in CLASSES}}
 

@@ -46,6 +46,8 @@ train:                     # Darknet's recipe: SGD with momentum and decay, burn
   warmup: linear           # warm-up shape: linear or darknet ((step/burn_in)^4)
   schedule: cosine         # learning-rate schedule: cosine, steps or constant
   final_lr: 0.02           # cosine: last learning rate as a fraction of lr
+  steps: [0.8, 0.9]        # steps: fractions of the run at which lr is multiplied by step_scale
+  step_scale: 0.1          # steps: factor applied to lr at each of them (Darknet's scales)
   ema: 0.0                 # decay of an exponential moving average of the weights; 0 = off
   box_loss: mse            # box term: mse (Darknet's) or giou (AlexeyAB iou_loss=giou)
   grad_clip: 10.0          # clip the gradient norm to this; 0 = off (Darknet does not clip)

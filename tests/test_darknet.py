@@ -361,7 +361,7 @@ def test_stock_cfg_layer_indices_and_heads():
     first, second = yolo_heads(sections)
     assert first.mask == (3, 4, 5) and first.anchors == ((81, 82), (135, 169), (344, 319))
     assert second.mask == (0, 1, 2) and second.anchors == ((10, 14), (23, 27), (37, 58))
-    assert first.classes == 80 and first.ignore_thresh == 0.7 and first.jitter == 0.3
+    assert first.classes == 80 and first.ignore_thresh == 0.7
     model = DarknetModel(sections)
     assert model.layers[17].sources == [13] and model.layers[20].sources == [19, 8]
     shapes = [tuple(t.shape) for t in model(torch.zeros(1, 3, 416, 416))]

@@ -136,8 +136,8 @@ def test_detections_map_back_to_original_pixels():
     from toolchain.models.darknet_cfg import YoloHead
     from toolchain.models.yolo_postprocess import detections
 
-    head = YoloHead(layer=0, mask=(0,), anchors=((32, 32),), all_anchors=((32, 32),), classes=2, num=1, jitter=0.0,
-                    ignore_thresh=0.7, truth_thresh=1.0, random=0.0, scale_x_y=1.0)
+    head = YoloHead(layer=0, mask=(0,), anchors=((32, 32),), all_anchors=((32, 32),), classes=2, num=1,
+                    ignore_thresh=0.7, scale_x_y=1.0)
     raw = torch.full((1, 7, 2, 2), -10.0)
     raw[0, 0:4] = 0.0                     # every box on its cell centre, anchor-sized
     raw[0, 4, 1, 0] = 10.0                # objectness at row 1, column 0

@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from toolchain.metrics.detection import (darknet_average_precision, evaluate, nms,
-                                         plot_pr_curves, without_curves)
+from toolchain.metrics.detection import darknet_average_precision, evaluate, nms, without_curves
+from toolchain.plots import pr_curves
 
 
 def _case(seed, integer=False, tied_scores=False, num_images=14, num_classes=5):
@@ -329,7 +329,7 @@ def test_bad_class_ids_are_refused():
 def test_pr_plot_is_a_png(tmp_path):
     predictions, truths, k = _case(2)
     path = tmp_path / "eval" / "pr.png"
-    plot_pr_curves(evaluate(predictions, truths, k), path)
+    pr_curves(evaluate(predictions, truths, k), path)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert [p.name for p in path.parent.iterdir()] == ["pr.png"]
 

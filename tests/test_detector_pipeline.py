@@ -4,6 +4,7 @@ trained model as Darknet files OpenCV runs; --convert from Labelme and COCO with
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -12,9 +13,11 @@ import pytest
 import torch
 import yaml
 
+from toolchain import recipe as recipes
 from toolchain.cli import main
 from toolchain.data.detection_batches import DetectionImages
 from toolchain.data.detection_formats import read_yolo
+from toolchain.pipelines import SCHEMAS
 from toolchain.pipelines.detector import load_model
 
 SMOKE = "recipes/yolov3-tiny-smoke.yaml"
@@ -43,7 +46,8 @@ def test_run_writes_every_stage(run_folder):
 
 
 def test_trained_model_runs_in_opencv_from_its_darknet_files(run_folder):
-    model, names = load_model(run_folder)
+    model, names = load_model(recipes.load(Path(SMOKE), [], SCHEMAS), run_folder)
+    assert names == ["blank", "ring", "flange", "bracket", "hand"]
     samples, _ = read_yolo(run_folder / "data" / "dataset", "test")
     images = DetectionImages(samples[:2], model.net_width, model.net_height)
     batch, _ = images.batch(range(2))
@@ -62,6 +66,8 @@ def test_eval_on_a_users_yolo_folder(run_folder):
     assert main(["eval", SMOKE, "--out", str(run_folder), "--data", str(run_folder / "data" / "dataset")]) == 0
     report = json.loads((run_folder / "eval-dataset" / "metrics.json").read_text())
     assert report["images"] == 8 and "map50" in report
+    # --data picks that folder's test split: the run's own eval of the same images
+    assert report["map50"] == json.loads((run_folder / "eval" / "metrics.json").read_text())["map50"]
 
 
 def test_anchor_tool_beats_the_cfg_anchors_on_its_dataset(run_folder, capsys):

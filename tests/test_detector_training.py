@@ -11,13 +11,14 @@ import torch
 import torch.multiprocessing as mp
 
 from toolchain.data.bin_scenes import CLASSES, write_dataset
+from toolchain.data.detection_batches import DetectionImages
 from toolchain.data.detection_formats import read_yolo
 from toolchain.errors import RunFailure, UserError
 from toolchain.models.darknet import DarknetModel
 from toolchain.models.darknet_cfg import read_cfg, scale_width, set_classes, set_input_size
-from toolchain.models.yolo_postprocess import predict
+from toolchain.models.yolo_postprocess import evaluate_images
 from toolchain.train import detector
-from toolchain.train.detector import DetectorSettings, learning_rate, train_detector
+from toolchain.train.detector import DetectorSettings, init_head_priors, learning_rate, train_detector
 
 STOCK = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")
 if not STOCK.exists():
@@ -58,8 +59,9 @@ def test_loss_falls_and_the_model_predicts(scenes, tmp_path):
     assert fit.history["loss"][-1] < 0.65 * fit.history["loss"][0]
     assert fit.epochs_run == 12 and fit.images_per_second > 0
     assert fit.history["val_map50"][5] is not None and fit.history["val_map50"][0] is None
-    found = predict(model, val, SIZE)
-    assert len(found) == len(val) and all(f.shape[1] == 6 for f in found)
+    found = evaluate_images(model, DetectionImages(val, SIZE, SIZE))
+    assert len(found.detections) == len(val) and all(f.shape[1] == 6 for f in found.detections)
+    assert found.report["map50"] == fit.best_map50         # the model holds the best epoch's weights
     saved = torch.load(tmp_path / "ck.pt", weights_only=True)
     assert saved["finished"] and saved["cfg"] == model.cfg_text()
 
@@ -88,6 +90,35 @@ def test_interrupt_mid_epoch_then_resume_gives_identical_weights(scenes, tmp_pat
     assert same_weights(straight, resumed)
     other = train_detector(tiny_model(), train, val, settings(epochs=1), 0, tmp_path / "b.pt", "other digest")
     assert other.resumed_from is None
+
+
+def test_a_second_ctrl_c_mid_step_saves_nothing(scenes, tmp_path, monkeypatch):
+    train, val = scenes
+    real_step = detector._train_step
+
+    def step_then_two_ctrl_c(*args, **kwargs):
+        parts = real_step(*args, **kwargs)       # the weights are one step on, the count not yet
+        signal.raise_signal(signal.SIGINT)
+        signal.raise_signal(signal.SIGINT)
+        return parts
+
+    monkeypatch.setattr(detector, "_train_step", step_then_two_ctrl_c)
+    with pytest.raises(RunFailure, match="training stopped"):
+        train_detector(tiny_model(), train, val, settings(), 0, tmp_path / "c.pt", "same")
+    assert not (tmp_path / "c.pt").exists()
+
+
+def test_head_priors_start_objectness_at_objects_per_prediction_and_classes_at_one_in_k():
+    model = tiny_model()
+    before = {head.layer: model.layers[head.layer - 1].conv.bias.detach().clone() for head in model.yolo_heads}
+    predictions = 3 * (SIZE // 32) ** 2 + 3 * (SIZE // 16) ** 2      # 3 anchors on the 2x2 and 4x4 grids: 60
+    for objects, prior in ((3.0, 3.0 / predictions), (100.0, 0.5)):   # p = min(objects / predictions, 0.5)
+        init_head_priors(model, objects)
+        for head in model.yolo_heads:
+            bias = model.layers[head.layer - 1].conv.bias.detach().view(3, len(CLASSES) + 5)
+            assert torch.sigmoid(bias[:, 4]).tolist() == pytest.approx([prior] * 3, rel=1e-5)
+            assert torch.sigmoid(bias[:, 5:]).flatten().tolist() == pytest.approx([1 / len(CLASSES)] * 15, rel=1e-5)
+            assert torch.equal(bias[:, :4], before[head.layer].view(3, -1)[:, :4])     # boxes untouched
 
 
 def test_warmup_and_schedules():

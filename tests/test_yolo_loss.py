@@ -6,9 +6,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from toolchain.models.darknet import DarknetModel, split_head, yolo_decode
+from toolchain.models.darknet import DarknetModel
 from toolchain.models.darknet_cfg import YoloHead, read_cfg, scale_width, set_classes, set_input_size
-from toolchain.train.yolo_loss import YoloLoss, assign, decode_boxes, giou
+from toolchain.train.yolo_loss import YoloLoss, assign, giou
 
 STOCK = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")
 if not STOCK.exists():
@@ -18,8 +18,7 @@ TINY_ANCHORS = ((10, 14), (23, 27), (37, 58), (81, 82), (135, 169), (344, 319))
 
 def head(mask, anchors=TINY_ANCHORS, classes=2, ignore=0.7) -> YoloHead:
     return YoloHead(layer=0, mask=tuple(mask), anchors=tuple(anchors[m] for m in mask), all_anchors=tuple(anchors),
-                    classes=classes, num=len(anchors), jitter=0.3, ignore_thresh=ignore, truth_thresh=1.0,
-                    random=0.0, scale_x_y=1.0)
+                    classes=classes, num=len(anchors), ignore_thresh=ignore, scale_x_y=1.0)
 
 
 def test_truth_goes_to_best_shape_anchor_over_all_anchors_and_its_cell():
@@ -69,8 +68,6 @@ def test_ignore_thresh_removes_the_no_object_loss_of_overlapping_predictions():
     h, targets, raw = two_anchor_case(ignore=0.3)
     _, parts = YoloLoss([h], 64, 64)([raw], targets)
     assert parts["obj"] == pytest.approx(8 * math.log(2), rel=1e-6)
-    _, parts = YoloLoss([h], 64, 64, ignore_thresh=0.2)([raw], targets)   # the override wins over the cfg
-    assert parts["obj"] == pytest.approx(7 * math.log(2), rel=1e-6)
 
 
 def test_mse_box_term_is_darknet_delta_with_2_minus_wh_scale():
@@ -98,12 +95,16 @@ def test_giou_hand_case_and_giou_box_loss():
     h, targets, raw = two_anchor_case(ignore=0.2)
     _, parts = YoloLoss([h], 64, 64, box_loss="giou", iou_normalizer=0.5)([raw], targets)
     assert parts["box"] == pytest.approx(0.0, abs=1e-6)                  # the decoded box is the truth
-
-
-def test_decode_matches_darknet_decode():
-    h = head((3, 4, 5), classes=2)
-    raw = torch.randn(2, 3 * 7, 5, 4)
-    assert torch.allclose(decode_boxes(split_head(raw, h), h, 416, 416), yolo_decode(raw, h, 416, 416).boxes)
+    # The truth 0.05 to the right (same cell and anchor); the prediction stays at x 0.125..0.375:
+    # inter 0.2 * 0.25, union 2 * 0.25^2 - inter, and the hull is the union, so GIoU = IoU = 2/3.
+    targets[0, 2] = 0.3
+    raw.requires_grad_(True)
+    total, parts = YoloLoss([h], 64, 64, box_loss="giou", iou_normalizer=0.5)([raw], targets)
+    assert parts["box"] == pytest.approx(0.5 * (1 - 2 / 3), rel=1e-5)
+    total.backward()
+    # Moving the prediction d to the right: IoU = (0.2 + d) / (0.3 - d), dIoU/dd = 0.5 / 0.3^2;
+    # d cx / d x = sigmoid'(0) / 2 cells. Anchor 1's x is channel 6.
+    assert float(raw.grad[0, 6, 0, 0]) == pytest.approx(-0.5 * (0.5 / 0.09) * 0.25 / 2, rel=1e-4)
 
 
 def test_loss_falls_when_overfitting_one_batch():

@@ -2,8 +2,9 @@
 
 The MLP's training plot follows MATLAB's performance plot: train, validation and test loss
 per epoch on a log scale, with the best validation epoch marked. The detector's shows its
-loss terms per epoch and the validation mAP where it was measured; `detection_examples`
-draws test images with their labelled and predicted boxes.
+loss terms per epoch and the validation mAP where it was measured; `pr_curves` its
+precision-recall curves per class; `detection_examples` draws test images with their
+labelled and predicted boxes.
 """
 
 from __future__ import annotations
@@ -117,3 +118,27 @@ def detection_examples(samples, predictions, truths, names: list[str], path: Pat
     grid = np.vstack([np.hstack(tiles[i:i + 4]) for i in range(0, len(tiles), 4)])
     ok, data = cv2.imencode(".jpg", grid, [cv2.IMWRITE_JPEG_QUALITY, 90])
     write_with(path, lambda tmp: Path(tmp).write_bytes(data.tobytes()))
+
+
+def pr_curves(report: dict, path: Path, title: str | None = None) -> None:
+    """PNG of each class's precision-recall curve (Darknet points) from a `metrics.detection.evaluate`
+    report, AP50 in the legend."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.8), dpi=100)
+    for name, curve in report["curves"].items():
+        if report["per_class"][name]["truths"] and len(curve["recall"]):
+            ax.plot(curve["recall"], curve["precision"], lw=1.2,
+                    label=f"{name} AP50 {report['per_class'][name]['ap50']:.3f}")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("recall")
+    ax.set_ylabel("precision")
+    ax.grid(True, alpha=0.3)
+    ax.set_title(title or f"mAP@0.5 {report['map50']:.3f} (Darknet)")
+    if ax.get_legend_handles_labels()[0] and len(report["curves"]) <= 20:
+        ax.legend(loc="lower left", fontsize="small")
+    fig.tight_layout()
+    try:
+        write_with(path, lambda tmp: fig.savefig(tmp, format="png"))
+    finally:
+        plt.close(fig)

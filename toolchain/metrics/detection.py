@@ -73,12 +73,8 @@ prediction) under the key "curves"; ``without_curves`` drops them for metrics.js
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import cv2
 import numpy as np
-
-from toolchain.artifacts import write_with
 
 DARKNET_IOU_THRESHOLD = 0.5
 DARKNET_CONF_THRESHOLD = 0.25
@@ -113,7 +109,7 @@ def nms(boxes, scores, classes, score_threshold: float, iou_threshold: float,
     # would merge scores that differ only beyond float32 precision.
     candidates = np.flatnonzero(scores > score_threshold)
     candidates = candidates[np.argsort(-scores[candidates], kind="stable")]
-    xywh = np.column_stack([boxes[:, :2], boxes[:, 2:] - boxes[:, :2]])
+    xywh = _xywh(boxes)
     kept = [same[_opencv_nms(xywh[same], iou_threshold)]
             for same in _split_by_class(candidates, classes)]
     kept = np.concatenate(kept) if kept else np.zeros(0, np.int64)
@@ -430,31 +426,3 @@ def without_curves(report: dict) -> dict:
     """The report minus its PR-curve arrays: what goes into metrics.json."""
     return {key: value for key, value in report.items() if key != "curves"}
 
-
-# ----------------------------------------------------------------------------- plot
-
-def plot_pr_curves(report: dict, path: Path, title: str | None = None) -> None:
-    """PNG of each class's precision-recall curve (Darknet points), AP50 in the legend."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.8), dpi=100)
-    for name, curve in report["curves"].items():
-        if report["per_class"][name]["truths"] and len(curve["recall"]):
-            ax.plot(curve["recall"], curve["precision"], lw=1.2,
-                    label=f"{name} AP50 {report['per_class'][name]['ap50']:.3f}")
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1.02)
-    ax.set_xlabel("recall")
-    ax.set_ylabel("precision")
-    ax.grid(True, alpha=0.3)
-    ax.set_title(title or f"mAP@0.5 {report['map50']:.3f} (Darknet)")
-    if ax.get_legend_handles_labels()[0] and len(report["curves"]) <= 20:
-        ax.legend(loc="lower left", fontsize="small")
-    fig.tight_layout()
-    try:
-        write_with(path, lambda tmp: fig.savefig(tmp, format="png"))
-    finally:
-        plt.close(fig)

@@ -243,12 +243,23 @@ def split_head(raw: torch.Tensor, head: YoloHead) -> torch.Tensor:
 
 
 def yolo_decode(raw: torch.Tensor, head: YoloHead, net_w: int, net_h: int) -> YoloBoxes:
-    """Darknet's get_yolo_box: x = (col + sigmoid(tx)) / W, w = anchor_w * exp(tw) / net_w.
+    """Darknet's get_yolo_box (`decode_boxes`) with objectness and class probabilities.
 
-    Classes go through the logistic, not softmax, as in Darknet's yolo layer. With
-    scale_x_y = s, sigmoid(t) becomes s * sigmoid(t) - (s - 1) / 2 (AlexeyAB).
+    Classes go through the logistic, not softmax, as in Darknet's yolo layer.
     """
     p = split_head(raw, head)
+    return YoloBoxes(decode_boxes(p, head, net_w, net_h), torch.sigmoid(p[..., 4]), torch.sigmoid(p[..., 5:]))
+
+
+def decode_boxes(p: torch.Tensor, head: YoloHead, net_w: int, net_h: int,
+                 max_log_scale: float | None = None) -> torch.Tensor:
+    """(N, A, H, W, 4) normalised cx, cy, w, h from a `split_head` output, as Darknet's get_yolo_box:
+    x = (col + sigmoid(tx)) / W, w = anchor_w * exp(tw) / net_w.
+
+    With scale_x_y = s, sigmoid(t) becomes s * sigmoid(t) - (s - 1) / 2 (AlexeyAB).
+    `max_log_scale` clamps tw, th before exp (training: the gradient of an overflowed exp
+    would be 0 * inf = nan); None leaves them as they are, as Darknet does.
+    """
     h, w = p.shape[2], p.shape[3]
     s = head.scale_x_y
     xy = torch.sigmoid(p[..., 0:2]) * s - 0.5 * (s - 1)
@@ -257,9 +268,9 @@ def yolo_decode(raw: torch.Tensor, head: YoloHead, net_w: int, net_h: int) -> Yo
     anchors = torch.tensor(head.anchors, dtype=p.dtype, device=p.device).view(1, -1, 1, 1, 2)
     cx = (cols + xy[..., 0]) / w
     cy = (rows + xy[..., 1]) / h
-    wh = torch.exp(p[..., 2:4]) * anchors / torch.tensor([net_w, net_h], dtype=p.dtype, device=p.device)
-    boxes = torch.stack([cx, cy, wh[..., 0], wh[..., 1]], dim=-1)
-    return YoloBoxes(boxes, torch.sigmoid(p[..., 4]), torch.sigmoid(p[..., 5:]))
+    log_wh = p[..., 2:4] if max_log_scale is None else p[..., 2:4].clamp(max=max_log_scale)
+    wh = torch.exp(log_wh) * anchors / torch.tensor([net_w, net_h], dtype=p.dtype, device=p.device)
+    return torch.stack([cx, cy, wh[..., 0], wh[..., 1]], dim=-1)
 
 
 # ---------------------------------------------------------------- counting

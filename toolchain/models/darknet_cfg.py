@@ -290,10 +290,7 @@ class YoloHead:
     all_anchors: tuple[tuple[float, float], ...]
     classes: int
     num: int
-    jitter: float
     ignore_thresh: float
-    truth_thresh: float
-    random: float
     scale_x_y: float
 
     @property
@@ -318,9 +315,7 @@ def _yolo_head(section: Section, index: int) -> YoloHead:
     return YoloHead(
         layer=index, mask=mask, anchors=tuple(pairs[m] for m in mask), all_anchors=pairs,
         classes=section.get_int("classes", 20), num=num,
-        jitter=section.get_float("jitter", 0.2), ignore_thresh=section.get_float("ignore_thresh", 0.5),
-        truth_thresh=section.get_float("truth_thresh", 1.0), random=section.get_float("random", 0.0),
-        scale_x_y=section.get_float("scale_x_y", 1.0))
+        ignore_thresh=section.get_float("ignore_thresh", 0.5), scale_x_y=section.get_float("scale_x_y", 1.0))
 
 
 def input_size(sections: list[Section]) -> tuple[int, int, int]:

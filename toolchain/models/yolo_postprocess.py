@@ -9,17 +9,19 @@ integer arithmetic), so `detections` takes head tensors, not a model:
 3. class-wise NMS at IoU 0.45 (`metrics.detection.nms`, Darknet's `do_nms_sort` rule);
 4. undo the letterbox (`Letterbox.to_original`) and clip to the image.
 Rows are [x1, y1, x2, y2, score, class], best score first, what `metrics.detection.evaluate`
-reads.
+reads; `evaluate_images` does predict -> truths -> evaluate in one call.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 import torch
 
 from toolchain.data.detection_batches import DetectionImages, Letterbox
-from toolchain.data.detection_formats import LabelledImage
-from toolchain.metrics.detection import DARKNET_MAP_SCORE_FLOOR, DARKNET_NMS_IOU, nms
+from toolchain.metrics.detection import (DARKNET_CONF_THRESHOLD, DARKNET_MAP_SCORE_FLOOR, DARKNET_NMS_IOU,
+                                         evaluate, nms)
 from toolchain.models.darknet import DarknetModel, yolo_decode
 from toolchain.models.darknet_cfg import YoloHead
 
@@ -47,12 +49,12 @@ def candidates(raws: list[torch.Tensor], heads: list[YoloHead], net_w: int, net_
 
 def detections(raws: list[torch.Tensor], heads: list[YoloHead], net_w: int, net_h: int,
                letterboxes: list[Letterbox] | None = None, conf: float = DARKNET_MAP_SCORE_FLOOR,
-               nms_iou: float = DARKNET_NMS_IOU, max_detections: int | None = None) -> list[np.ndarray]:
+               nms_iou: float = DARKNET_NMS_IOU) -> list[np.ndarray]:
     """Per image (N, 6) [x1, y1, x2, y2, score, class]: original pixels when `letterboxes`
     are given, else network pixels."""
     found = []
     for k, (boxes, scores, classes) in enumerate(candidates(raws, heads, net_w, net_h, conf)):
-        kept = nms(boxes, scores, classes, conf, nms_iou, max_detections)
+        kept = nms(boxes, scores, classes, conf, nms_iou)
         boxes = boxes[kept] if letterboxes is None else letterboxes[k].to_original(boxes[kept])
         found.append(np.column_stack([boxes, scores[kept], classes[kept]]).reshape(-1, 6))
     return found
@@ -78,14 +80,6 @@ def predict_images(model: DarknetModel, images: DetectionImages, batch_size: int
     return found
 
 
-def predict(model: DarknetModel, samples: list[LabelledImage], size: tuple[int, int] | int | None = None,
-            batch_size: int = 16, conf: float = DARKNET_MAP_SCORE_FLOOR, nms_iou: float = DARKNET_NMS_IOU,
-            device: str | torch.device = "cpu") -> list[np.ndarray]:
-    """Float detections of `samples` at network size (width, height) (default: the cfg's)."""
-    net_w, net_h = _size(model, size)
-    return predict_images(model, DetectionImages(samples, net_w, net_h), batch_size, conf, nms_iou, device)
-
-
 def truths_in_pixels(images: DetectionImages) -> list[np.ndarray]:
     """Per image (M, 5) [x1, y1, x2, y2, class] in original pixels: what `evaluate` compares with."""
     truths = []
@@ -96,9 +90,20 @@ def truths_in_pixels(images: DetectionImages) -> list[np.ndarray]:
     return truths
 
 
-def _size(model: DarknetModel, size) -> tuple[int, int]:
-    if size is None:
-        return model.net_width, model.net_height
-    if isinstance(size, int):
-        return size, size
-    return int(size[0]), int(size[1])
+class ImageEvaluation(NamedTuple):
+    """`evaluate_images`' result: the report and what it was computed from (per image, pixels)."""
+
+    report: dict                    # metrics.detection.evaluate's
+    detections: list[np.ndarray]    # (N, 6) [x1, y1, x2, y2, score, class]
+    truths: list[np.ndarray]        # (M, 5) [x1, y1, x2, y2, class]
+
+
+def evaluate_images(model: DarknetModel, images: DetectionImages, names: list[str] | None = None,
+                    conf: float = DARKNET_MAP_SCORE_FLOOR, nms_iou: float = DARKNET_NMS_IOU,
+                    threshold: float = DARKNET_CONF_THRESHOLD, device: str | torch.device = "cpu",
+                    batch_size: int = 16) -> ImageEvaluation:
+    """`metrics.detection.evaluate` of the model's detections on letterboxed images (Darknet's
+    `detector map` settings by default); `threshold` is where precision and recall are reported."""
+    found = predict_images(model, images, batch_size, conf, nms_iou, device)
+    truths = truths_in_pixels(images)
+    return ImageEvaluation(evaluate(found, truths, model.yolo_heads[0].classes, names, threshold), found, truths)

@@ -24,11 +24,13 @@ import torch
 from toolchain import artifacts, plots
 from toolchain.data import anchors as anchor_fit
 from toolchain.data import bin_scenes, detection_formats
+from toolchain.data.bin_scenes import SPLITS
 from toolchain.data.detection_batches import DetectionImages
+from toolchain.data.image_folder import split_order
 from toolchain.errors import UserError
-from toolchain.metrics.detection import evaluate as detection_report, plot_pr_curves, without_curves
+from toolchain.metrics.detection import without_curves
 from toolchain.models import darknet, darknet_cfg
-from toolchain.models.yolo_postprocess import predict_images, truths_in_pixels
+from toolchain.models.yolo_postprocess import evaluate_images
 from toolchain.pipelines.detector_schema import SCHEMA
 from toolchain.pipelines.timing import timed
 from toolchain.train import checkpoint
@@ -36,7 +38,6 @@ from toolchain.train.device import checked_device
 from toolchain.train.detector import init_head_priors, train_detector
 
 __all__ = ["SCHEMA", "COMMANDS"]
-SPLITS = ("train", "val", "test")
 
 
 def dataset_root(recipe, out: Path) -> Path:
@@ -99,10 +100,10 @@ def _convert(recipe, source: Path, target: Path, problems: list) -> dict:
     problems += found
     if not samples:
         raise UserError(f"{source}: no usable labelled image to convert")
+    # Shuffled, then cut by the rule rendered datasets follow (split_counts), so one split
+    # setting gives the same counts for converted and rendered data.
     order = np.random.default_rng(recipe.seed).permutation(len(samples))
-    fractions = np.asarray(recipe.data.scenes.split, float) / sum(recipe.data.scenes.split)
-    cuts = np.round(np.cumsum(fractions)[:2] * len(samples)).astype(int)
-    parts = dict(zip(SPLITS, np.split(order, cuts)))
+    parts = split_order(order, recipe.data.scenes.split)
     return detection_formats.convert_to_yolo({k: [samples[i] for i in v] for k, v in parts.items()}, names, target,
                                              source=str(source))
 
@@ -149,8 +150,6 @@ def train(recipe, out: Path) -> str:
     fit = train_detector(model, train_samples, val_samples, recipe.train.to_dict(), recipe.seed, folder / "last.pt",
                          run_digest, recipe.device)
     model = model.cpu().eval()
-    checkpoint.save(folder / "model.pt", {"cfg": model.cfg_text(), "model": model.state_dict(), "names": names,
-                                          "digest": run_digest})
     artifacts.write_text(folder / "model.cfg", model.cfg_text())
     darknet.write_darknet_weights(model, folder / "model.weights")
     darknet.export_onnx(model, folder / "model.onnx")
@@ -178,7 +177,7 @@ def anchors(recipe, out: Path) -> str:
     shapes = anchor_fit.box_shapes(samples, size, size)
     fitted = anchor_fit.kmeans_anchors(shapes, count, recipe.seed)
     stock = np.asarray(darknet_cfg.yolo_heads(sections)[0].all_anchors, float).reshape(-1, 2)
-    stock_iou = float(anchor_fit.shape_iou(shapes, stock).max(axis=1).mean()) if len(shapes) else 0.0
+    stock_iou = anchor_fit.mean_iou(shapes, stock)
     line = "anchors = " + ",  ".join(f"{w:g},{h:g}" for w, h in np.round(fitted.sizes).reshape(-1, 2))
     metrics = {"boxes": int(len(shapes)), "size": size, "anchors": fitted.as_cfg_values(0),
                "mean_iou": fitted.mean_iou, "cfg_anchors_mean_iou": stock_iou, "cfg_line": line}
@@ -188,15 +187,24 @@ def anchors(recipe, out: Path) -> str:
             f"{fitted.mean_iou:.3f} (the cfg's: {stock_iou:.3f}) -> {out / 'anchors'}")
 
 
-def load_model(out: Path) -> tuple[darknet.DarknetModel, list[str]]:
-    saved = checkpoint.load(out / "train" / "model.pt")
-    model = darknet.DarknetModel.from_cfg_text(saved["cfg"], str(out / "train" / "model.pt"))
-    model.load_state_dict(saved["model"])
-    return model.eval(), list(saved["names"])
+def load_model(recipe, out: Path) -> tuple[darknet.DarknetModel, list[str]]:
+    """The trained model from its Darknet files (model.cfg + model.weights, float32 as trained)
+    and its class names from the data.yaml of the dataset it was trained on."""
+    folder = out / "train"
+    if not (folder / "model.cfg").exists() or not (folder / "model.weights").exists():
+        raise UserError(f"{folder}: no trained model here (model.cfg, model.weights); run `toolchain train` "
+                        f"with the same recipe and --out first")
+    model = darknet.DarknetModel(darknet_cfg.read_cfg(folder / "model.cfg"))
+    darknet.read_darknet_weights(model, folder / "model.weights")
+    names = detection_formats.yolo_names(dataset_root(recipe, out))
+    if len(names) != model.yolo_heads[0].classes:
+        raise UserError(f"{dataset_root(recipe, out)}: {len(names)} classes, but the model in {folder} has "
+                        f"{model.yolo_heads[0].classes}; evaluate with the dataset it was trained on")
+    return model.eval(), names
 
 
 def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
-    model, names = load_model(out)
+    model, names = load_model(recipe, out)
     if data_dir is not None:
         root = Path(data_dir)
         split = next((s for s in ("test", "val", "train") if _has_split(root, s)), "test")
@@ -208,11 +216,11 @@ def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
         folder, what = out / "eval", "test split"
     samples = _read_split(root, split, recipe.workers)
     images = DetectionImages(samples, model.net_width, model.net_height)
-    found = predict_images(model, images, conf=recipe.eval.conf, nms_iou=recipe.eval.nms_iou, device=recipe.device)
-    truths = truths_in_pixels(images)
-    report = detection_report(found, truths, len(names), names, recipe.eval.threshold)
-    plot_pr_curves(report, folder / "pr_curves.png", f"{what}: mAP@0.5 {report['map50']:.3f}")
-    plots.detection_examples(samples[:recipe.eval.draw], found, truths, names, folder / "examples.jpg")
+    report, found, truths = evaluate_images(model, images, names, recipe.eval.conf, recipe.eval.nms_iou,
+                                            recipe.eval.threshold, recipe.device)
+    plots.pr_curves(report, folder / "pr_curves.png", f"{what}: mAP@0.5 {report['map50']:.3f}")
+    plots.detection_examples(samples[:recipe.eval.draw], found, truths, names, folder / "examples.jpg",
+                             recipe.eval.threshold)
     metrics = {"data": what, "images": len(samples), **without_curves(report)}
     artifacts.record_stage(folder, recipe, metrics)
     return (f"eval: {what} mAP@0.5 {report['map50']:.4f}, mAP@[.5:.95] {report['map50_95']:.4f}, "

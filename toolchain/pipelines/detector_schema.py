@@ -1,14 +1,17 @@
 """Every key of a detector recipe (task: detector): type, default and meaning.
 
 Defaults follow Darknet's YOLOv3-tiny (its cfg, 416 x 416, SGD with momentum and decay);
+those of `train` are `DetectorSettings`' (train/detector.py), written there only;
 `recipes/yolov3-tiny.yaml` lists every key with the same meaning as a comment, and the
 CPU-sized `recipes/yolov3-tiny-cpu.yaml` changes the few that make it train on 2 cores.
 """
 
 from toolchain.data.bin_scenes import STYLES
 from toolchain.recipe import Key, Section
-from toolchain.train.detector import AMPS, OPTIMIZERS, SCHEDULES, WARMUPS
+from toolchain.train.detector import AMPS, OPTIMIZERS, SCHEDULES, WARMUPS, DetectorSettings
 from toolchain.train.yolo_loss import BOX_LOSSES
+
+TRAIN = DetectorSettings()      # the train section's defaults are the training loop's own
 
 SCHEMA = Section(
     "YOLOv3-tiny detector (seed 001)",
@@ -42,29 +45,39 @@ SCHEMA = Section(
     ),
     train=Section(
         "training (Darknet's recipe by default)",
-        epochs=Key(int, 100, "passes over the training images", low=1),
-        batch_size=Key(int, 16, "images per optimizer step (over all processes)", low=1),
-        optimizer=Key(str, "sgd", "sgd (Darknet: momentum), adam or adamw", choices=OPTIMIZERS),
-        lr=Key(float, 0.02, "peak learning rate after warm-up (the loss is per image, as Darknet's)", low=0.0),
-        momentum=Key(float, 0.9, "SGD momentum (Adam's beta1)", low=0.0, high=1.0),
-        weight_decay=Key(float, 5e-4, "weight decay of conv weights (not batch-norm or biases)", low=0.0),
-        warmup_epochs=Key(float, 2.0, "warm-up (Darknet burn_in) length in epochs; 0 = none", low=0.0),
-        warmup=Key(str, "linear", "warm-up shape: linear or darknet ((step/burn_in)^4)", choices=WARMUPS),
-        schedule=Key(str, "cosine", "learning-rate schedule: cosine, steps or constant", choices=SCHEDULES),
-        final_lr=Key(float, 0.02, "cosine: last learning rate as a fraction of lr", low=0.0, high=1.0),
-        ema=Key(float, 0.0, "decay of an exponential moving average of the weights; 0 = off", low=0.0, high=0.99999),
-        box_loss=Key(str, "mse", "box term: mse (Darknet) or giou (AlexeyAB iou_loss=giou)", choices=BOX_LOSSES),
-        grad_clip=Key(float, 10.0, "clip the gradient norm to this; 0 = off (Darknet does not clip)", low=0.0),
-        flip=Key(float, 0.5, "chance of a horizontal flip", low=0.0, high=1.0),
-        hue=Key(float, 0.1, "Darknet hue jitter (fraction of the hue circle)", low=0.0, high=0.5),
-        saturation=Key(float, 1.5, "Darknet saturation jitter (factor)", low=1.0),
-        exposure=Key(float, 1.5, "Darknet exposure jitter (factor)", low=1.0),
-        scale=Key(float, 0.25, "random zoom in 1 +- scale", low=0.0, high=0.9),
-        translate=Key(float, 0.1, "random shift, fraction of the network size", low=0.0, high=0.5),
-        eval_every=Key(int, 0, "epochs between validation mAP checks (the best is kept); 0 = keep the last", low=0),
-        checkpoint_every=Key(int, 5, "epochs between checkpoints (a stopped run resumes from the last)", low=1),
-        amp=Key(str, "auto", "mixed precision: auto (bf16 on CUDA), off, or bf16 (also on CPU)", choices=AMPS),
-        threads=Key(int, 0, "torch threads per process; 0 = the cores it may use", low=0),
+        epochs=Key(int, TRAIN.epochs, "passes over the training images", low=1),
+        batch_size=Key(int, TRAIN.batch_size, "images per optimizer step (over all processes)", low=1),
+        optimizer=Key(str, TRAIN.optimizer, "sgd (Darknet: momentum), adam or adamw", choices=OPTIMIZERS),
+        lr=Key(float, TRAIN.lr, "peak learning rate after warm-up (the loss is per image, as Darknet's)", low=0.0),
+        momentum=Key(float, TRAIN.momentum, "SGD momentum (Adam's beta1)", low=0.0, high=1.0),
+        weight_decay=Key(float, TRAIN.weight_decay, "weight decay of conv weights (not batch-norm or biases)", low=0.0),
+        warmup_epochs=Key(float, TRAIN.warmup_epochs, "warm-up (Darknet burn_in) length in epochs; 0 = none", low=0.0),
+        warmup=Key(str, TRAIN.warmup, "warm-up shape: linear or darknet ((step/burn_in)^4)", choices=WARMUPS),
+        schedule=Key(str, TRAIN.schedule, "learning-rate schedule: cosine, steps or constant", choices=SCHEDULES),
+        final_lr=Key(float, TRAIN.final_lr, "cosine: last learning rate as a fraction of lr", low=0.0, high=1.0),
+        # Darknet's policy=steps: its `steps` are iterations, these are fractions of the run.
+        steps=Key(list, list(TRAIN.steps), "steps: fractions of the run at which lr is multiplied by step_scale",
+                  of=float, low=0.0, high=1.0),
+        step_scale=Key(float, TRAIN.step_scale, "steps: factor applied to lr at each of them (Darknet's scales)",
+                       low=0.0),
+        ema=Key(float, TRAIN.ema, "decay of an exponential moving average of the weights; 0 = off", low=0.0,
+                high=0.99999),
+        box_loss=Key(str, TRAIN.box_loss, "box term: mse (Darknet) or giou (AlexeyAB iou_loss=giou)",
+                     choices=BOX_LOSSES),
+        grad_clip=Key(float, TRAIN.grad_clip, "clip the gradient norm to this; 0 = off (Darknet does not clip)",
+                      low=0.0),
+        flip=Key(float, TRAIN.flip, "chance of a horizontal flip", low=0.0, high=1.0),
+        hue=Key(float, TRAIN.hue, "Darknet hue jitter (fraction of the hue circle)", low=0.0, high=0.5),
+        saturation=Key(float, TRAIN.saturation, "Darknet saturation jitter (factor)", low=1.0),
+        exposure=Key(float, TRAIN.exposure, "Darknet exposure jitter (factor)", low=1.0),
+        scale=Key(float, TRAIN.scale, "random zoom in 1 +- scale", low=0.0, high=0.9),
+        translate=Key(float, TRAIN.translate, "random shift, fraction of the network size", low=0.0, high=0.5),
+        eval_every=Key(int, TRAIN.eval_every, "epochs between validation mAP checks (the best is kept); 0 = keep the "
+                       "last", low=0),
+        checkpoint_every=Key(int, TRAIN.checkpoint_every, "epochs between checkpoints (a stopped run resumes from "
+                             "the last)", low=1),
+        amp=Key(str, TRAIN.amp, "mixed precision: auto (bf16 on CUDA), off, or bf16 (also on CPU)", choices=AMPS),
+        threads=Key(int, TRAIN.threads, "torch threads per process; 0 = the cores it may use", low=0),
     ),
     eval=Section(
         "evaluation as Darknet's `detector map` does it",

@@ -67,14 +67,13 @@ def fit(model: torch.nn.Module, splits: dict, settings, seed: int, checkpoint_pa
     state = Fit()
     best_weights = copy.deepcopy(model.state_dict())
     start = 0
-    if Path(checkpoint_path).exists():
-        saved = checkpoint.load(checkpoint_path)
-        if saved.get("digest") == run_digest and not saved.get("finished"):
-            model.load_state_dict(saved["model"])
-            optimizer.load_state_dict(saved["optimizer"])
-            best_weights = saved["best_model"]
-            state.history, state.best_epoch, state.best_val = saved["history"], saved["best_epoch"], saved["best_val"]
-            start = state.resumed_from = saved["epoch"]
+    saved = checkpoint.resumable(checkpoint_path, run_digest)
+    if saved is not None:
+        model.load_state_dict(saved["model"])
+        optimizer.load_state_dict(saved["optimizer"])
+        best_weights = saved["best_model"]
+        state.history, state.best_epoch, state.best_val = saved["history"], saved["best_epoch"], saved["best_val"]
+        start = state.resumed_from = saved["epoch"]
 
     def save(epoch: int, finished: bool) -> None:
         checkpoint.save(checkpoint_path, {

@@ -21,7 +21,8 @@ every `checkpoint_every` epochs, at the end, and when the run is stopped; a run 
 same digest resumes from one. Ctrl-C (SIGINT, or SIGTERM) is taken at the next step
 boundary, so the saved state is exactly that of a finished step and the resumed run goes
 on bit for bit (same device and thread count): image order and augmentation are drawn from
-(seed, epoch, index), never from a running generator. A second Ctrl-C stops at once.
+(seed, epoch, index), never from a running generator. A second Ctrl-C stops at once and
+saves nothing (it may come mid-step), so the last checkpoint stays what it was.
 
 Distributed (`torchrun --nproc_per_node=K`): RANK, WORLD_SIZE and LOCAL_RANK come from the
 environment; gloo on CPU, nccl on CUDA (one GPU per process). `batch_size` is the global
@@ -30,47 +31,10 @@ images seen do not depend on K. DistributedDataParallel averages gradients and b
 rank 0's batch-norm statistics, so all ranks hold the same weights; only rank 0 evaluates,
 writes checkpoints and shows the bar, and its decisions (stop, best epoch) are shared.
 
-Settings (`DetectorSettings`; any object or dict with some of these names will do):
-
-    epochs            100      passes over the training images
-    batch_size        16       images per optimizer step, over all processes
-    optimizer         "sgd"    sgd (Darknet: momentum, no Nesterov) | adam | adamw
-    lr                0.02     peak learning rate, after warm-up (loss is per image, as Darknet's)
-    momentum          0.9      SGD momentum; Adam's beta1
-    weight_decay      5e-4     on conv weights only (Darknet's decay); AdamW: decoupled
-    warmup_epochs     2.0      burn-in length in epochs (0: none)
-    warmup            "linear" darknet ((s/B)^4) | linear (s/B)
-    schedule          "cosine" cosine | steps | constant
-    final_lr          0.02     cosine: last lr as a fraction of lr
-    steps             (0.8, 0.9)  steps: fractions of the run where lr is scaled
-    step_scale        0.1      steps: the factor applied at each
-    ema               0.0      decay of an exponential moving average of the weights (0: off);
-                               its effective decay ramps up as decay * (1 - exp(-updates / ema_ramp))
-    ema_ramp          200      updates over which the EMA decay ramps up
-    box_loss          "mse"    mse (Darknet's delta_yolo_box) | giou (AlexeyAB iou_loss=giou)
-    iou_normalizer    0.75     giou: weight of the box term (AlexeyAB's default)
-    ignore_thresh     None     override of the cfg's [yolo] ignore_thresh
-    flip              0.5      chance of a horizontal flip
-    flip_vertical     0.0      chance of a vertical flip
-    hue               0.1      Darknet hue jitter (fraction of the hue circle)
-    saturation        1.5      Darknet saturation jitter (scale factor or its inverse)
-    exposure          1.5      Darknet exposure jitter
-    scale             0.25     random zoom U(1 - scale, 1 + scale)
-    aspect            0.2      random aspect change U(1 - aspect, 1 + aspect)
-    translate         0.1      random shift, fraction of the network size
-    min_box_pixels    2.0      drop augmented boxes narrower or lower than this (pixels)
-    min_box_kept      0.2      drop augmented boxes keeping less of their area than this
-    eval_every        0        epochs between val mAP checks (0: none; then the last epoch is kept)
-    eval_conf         0.005    score floor of the detections evaluated (Darknet's map)
-    nms_iou           0.45     NMS IoU of the detections evaluated (Darknet's)
-    checkpoint_every  5        epochs between checkpoints
-    amp               "auto"   auto: bf16 (fp16 where unsupported) autocast on CUDA, fp32 on CPU |
-                               off | bf16: also on CPU (AMX-capable CPUs run it ~3x faster)
-    threads           0        torch threads per process (0: the cores this process may use,
-                               shared among local ranks)
-    channels_last     True     NHWC memory layout (oneDNN's fast path on CPU)
-    grad_clip         10.0     clip the gradient norm to this (0: off, as Darknet); the first steps'
-                               gradients are huge, and SGD at lr 0.01 without it stalls for good
+Settings (`DetectorSettings`, or a dict with some of its names): the defaults live in the
+dataclass; what each recipe key means is in `pipelines/detector_schema.py` (the recipe's
+`train` section, which takes its defaults from here), and the few fields no recipe
+reaches are explained where they are defined.
 
 The model ends holding the weights of its best validation epoch when `eval_every` is set
 (EMA weights when `ema` is on), else those of the last epoch.
@@ -95,12 +59,12 @@ from tqdm import tqdm
 from toolchain.data.detection_batches import Augment, DetectionImages, epoch_order
 from toolchain.data.detection_formats import LabelledImage
 from toolchain.errors import RunFailure, UserError
-from toolchain.metrics.detection import evaluate
 from toolchain.models.darknet import DarknetModel
 from toolchain.models.darknet_cfg import layer_shapes
-from toolchain.models.yolo_postprocess import predict_images, truths_in_pixels
+from toolchain.models.yolo_postprocess import evaluate_images
 from toolchain.parallel import worker_count
 from toolchain.train import checkpoint
+from toolchain.train.device import checked_device
 from toolchain.train.stop_request import StopRequest
 from toolchain.train.yolo_loss import BOX_LOSSES, YoloLoss
 
@@ -112,12 +76,14 @@ AMPS = ("auto", "off", "bf16")
 
 @dataclass(frozen=True)
 class DetectorSettings:
+    """Training settings; the recipe keys are documented in `pipelines/detector_schema.py`."""
+
     epochs: int = 100
-    batch_size: int = 16
-    optimizer: str = "sgd"
+    batch_size: int = 16              # over all processes
+    optimizer: str = "sgd"            # SGD as Darknet's: momentum, no Nesterov
     lr: float = 0.02
-    momentum: float = 0.9
-    weight_decay: float = 5e-4
+    momentum: float = 0.9             # Adam's beta1
+    weight_decay: float = 5e-4        # conv weights only (Darknet's decay); AdamW: decoupled
     warmup_epochs: float = 2.0
     warmup: str = "linear"
     schedule: str = "cosine"
@@ -125,27 +91,27 @@ class DetectorSettings:
     steps: tuple = (0.8, 0.9)
     step_scale: float = 0.1
     ema: float = 0.0
-    ema_ramp: float = 200.0
+    ema_ramp: float = 200.0           # EMA decay after u updates: ema * (1 - exp(-u / ema_ramp))
     box_loss: str = "mse"
-    iou_normalizer: float = 0.75
-    ignore_thresh: float | None = None
-    flip: float = 0.5
-    flip_vertical: float = 0.0
-    hue: float = 0.1
-    saturation: float = 1.5
-    exposure: float = 1.5
-    scale: float = 0.25
-    aspect: float = 0.2
-    translate: float = 0.1
-    min_box_pixels: float = 2.0
-    min_box_kept: float = 0.2
+    iou_normalizer: float = 0.75      # giou: weight of the box term (AlexeyAB's default)
+    # The augmentation's defaults are Augment's (data/detection_batches.py explains each).
+    flip: float = Augment.flip
+    flip_vertical: float = Augment.flip_vertical
+    hue: float = Augment.hue
+    saturation: float = Augment.saturation
+    exposure: float = Augment.exposure
+    scale: float = Augment.scale
+    aspect: float = Augment.aspect
+    translate: float = Augment.translate
+    min_box_pixels: float = Augment.min_box_pixels
+    min_box_kept: float = Augment.min_box_kept
     eval_every: int = 0
-    eval_conf: float = 0.005
-    nms_iou: float = 0.45
     checkpoint_every: int = 5
+    # auto: bf16 autocast on CUDA (fp16 where unsupported), fp32 on CPU; bf16 on an AMX CPU runs ~3x faster.
     amp: str = "auto"
-    threads: int = 0
-    channels_last: bool = True
+    threads: int = 0                  # 0: the cores this process may use, shared among local ranks
+    channels_last: bool = True        # NHWC memory layout: oneDNN's fast path on CPU
+    # The first steps' gradients are huge, and SGD at lr 0.01 without clipping stalls for good.
     grad_clip: float = 10.0
 
     def augment(self) -> Augment:
@@ -153,14 +119,14 @@ class DetectorSettings:
         return Augment(**{name: getattr(self, name) for name in names})
 
 
-def detector_settings(values=None) -> DetectorSettings:
-    """DetectorSettings from another settings object, a dict or None; absent names keep their defaults."""
+def detector_settings(values: DetectorSettings | dict | None = None) -> DetectorSettings:
+    """Checked DetectorSettings from DetectorSettings, a dict (a recipe's train section) or None;
+    absent names keep their defaults, names that are not settings are left out."""
     if isinstance(values, DetectorSettings):
         settings = values
     else:
-        given = values if isinstance(values, dict) else vars(values) if values is not None else {}
         names = {f.name for f in dataclasses.fields(DetectorSettings)}
-        settings = DetectorSettings(**{k: v for k, v in given.items() if k in names})
+        settings = DetectorSettings(**{k: v for k, v in (values or {}).items() if k in names})
     _check(settings)
     return settings
 
@@ -223,13 +189,12 @@ def join_world(device: str) -> World:
 
 
 def local_device(device: str, world: World) -> torch.device:
-    if str(device).startswith("cuda"):
-        if not torch.cuda.is_available():
-            raise UserError(f"--device {device}: CUDA is not available on this machine (torch {torch.__version__})")
-        if world.size > 1:
-            torch.cuda.set_device(world.local_rank)
-            return torch.device("cuda", world.local_rank)
-    return torch.device(device)
+    """This process's device: `device`, checked; under torchrun on CUDA, the GPU of its local rank."""
+    chosen = torch.device(checked_device(str(device)))
+    if chosen.type == "cuda" and world.size > 1:
+        torch.cuda.set_device(world.local_rank)
+        return torch.device("cuda", world.local_rank)
+    return chosen
 
 
 def use_threads(requested: int, world: World) -> int:
@@ -364,7 +329,7 @@ def make_tools(model: DarknetModel, settings: DetectorSettings, device: torch.de
     dtype, needs_scaler = autocast_for(settings.amp, device)
     return Tools(optimizer=make_optimizer(settings, model),
                  criterion=YoloLoss(model.yolo_heads, model.net_width, model.net_height, settings.box_loss,
-                                    settings.iou_normalizer, settings.ignore_thresh),
+                                    settings.iou_normalizer),
                  ema=WeightEMA(model, settings.ema, settings.ema_ramp) if settings.ema else None,
                  autocast=dtype, scaler=torch.amp.GradScaler("cuda") if needs_scaler else None)
 
@@ -384,8 +349,9 @@ def _train(model, train, val, settings, seed, checkpoint_path, run_digest, world
         val_images = DetectionImages(val, model.net_width, model.net_height)
     tools = make_tools(model, settings, device)
     fit, progress = Fit(), Progress()
-    if checkpoint_path.exists():
-        _resume(checkpoint.load(checkpoint_path), run_digest, model, tools, fit, progress)
+    saved = checkpoint.resumable(checkpoint_path, run_digest)
+    if saved is not None:
+        _resume(saved, model, tools, fit, progress)
     net = model
     if world.size > 1:
         ids = [device.index] if device.type == "cuda" else None
@@ -407,8 +373,11 @@ def _train(model, train, val, settings, seed, checkpoint_path, run_digest, world
                 order = epoch_order(len(images), seed, epoch)
                 net.train()
                 while progress.step < steps_per_epoch:
-                    if stop.agreed(world, device):
-                        raise KeyboardInterrupt
+                    if stop.agreed(world, device):      # at a step boundary: the state is a finished step's
+                        save(False)
+                        raise RunFailure(f"training interrupted at epoch {progress.epoch + 1}, step "
+                                         f"{progress.step}; checkpoint saved to {checkpoint_path}; run the same "
+                                         f"command again to resume")
                     step = epoch * steps_per_epoch + progress.step
                     chosen = order[progress.step * settings.batch_size:(progress.step + 1) * settings.batch_size]
                     lr = learning_rate(settings, step, total_steps, burn_in)
@@ -422,10 +391,9 @@ def _train(model, train, val, settings, seed, checkpoint_path, run_digest, world
                     on_epoch(epoch + 1)
                 if (epoch + 1) % settings.checkpoint_every == 0 and progress.epoch < settings.epochs:
                     save(False)
-    except KeyboardInterrupt:
-        save(False)
-        raise RunFailure(f"training interrupted at epoch {progress.epoch + 1}, step {progress.step}; checkpoint "
-                         f"saved to {checkpoint_path}; run the same command again to resume") from None
+    except KeyboardInterrupt:       # a second signal, perhaps mid-step: the last checkpoint stays as it was
+        raise RunFailure(f"training stopped; resume from the last checkpoint in {checkpoint_path} by running the "
+                         f"same command again") from None
     finally:
         bar.close()
     _finish(fit, progress, model, tools.ema)
@@ -514,7 +482,7 @@ def _end_epoch(fit, progress, settings, world, device, lr, steps_per_epoch, scor
     fit.history["images_per_second"].append(progress.images / max(progress.seconds, 1e-9))
     scores = (None, None)
     if settings.eval_every and (epoch % settings.eval_every == 0 or epoch == settings.epochs):
-        scores = _shared(_val_scores(scored_model, val_images, settings, device), world)
+        scores = _shared(_val_scores(scored_model, val_images, device), world)
     fit.history["val_map50"].append(scores[0])
     fit.history["val_map50_95"].append(scores[1])
     if scores[0] is not None and (fit.best_map50 is None or scores[0] > fit.best_map50):
@@ -532,10 +500,11 @@ def _mean_over_ranks(sums: dict, world: World, device) -> dict:
     return {k: float(v) / world.size for k, v in zip(sums, values)}
 
 
-def _val_scores(model, val_images, settings, device) -> tuple:
+def _val_scores(model, val_images, device) -> tuple:
+    """(mAP50, mAP50-95) on the validation images with Darknet's `detector map` settings."""
     if val_images is None:
         return (None, None)
-    report = evaluate_images(model, val_images, settings.eval_conf, settings.nms_iou, device)
+    report = evaluate_images(model, val_images, device=device).report
     return (report["map50"], report["map50_95"])
 
 
@@ -562,9 +531,8 @@ def _finish(fit: Fit, progress: Progress, model, ema) -> None:
         fit.best_epoch = fit.epochs_run
 
 
-def _resume(saved: dict, run_digest: str, model, tools: Tools, fit: Fit, progress: Progress) -> None:
-    if saved.get("digest") != run_digest or saved.get("finished"):
-        return
+def _resume(saved: dict, model, tools: Tools, fit: Fit, progress: Progress) -> None:
+    """Model, optimizer, EMA, scaler, progress and history as the checkpoint left them."""
     model.load_state_dict(saved["model"])
     tools.optimizer.load_state_dict(saved["optimizer"])
     if tools.ema is not None and saved.get("ema"):
@@ -576,10 +544,3 @@ def _resume(saved: dict, run_digest: str, model, tools: Tools, fit: Fit, progres
     fit.history, fit.best_epoch, fit.best_map50 = saved["history"], saved["best_epoch"], saved["best_map50"]
     fit.resumed_from = (progress.epoch, progress.step)
 
-
-def evaluate_images(model: DarknetModel, images: DetectionImages, conf: float = 0.005, nms_iou: float = 0.45,
-                    device="cpu", batch_size: int = 16) -> dict:
-    """`metrics.detection.evaluate` of the model's detections on letterboxed images."""
-    found = predict_images(model, images, batch_size, conf, nms_iou, device)
-    classes = model.yolo_heads[0].classes
-    return evaluate(found, truths_in_pixels(images), classes)

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from toolchain.models.darknet import split_head
+from toolchain.models.darknet import decode_boxes, split_head
 from toolchain.models.darknet_cfg import YoloHead
 
 BOX_LOSSES = ("mse", "giou")
@@ -61,20 +61,28 @@ def shape_iou(wh: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
     return inter / (wh[:, None].prod(-1) + anchors[None].prod(-1) - inter)
 
 
+def _corners(boxes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(x1, y1) and (x2, y2) of cx, cy, w, h boxes."""
+    return boxes[..., :2] - boxes[..., 2:] / 2, boxes[..., :2] + boxes[..., 2:] / 2
+
+
+def _intersection_union(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Areas of the intersection and the union of cx, cy, w, h boxes, broadcasting."""
+    (a0, a1), (b0, b1) = _corners(a), _corners(b)
+    inter = (torch.minimum(a1, b1) - torch.maximum(a0, b0)).clamp(min=0).prod(-1)
+    return inter, a[..., 2:].prod(-1) + b[..., 2:].prod(-1) - inter
+
+
 def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """IoU of cx, cy, w, h boxes, broadcasting over leading dimensions."""
-    a0, a1 = a[..., :2] - a[..., 2:] / 2, a[..., :2] + a[..., 2:] / 2
-    b0, b1 = b[..., :2] - b[..., 2:] / 2, b[..., :2] + b[..., 2:] / 2
-    inter = (torch.minimum(a1, b1) - torch.maximum(a0, b0)).clamp(min=0).prod(-1)
-    return inter / (a[..., 2:].prod(-1) + b[..., 2:].prod(-1) - inter + 1e-12)
+    inter, union = _intersection_union(a, b)
+    return inter / (union + 1e-12)
 
 
 def giou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Generalised IoU (Rezatofighi et al. 2019) of cx, cy, w, h boxes, row-wise."""
-    a0, a1 = a[..., :2] - a[..., 2:] / 2, a[..., :2] + a[..., 2:] / 2
-    b0, b1 = b[..., :2] - b[..., 2:] / 2, b[..., :2] + b[..., 2:] / 2
-    inter = (torch.minimum(a1, b1) - torch.maximum(a0, b0)).clamp(min=0).prod(-1)
-    union = a[..., 2:].prod(-1) + b[..., 2:].prod(-1) - inter
+    inter, union = _intersection_union(a, b)
+    (a0, a1), (b0, b1) = _corners(a), _corners(b)
     hull = (torch.maximum(a1, b1) - torch.minimum(a0, b0)).prod(-1)
     return inter / (union + 1e-12) - (hull - union) / (hull + 1e-12)
 
@@ -117,33 +125,16 @@ def padded_truths(targets: torch.Tensor, batch: int) -> tuple[torch.Tensor, torc
     return boxes, real
 
 
-def decode_boxes(p: torch.Tensor, head: YoloHead, net_w: int, net_h: int) -> torch.Tensor:
-    """(N, A, H, W, 4) normalised cx, cy, w, h from split raw outputs.
-
-    `darknet.yolo_decode`'s arithmetic, with tw clamped before exp: the GIoU gradient of an
-    overflowed exp would be 0 * inf = nan.
-    """
-    n, a, h, w, _ = p.shape
-    s = head.scale_x_y
-    xy = torch.sigmoid(p[..., 0:2]) * s - 0.5 * (s - 1)
-    cols = torch.arange(w, device=p.device, dtype=p.dtype).view(1, 1, 1, w)
-    rows = torch.arange(h, device=p.device, dtype=p.dtype).view(1, 1, h, 1)
-    anchors = torch.tensor(head.anchors, device=p.device, dtype=p.dtype) / torch.tensor(
-        [net_w, net_h], device=p.device, dtype=p.dtype)
-    wh = torch.exp(p[..., 2:4].clamp(max=MAX_LOG_SCALE)) * anchors.view(1, a, 1, 1, 2)
-    return torch.stack([(cols + xy[..., 0]) / w, (rows + xy[..., 1]) / h, wh[..., 0], wh[..., 1]], -1)
-
-
 class YoloLoss:
     """loss(raw_heads, targets) -> (total, parts): total is what to backpropagate; parts
     {"box", "obj", "cls"} are detached per-image sums for logging."""
 
     def __init__(self, heads: list[YoloHead], net_w: int, net_h: int, box_loss: str = "mse",
-                 iou_normalizer: float = 0.75, ignore_thresh: float | None = None):
+                 iou_normalizer: float = 0.75):
         if box_loss not in BOX_LOSSES:
             raise ValueError(f"box_loss {box_loss!r} is not one of {', '.join(BOX_LOSSES)}")
         self.heads, self.net_w, self.net_h = list(heads), int(net_w), int(net_h)
-        self.box_loss, self.iou_normalizer, self.ignore_thresh = box_loss, iou_normalizer, ignore_thresh
+        self.box_loss, self.iou_normalizer = box_loss, iou_normalizer
 
     def __call__(self, raws: list[torch.Tensor], targets: torch.Tensor) -> tuple[torch.Tensor, dict]:
         batch = raws[0].shape[0]
@@ -160,7 +151,7 @@ class YoloLoss:
         p = split_head(raw, head)
         n, a, h, w, _ = p.shape
         found = assign(head, targets, h, w, self.net_w, self.net_h)
-        boxes = decode_boxes(p, head, self.net_w, self.net_h)
+        boxes = decode_boxes(p, head, self.net_w, self.net_h, MAX_LOG_SCALE)
         ignore = self._ignored(boxes.detach(), truths, real, head)
         positive = (found.image, found.anchor, found.row, found.col)
         obj_target = torch.zeros(n, a, h, w, device=raw.device)
@@ -173,12 +164,11 @@ class YoloLoss:
         return {"box": box, "obj": obj, "cls": cls}
 
     def _ignored(self, boxes, truths, real, head) -> torch.Tensor:
-        """(N, A, H, W) True where a prediction overlaps a truth of its image above ignore_thresh."""
+        """(N, A, H, W) True where a prediction overlaps a truth of its image above the cfg's ignore_thresh."""
         n = boxes.shape[0]
-        threshold = head.ignore_thresh if self.ignore_thresh is None else self.ignore_thresh
         iou = box_iou(boxes.reshape(n, -1, 1, 4), truths[:, None])          # (N, AHW, T)
         best = iou.masked_fill(~real[:, None], 0.0).amax(-1)
-        return (best > threshold).view(boxes.shape[:4])
+        return (best > head.ignore_thresh).view(boxes.shape[:4])
 
     def _class_loss(self, p, found: Assignment) -> torch.Tensor:
         if not len(found.image):
