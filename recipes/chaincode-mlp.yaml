@@ -105,6 +105,9 @@ export:                    # hardware files written into <out>/export/
 verify:                    # the bit-true check, from the exported files
   source: coe              # which exported files to read the ROMs from: coe, mem, mif, c or vhdl
 
+limits:                    # sizes checked before anything is allocated (a bad or hostile file fails with one line)
+  image_pixels: 50000000   # largest image accepted, width x height from its header; larger ones are reported and skipped
+
 gate:                      # verify exits 1 when the deployed accuracy fails either bound
   min_deployed_accuracy: 0.95   # lowest accepted deployed (bit-true) accuracy on the test split
   max_drop: 0.005          # largest accepted drop from float to deployed accuracy

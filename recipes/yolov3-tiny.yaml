@@ -50,6 +50,7 @@ train:                     # Darknet's recipe: SGD with momentum and decay, burn
   step_scale: 0.1          # steps: factor applied to lr at each of them (Darknet's scales)
   ema: 0.0                 # decay of an exponential moving average of the weights; 0 = off
   box_loss: mse            # box term: mse (Darknet's) or giou (AlexeyAB iou_loss=giou)
+  sparsity: 0.0            # L1 penalty on the BN scales (network slimming), so that prune.rule finds channels to remove
   grad_clip: 10.0          # clip the gradient norm to this; 0 = off (Darknet does not clip)
   flip: 0.5                # chance of a horizontal flip
   hue: 0.1                 # Darknet hue jitter (fraction of the hue circle)
@@ -61,6 +62,27 @@ train:                     # Darknet's recipe: SGD with momentum and decay, burn
   checkpoint_every: 5      # epochs between checkpoints (a stopped run resumes from the last)
   amp: auto                # mixed precision: auto (bf16 on CUDA), off, or bf16 (also on CPU)
   threads: 0               # torch threads per process; 0 = the cores it may use
+
+prune:                     # TYDET compression (toolchain prune): off while drop_heads is [], auto_drop_below null, rule none
+  drop_heads: []           # [yolo] heads to drop by position (0 = 13 x 13, 1 = 26 x 26), with the branch feeding only them
+  auto_drop_below: null    # instead: drop every head whose removal costs less than this val mAP@0.5
+  rule: none               # channels: ab (the paper's |a| and |b| thresholds), gamma or a (a global percentile), none
+  area: kernel             # ab: the W x H of the threshold 1/(C x W x H) is the kernel's or the feature map's
+  b_limit: 0.0001          # ab: the largest |b| of a channel that goes
+  percentile: 50.0         # gamma, a: the percentile of all prunable channels that goes
+  min_channels: 8          # fewest channels a conv keeps
+  multiple: 8              # kept channels rounded up to a multiple of this (FPGA tiles)
+  epochs: 10               # fine-tuning epochs after pruning (resumable); 0 = none
+  lr_scale: 0.1            # fine-tuning learning rate, fraction of train.lr
+
+gate:                      # prune exits 1 when the fine-tuned model fails either bound
+  min_map50: 0.0           # lowest accepted test mAP@0.5
+  max_drop: 1.0            # largest accepted drop of test mAP@0.5 from the trained model
+
+limits:                    # sizes checked before anything is allocated (a bad or hostile file fails with one line)
+  image_pixels: 50000000   # largest image accepted, width x height from its header; larger ones are reported and skipped
+  model_parameters: 200000000      # most parameters of the network the cfg describes, counted before any layer is built
+  feature_map_elements: 500000000  # most feature-map values of one image through the network, counted likewise
 
 eval:                      # evaluation as Darknet's `detector map` does it
   conf: 0.005              # score floor of the detections evaluated

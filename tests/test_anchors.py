@@ -38,6 +38,17 @@ def test_shape_iou_and_mean_iou_by_hand():
     assert mean_iou(np.zeros((0, 2)), np.array([[3.0, 2.0]])) == 0.0
 
 
+def test_kmeans_on_two_hand_clusters():
+    """Anchors are the clusters' mean shapes, smallest area first, with their mean IoU."""
+    shapes = np.array([[100, 50], [10, 10], [100, 70], [14, 10]], float)
+    # clusters {10x10, 14x10} -> 12 x 10 and {100x50, 100x70} -> 100 x 60. IoU of each box with its
+    # anchor (same centre): 100/120, 120/140, 5000/6000, 6000/7000 -> mean (5/6 + 6/7) / 2 = 71/84.
+    for seed in (0, 1):
+        anchors = kmeans_anchors(shapes, 2, seed=seed)
+        assert anchors.sizes.tolist() == [[12.0, 10.0], [100.0, 60.0]]
+        assert anchors.mean_iou == pytest.approx(71 / 84, abs=1e-12)
+
+
 def test_kmeans_is_deterministic_by_seed():
     shapes = np.random.default_rng(5).uniform(5, 200, (400, 2))
     a, b = kmeans_anchors(shapes, 6, seed=2), kmeans_anchors(shapes, 6, seed=2)

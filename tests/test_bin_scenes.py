@@ -148,7 +148,7 @@ def test_yolo_files_read_back_exactly(written):
 def test_an_unrelated_folder_is_never_replaced(tmp_path):
     (tmp_path / "mine").mkdir()
     (tmp_path / "mine" / "photo.jpg").write_bytes(b"precious")
-    with pytest.raises(UserError, match="not a YOLO dataset"):
+    with pytest.raises(UserError, match="was not written by the toolchain"):
         bin_scenes.write_dataset(tmp_path / "mine", 1, (1, 0, 0), 0, 64, 64, "lab", 1)
     assert (tmp_path / "mine" / "photo.jpg").read_bytes() == b"precious"
     assert not list(tmp_path.glob(".*tmp*")), "no temporary folder left behind"

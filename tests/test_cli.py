@@ -45,7 +45,7 @@ def test_validate_reports_every_problem(tmp_path):
 
 def test_eval_before_train_is_a_user_error(tmp_path):
     code, out, err = toolchain("eval", RECIPE, "--out", tmp_path)
-    assert code == 2 and "model.pt: no checkpoint here" in err and "Traceback" not in err
+    assert code == 2 and "train: no results of `train` here" in err and "Traceback" not in err
 
 
 def test_chaincode_flow_end_to_end(tmp_path, capsys):
@@ -80,7 +80,9 @@ def test_chaincode_flow_end_to_end(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "broken.jpg: not a readable image" in printed and "empty.png: empty file" in printed
     report = json.loads((out / "eval-photos" / "metrics.json").read_text())
-    assert report["preprocessing"]["unreadable"] == 2 and report["count"] == 8
+    # the two unreadable files are skipped and counted, not scored as misses
+    assert report["preprocessing"]["skipped_unreadable"] == 2 and report["count"] == 6
+    assert sum(map(sum, report["confusion"])) + report["misses"] == 6
 
 
 def test_smoke_recipe_passes_its_gate_and_a_narrow_rom_fails_it(tmp_path):
@@ -105,10 +107,10 @@ def test_smoke_recipe_passes_its_gate_and_a_narrow_rom_fails_it(tmp_path):
 
 
 def test_same_recipe_same_dataset_bytes(tmp_path):
-    args = ["data", RECIPE, "data.scenes.per_class=3", "data.scenes.width=160", "data.scenes.height=120"]
+    args = ["data", RECIPE, "data.scenes.per_class=5", "data.scenes.width=160", "data.scenes.height=120"]
     assert main([*args, "--out", str(tmp_path / "a"), "workers=1"]) == 0
     assert main([*args, "--out", str(tmp_path / "b"), "workers=2"]) == 0
     a = sorted((tmp_path / "a" / "data" / "images").rglob("*.jpg"))
-    assert len(a) == 12
+    assert len(a) == 20
     for path in a:
         assert path.read_bytes() == (tmp_path / "b" / path.relative_to(tmp_path / "a")).read_bytes()

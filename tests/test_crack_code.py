@@ -37,7 +37,7 @@ def test_origin_is_leftmost_pixel_of_first_row():
 def test_object_touching_the_image_border():
     mask = np.ones((3, 4), bool)
     start, codes = crack_code(mask)
-    assert start == (0, 0) and len(codes) == 2 * (3 + 4)
+    assert start == (0, 0) and codes.tolist() == [E] * 4 + [S] * 3 + [W] * 4 + [N] * 3
 
 
 def test_diagonal_neighbours_are_one_blob():

@@ -24,8 +24,8 @@ from toolchain.models.darknet import (
     DarknetModel, count_parameters, export_onnx, read_darknet_weights, split_head, write_darknet_weights, yolo_decode,
 )
 from toolchain.models.darknet_cfg import (
-    darknet_bflops, parse_cfg, read_cfg, remove_layers, scale_width, scaled_filters, set_classes, set_input_size,
-    write_cfg, yolo_heads,
+    YoloHead, darknet_bflops, parse_cfg, read_cfg, remove_layers, scale_width, scaled_filters, set_classes,
+    set_input_size, write_cfg, yolo_heads,
 )
 
 STOCK = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")
@@ -487,15 +487,18 @@ def test_other_darknet_layers_match_reference(tmp_path):
 
 
 def test_yolo_decode_matches_darknet_get_yolo_box(tmp_path):
-    for sections, size in ((stock(), 96), (parse_cfg(FEATURES_CFG), 40)):
-        model, raw, reference = against_reference(sections, tmp_path, size, size)
+    # (height, width): square, and a 96 x 160 network (3 x 5 and 6 x 10 maps) where a swapped
+    # width and height would show.
+    for sections, height, width in ((stock(), 96, 96), (stock(), 96, 160), (parse_cfg(FEATURES_CFG), 40, 40)):
+        model, raw, reference = against_reference(sections, tmp_path, height, width)
         for head, head_raw, (_, ref_out, options) in zip(model.yolo_heads, raw, reference):
-            decoded = yolo_decode(head_raw, head, size, size)
+            decoded = yolo_decode(head_raw, head, width, height)
             planes = split_head(torch.from_numpy(ref_out)[None], head)
             close(decoded.objectness, planes[..., 4])
             close(decoded.class_probs, planes[..., 5:])
-            for n, row, col in ((0, 0, 0), (len(head.mask) - 1, 1, 2), (1, 2, 1)):
-                expected = DarknetReference.yolo_box(ref_out, options, n, row, col, size, size)
+            rows, cols = ref_out.shape[1:]
+            for n, row, col in ((0, 0, 0), (len(head.mask) - 1, 1, 2), (1, 2, 1), (1, rows - 1, cols - 1)):
+                expected = DarknetReference.yolo_box(ref_out, options, n, row, col, width, height)
                 close(decoded.boxes[0, n, row, col], expected)
 
 
@@ -507,8 +510,26 @@ def test_yolo_decode_by_hand():
     raw[0, 85 + 4, 3, 5] = 10.0
     boxes, objectness, probs = yolo_decode(raw, head, 416, 416)
     assert torch.allclose(boxes[0, 1, 3, 5], torch.tensor([5.5 / 26, 3.5 / 26, 2 * 23 / 416, 27 / 416]))
-    assert objectness[0, 1, 3, 5] == torch.sigmoid(torch.tensor(10.0))
+    assert float(objectness[0, 1, 3, 5]) == pytest.approx(1 / (1 + math.exp(-10)), rel=1e-6)   # 0.9999546
     assert probs.shape == (1, 3, 26, 26, 80) and float(probs[0, 0, 0, 0, 0]) == 0.5  # logistic, not softmax
+
+
+def test_yolo_decode_on_a_non_square_network_by_hand():
+    """Width and height are not interchangeable: a 96 x 64 network with a 3-column, 2-row map."""
+    head = YoloHead(layer=0, mask=(0, 1), anchors=((24, 32), (48, 16)), all_anchors=((24, 32), (48, 16)),
+                    classes=1, num=2, ignore_thresh=0.7, scale_x_y=1.0)
+    raw = torch.zeros(1, 2 * 6, 2, 3)           # (N, A * (5 + C), rows H = 2, columns W = 3)
+    # Anchor 1 (channels 6..11) at row 1, column 2: tx 0 (sigmoid 1/2), ty log 3 (sigmoid 3/4),
+    # tw log 1.5, th log 2.
+    raw[0, 7, 1, 2], raw[0, 8, 1, 2], raw[0, 9, 1, 2] = math.log(3), math.log(1.5), math.log(2)
+    boxes = yolo_decode(raw, head, 96, 64).boxes
+    assert boxes.shape == (1, 2, 2, 3, 4)
+    # cx = (2 + 1/2) / 3 columns, cy = (1 + 3/4) / 2 rows, w = 48 * 1.5 / 96, h = 16 * 2 / 64.
+    assert torch.allclose(boxes[0, 1, 1, 2], torch.tensor([5 / 6, 7 / 8, 3 / 4, 1 / 2]), atol=1e-6)
+    # Anchor 0 at row 0, column 0, raw zeros: cx = 0.5 / 3, cy = 0.5 / 2, w = 24 / 96, h = 32 / 64.
+    assert torch.allclose(boxes[0, 0, 0, 0], torch.tensor([1 / 6, 1 / 4, 1 / 4, 1 / 2]), atol=1e-6)
+    # Anchor 0 at row 1, column 1: cx = 1.5 / 3, cy = 1.5 / 2.
+    assert torch.allclose(boxes[0, 0, 1, 1], torch.tensor([1 / 2, 3 / 4, 1 / 4, 1 / 2]), atol=1e-6)
 
 
 def test_maxpool_size2_stride1_pads_bottom_right_with_minus_infinity():
@@ -558,7 +579,7 @@ def test_weights_round_trip_and_header(tmp_path):
     assert (tmp_path / "m.weights").stat().st_size == 20 + 4 * 8_858_734  # learnable + 2 stats per BN channel
     fresh = DarknetModel(stock())
     header = read_darknet_weights(fresh, tmp_path / "m.weights")
-    assert header == (0, 2, 0, 64_000)
+    assert header == (0, 2, 0, 64_000, 24)  # major, minor, revision, seen, layers loaded
     for (name, a), b in zip(model.state_dict().items(), fresh.state_dict().values()):
         assert torch.equal(a, b), name
 

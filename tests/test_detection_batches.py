@@ -1,5 +1,7 @@
 """Letterbox, augmentation and batches: boxes stay on their objects, exactly where no pixels move."""
 
+import math
+
 import cv2
 import numpy as np
 import pytest
@@ -147,4 +149,27 @@ def test_detections_map_back_to_original_pixels():
     assert found.shape == (1, 6)
     # network box (0, 32)-(32, 64) -> original (0, 50)-(100, 150), clipped to the 100 px height
     assert np.allclose(found[0, :4], [0, 50, 100, 100]) and found[0, 5] == 1
-    assert found[0, 4] == pytest.approx(torch.sigmoid(torch.tensor(10.0)).item() ** 2)
+    assert found[0, 4] == pytest.approx((1 / (1 + math.exp(-10))) ** 2, rel=1e-6)   # objectness * class prob
+
+
+def test_detections_on_a_non_square_network_by_hand():
+    """A 96 x 64 network: boxes are scaled by the width across and the height down, never swapped."""
+    from toolchain.models.darknet_cfg import YoloHead
+    from toolchain.models.yolo_postprocess import detections
+
+    head = YoloHead(layer=0, mask=(0,), anchors=((48, 16),), all_anchors=((48, 16),), classes=1, num=1,
+                    ignore_thresh=0.7, scale_x_y=1.0)
+    raw = torch.full((1, 6, 2, 3), -10.0)   # 2 rows, 3 columns: 32 px cells
+    raw[0, 0:4] = 0.0                       # every box on its cell centre, anchor-sized: 48 x 16 px
+    raw[0, 4, 1, 2] = 10.0                  # objectness at row 1, column 2
+    raw[0, 5, 1, 2] = 10.0
+    # centre ((2 + 0.5) / 3 * 96, (1 + 0.5) / 2 * 64) = (80, 48); 48 x 16 px -> (56, 40)-(104, 56)
+    found = detections([raw], [head], 96, 64)[0]
+    assert found.shape == (1, 6)
+    assert np.allclose(found[0, :4], [56, 40, 104, 56], atol=1e-4) and found[0, 5] == 0
+    # 300 x 100 into 96 x 64: 96 / 300 = 0.32 < 64 / 100, so 96 x (100 * 96 // 300 = 32), 16 px down.
+    # x / 0.32: 56 -> 175, 104 -> 325 (clipped to 300); (y - 16) / 0.32: 40 -> 75, 56 -> 125 (clipped to 100).
+    box = letterbox_geometry(300, 100, 96, 64)
+    assert (box.scale_x, box.scale_y, box.pad_x, box.pad_y) == (0.32, 0.32, 0, 16)
+    found = detections([raw], [head], 96, 64, [box])[0]
+    assert np.allclose(found[0, :4], [175, 75, 300, 100], atol=1e-3)

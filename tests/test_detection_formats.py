@@ -172,6 +172,9 @@ def test_yolo_whole_dataset_mistakes_raise(yolo, tmp_path):
         read_yolo(yolo, "train")
     with pytest.raises(UserError, match=r"nc is 3 but names lists 2 classes"):
         yolo_names(yolo)
+    text(yolo / "data.yaml", "names: [ring, blank, ring]\ntrain: images/train\n")
+    with pytest.raises(UserError, match=r"data.yaml:1: names: 'ring' listed twice; class names must differ"):
+        read_yolo(yolo, "train")
     text(yolo / "data.yaml", "names: [a\ntrain: images/train\n")
     with pytest.raises(UserError, match="not valid YAML"):
         read_yolo(yolo, "train")
@@ -406,7 +409,7 @@ def test_conversion_keeps_clashing_names_apart(tmp_path):
     third = image(tmp_path / "y/A.jpg")
     samples = [_labelled(first, 0), _labelled(second, 1), _labelled(third, 1)]
     convert_to_yolo(samples, ["blank", "ring"], tmp_path / "out", split="val")
-    names = sorted(p.name for p in (tmp_path / "out/images/val").iterdir())
+    names = sorted(p.name for p in (tmp_path / "out/images/val").iterdir() if not p.name.startswith("."))
     assert names == ["A_2.jpg", "a.png", "a_1.png"]
     back, _ = read_yolo(tmp_path / "out", "val")
     assert {s.image.name: s.classes.tolist() for s in back} == {"A_2.jpg": [1], "a.png": [0], "a_1.png": [1]}
@@ -414,7 +417,7 @@ def test_conversion_keeps_clashing_names_apart(tmp_path):
 
 def test_conversion_refuses_to_replace_a_folder_that_is_not_a_dataset(tmp_path):
     text(tmp_path / "home/notes.txt", "precious")
-    with pytest.raises(UserError, match="not a YOLO dataset"):
+    with pytest.raises(UserError, match="was not written by the toolchain"):
         convert_to_yolo([], ["blank"], tmp_path / "home")
     assert (tmp_path / "home/notes.txt").read_text() == "precious"
     convert_to_yolo([], ["blank"], tmp_path / "fresh")

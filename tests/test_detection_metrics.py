@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from toolchain import artifacts
 from toolchain.metrics.detection import darknet_average_precision, evaluate, nms, without_curves
 from toolchain.plots import pr_curves
 
@@ -222,8 +223,13 @@ def test_hand_computed_ap50():
     predictions, truths = _hand_case()
     report = evaluate(predictions, truths, 1)
     assert report["map50"] == pytest.approx(5 / 9, abs=1e-15)
-    assert report["per_class"]["0"]["ap50"] == report["map50"]
+    assert report["per_class"]["0"]["ap50"] == pytest.approx(5 / 9, abs=1e-15)
     assert darknet_average_precision([True, False, True, False], 3) == pytest.approx(5 / 9, abs=1e-15)
+    # the PR curve is the table above, one point per ranked detection
+    curve = report["curves"]["0"]
+    assert np.asarray(curve["score"]).tolist() == [0.9, 0.8, 0.7, 0.6]
+    assert np.allclose(curve["precision"], [1, 1 / 2, 2 / 3, 2 / 4], rtol=0, atol=1e-15)
+    assert np.allclose(curve["recall"], [1 / 3, 1 / 3, 2 / 3, 2 / 3], rtol=0, atol=1e-15)
 
 
 def test_hand_computed_figures_at_the_confidence_threshold():
@@ -331,7 +337,7 @@ def test_pr_plot_is_a_png(tmp_path):
     path = tmp_path / "eval" / "pr.png"
     pr_curves(evaluate(predictions, truths, k), path)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert [p.name for p in path.parent.iterdir()] == ["pr.png"]
+    assert [p.name for p in path.parent.iterdir() if p.name != artifacts.RECORD] == ["pr.png"], "no temporary left"
 
 
 # ------------------------------------------------------------------ NMS

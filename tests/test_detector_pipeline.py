@@ -2,6 +2,7 @@
 trained model as Darknet files OpenCV runs; --convert from Labelme and COCO with bad labels."""
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -67,7 +68,21 @@ def test_eval_on_a_users_yolo_folder(run_folder):
     report = json.loads((run_folder / "eval-dataset" / "metrics.json").read_text())
     assert report["images"] == 8 and "map50" in report
     # --data picks that folder's test split: the run's own eval of the same images
+    assert report["data"].endswith("(test)") and report["skipped"] == 0
     assert report["map50"] == json.loads((run_folder / "eval" / "metrics.json").read_text())["map50"]
+
+
+def test_eval_data_leaves_skipped_images_out_of_the_figures(run_folder, tmp_path):
+    """An unreadable image is listed and counted, not scored as an image where nothing was found."""
+    users = tmp_path / "users"
+    shutil.copytree(run_folder / "data" / "dataset", users)
+    (users / "images" / "test" / "broken.jpg").write_bytes(b"\xff\xd8\xff garbage")
+    (users / "labels" / "test" / "broken.txt").write_text("1 0.5 0.5 0.2 0.2\n")
+    assert main(["eval", SMOKE, "--out", str(run_folder), "--data", str(users)]) == 0
+    report = json.loads((run_folder / "eval-users" / "metrics.json").read_text())
+    own = json.loads((run_folder / "eval" / "metrics.json").read_text())
+    assert (report["images"], report["skipped"]) == (8, 1) and "broken.jpg" in report["problems"][0]
+    assert report["map50"] == own["map50"] and report["per_class"] == own["per_class"]
 
 
 def test_anchor_tool_beats_the_cfg_anchors_on_its_dataset(run_folder, capsys):

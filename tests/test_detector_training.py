@@ -103,7 +103,7 @@ def test_a_second_ctrl_c_mid_step_saves_nothing(scenes, tmp_path, monkeypatch):
         return parts
 
     monkeypatch.setattr(detector, "_train_step", step_then_two_ctrl_c)
-    with pytest.raises(RunFailure, match="training stopped"):
+    with pytest.raises(RunFailure, match="interrupted at once by a second Ctrl-C"):
         train_detector(tiny_model(), train, val, settings(), 0, tmp_path / "c.pt", "same")
     assert not (tmp_path / "c.pt").exists()
 

@@ -136,7 +136,7 @@ def test_same_graph_same_bytes(tmp_path, graph_and_codes):
     _, graph, _ = graph_and_codes
     for folder in ("a", "b"):
         hardware_files.write(graph, tmp_path / folder, "core", "blocked", list(hardware_files.SOURCES), {"r": 1})
-    files = sorted(p.name for p in (tmp_path / "a").iterdir())
+    files = sorted(p.name for p in (tmp_path / "a").iterdir() if not p.name.startswith("."))
     assert len(files) == 18
     for name in files:
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name

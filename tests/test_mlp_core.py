@@ -35,13 +35,18 @@ def core_graph(codes_bits, x, rom1, bias1, acc1, address, rom3, rom2, bias2, acc
     return graph
 
 
-def test_hand_computed_two_two_two_network():
+def hand_network(rom2, bias2):
+    """The 2-input, 2-hidden network of the hand-computed tests, with the output layer given."""
     p = lambda fmt, words: Param(fmt, np.asarray(words, np.int64))
-    graph = core_graph(
+    return core_graph(
         codes_bits=2, x=Fixed(2, 1),
         rom1=p(Fixed(4, 2), [[3, -2], [1, 5]]), bias1=p(Fixed(6, 3), [4, -3]), acc1=Fixed(8, 3),
         address=Fixed(3, 1), rom3=p(Fixed(4, 3), [0, 3, 5, 7, -8, -7, -5, -3]),
-        rom2=p(Fixed(4, 2), [[2, -1], [-3, 4]]), bias2=p(Fixed(6, 5), [5, -6]), acc2=Fixed(10, 5), outputs=2)
+        rom2=p(Fixed(4, 2), rom2), bias2=p(Fixed(6, 5), bias2), acc2=Fixed(10, 5), outputs=len(bias2))
+
+
+def test_hand_computed_two_two_two_network():
+    graph = hand_network([[2, -1], [-3, 4]], [5, -6])
     result = engine.run(graph, {"codes": np.array([[3, 0], [1, 2], [0, 3]])})
     # codes (3, 0) -> x (1, -2); acc1 = (4 + 3 - 2, -3 - 2 - 10) = (5, -15)
     # address = half-up shift by 3 - 1 = 2: ((5 + 2) >> 2, (-15 + 2) >> 2) = (1, -4)
@@ -188,6 +193,15 @@ def test_ties_go_to_the_lowest_class_index():
     assert result.words("class").tolist() == [0, 0, 0, 0]
 
 
+def test_a_tie_between_later_classes_goes_to_the_first_of_them():
+    """acc2 = (-6, 5, 5): the max circuit keeps class 1, not class 0 nor the last of the tie."""
+    graph = hand_network(np.zeros((2, 3)), [-6, 5, 5])
+    result = engine.run(graph, {"codes": np.array([[3, 0], [1, 2]])})
+    # rom2 is all zero, and bias2 has acc2's exponent: acc2 is bias2 itself for every input
+    assert result.words("acc2").tolist() == [[-6, 5, 5], [-6, 5, 5]]
+    assert result.words("class").tolist() == [1, 1]
+
+
 def test_schedule_of_the_paper():
     assert mlp_core.cycles(16, 32) == {"layer1": 17, "rom3": 1, "layer2": 33, "max": 1, "total": 52}
 
@@ -203,11 +217,15 @@ def test_build_graph_has_the_papers_roms_and_follows_the_float_network():
     assert shapes == {"rom1": ((16, 32), 12), "bias1": ((32,), 16), "rom3": ((256,), 8),
                       "rom2": ((32, 4), 8), "bias2": ((4,), 16)}
     assert graph.meta["cycles"]["total"] == 52
-    # ROM3 holds tanh at each address value, quantized to the activation format
-    address, h = graph.tensors["address"].format, graph.tensors["h"].format
-    for pattern in (0, 1, 100, 127, 128, 200, 255):
-        value = address.to_float(address.from_unsigned(pattern))
-        assert graph.params["rom3"].words[pattern] == h.quantize(np.tanh(value))[0]
+    # ROM3 holds tanh at each address value, quantized to the activation format. The address
+    # calibrates to fixed<8,5> (step 1/32) and h to fixed<8,7> (tanh * 128, half up, saturated):
+    #   pattern 0 -> 0: 0;  1 -> 1/32: tanh 0.031240 * 128 = 3.999 -> 4
+    #   100 -> 3.125: 0.996147 * 128 = 127.51 -> 128 -> 127 (saturated);  127 -> 3.96875: 127.91 -> 127
+    #   128 -> -128/32 = -4: -0.999329 * 128 = -127.91 -> -128;  200 -> -56/32 = -1.75: -0.941376 * 128
+    #   = -120.496 -> floor(-119.996) = -120;  255 -> -1/32: -3.999 -> -4
+    assert (str(graph.tensors["address"].format), str(graph.tensors["h"].format)) == ("fixed<8,5>", "fixed<8,7>")
+    patterns = [0, 1, 100, 127, 128, 200, 255]
+    assert graph.params["rom3"].words[patterns].tolist() == [0, 4, 127, 127, -128, -120, -4]
     result = engine.run(graph, {"codes": codes})
     with torch.no_grad():
         floating = model(torch.from_numpy(codes)).argmax(1).numpy()

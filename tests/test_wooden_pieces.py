@@ -61,7 +61,7 @@ def test_write_dataset_layout_and_determinism(tmp_path):
 def test_an_unrelated_folder_is_never_replaced(tmp_path):
     (tmp_path / "mine").mkdir()
     (tmp_path / "mine" / "photo.jpg").write_bytes(b"precious")
-    with pytest.raises(UserError, match="not a rendered dataset"):
+    with pytest.raises(UserError, match="was not written by the toolchain"):
         write_dataset(tmp_path / "mine", ["circle"], 1, 0, 160, 120, "red", (0, 1), "lab", 1)
     assert (tmp_path / "mine" / "photo.jpg").read_bytes() == b"precious"
 

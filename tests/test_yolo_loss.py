@@ -107,6 +107,31 @@ def test_giou_hand_case_and_giou_box_loss():
     assert float(raw.grad[0, 6, 0, 0]) == pytest.approx(-0.5 * (0.5 / 0.09) * 0.25 / 2, rel=1e-4)
 
 
+def test_non_square_network_assigns_and_decodes_by_width_and_height():
+    """A 96 x 64 network with a 3-column, 2-row map: no width/height swap in assignment, decode or box terms."""
+    h = head((0, 1), anchors=((48, 16), (16, 48)), classes=1, ignore=0.7)
+    # A 40 x 24 px truth centred at (0.75, 0.75): IoU with 48 x 16 is 640 / 1088, with 16 x 48 it is
+    # 384 / 1344, so anchor 0 (read as 26.7 x 36 px, swapped, it would go to anchor 1).
+    # Its cell: column floor(0.75 * 3) = 2, row floor(0.75 * 2) = 1; inside it x 0.25, y 0.5.
+    targets = torch.tensor([[0, 0, 0.75, 0.75, 40 / 96, 24 / 64]])
+    found = assign(h, targets, 2, 3, 96, 64)
+    assert (found.anchor.tolist(), found.row.tolist(), found.col.tolist()) == ([0], [1], [2])
+    # Raw entries that decode to the truth: tx = logit(0.25) = log(1/3), ty = 0,
+    # tw = log(40 / 48), th = log(24 / 16): cx = 2.25 / 3, cy = 1.5 / 2, w = 40 / 96, h = 24 / 64.
+    raw = torch.zeros(1, 2 * 6, 2, 3)
+    raw[0, 0, 1, 2], raw[0, 2, 1, 2], raw[0, 3, 1, 2] = math.log(1 / 3), math.log(40 / 48), math.log(24 / 16)
+    for box_loss in ("mse", "giou"):
+        _, parts = YoloLoss([h], 96, 64, box_loss=box_loss, iou_normalizer=0.5)([raw], targets)
+        assert parts["box"] == pytest.approx(0.0, abs=1e-5), box_loss
+    # tw = 0 instead: the box is the anchor's 48 px wide. MSE: (2 - w h) * 0.5 * log(40/48)^2 with
+    # w h = 40/96 * 24/64 = 0.15625; GIoU: same centre and height, IoU = hull ratio = 40 / 48.
+    raw[0, 2, 1, 2] = 0.0
+    _, parts = YoloLoss([h], 96, 64)([raw], targets)
+    assert parts["box"] == pytest.approx(1.84375 * 0.5 * math.log(40 / 48) ** 2, rel=1e-5)
+    _, parts = YoloLoss([h], 96, 64, box_loss="giou", iou_normalizer=0.5)([raw], targets)
+    assert parts["box"] == pytest.approx(0.5 * (1 - 40 / 48), rel=1e-5)
+
+
 def test_loss_falls_when_overfitting_one_batch():
     torch.manual_seed(0)
     sections = scale_width(set_input_size(set_classes(read_cfg(STOCK), 2), 64, 64), 0.125)

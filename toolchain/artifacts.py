@@ -1,15 +1,23 @@
-"""Writing a run's output folder without ever leaving a half-written file.
+"""Writing a run's output folder: never a half-written file, never over a file the toolchain did not write.
 
-Every file goes to a temporary name beside its target and is renamed over it, so a crash
-or Ctrl-C leaves either the old file or the new one; a whole folder (a dataset) is filled
-beside its place and moved in likewise (`staged_folder`). Each stage writes into its own
-sub-folder of the run (`<out>/train`, `<out>/eval`, ...) the resolved recipe it ran with
-(`recipe.yaml`) and its figures (`metrics.json`); later stages read earlier stages' files
-from the same run folder.
+Atomic: every file goes to a unique temporary name beside its target (with the user's umask)
+and is renamed over it, so a crash, Ctrl-C or full disk leaves the old file or the new one;
+a whole folder (a dataset, the export) is filled beside its place and moved in likewise
+(`staged_folder`).
+
+Ownership: every folder the toolchain writes into holds a record, `.written-by-toolchain.json`,
+of the files it wrote there (name -> sha256). A file may be replaced only while the record
+lists it with its present content; anything else (a user's own file, or one of ours the user
+edited) is kept: writing over it is refused with one line, and a folder replaced whole keeps
+the user's files (they move into the new folder). A non-empty folder without a record is not
+ours and is never replaced. Each stage writes into its own sub-folder of the run
+(`<out>/train`, ...) the resolved recipe it ran with (`recipe.yaml`), its figures
+(`metrics.json`) and what it was made from (`stage.json`, see `toolchain.provenance`).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -22,18 +30,21 @@ import numpy as np
 
 from toolchain.errors import UserError
 
+RECORD = ".written-by-toolchain.json"
+
 
 def write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    _check_replaceable(path)
+    tmp = _temporary_file(path)
     try:
-        with os.fdopen(fd, "wb") as f:
+        with open(tmp, "wb") as f:
             f.write(data)
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
+    _remember(path, hashlib.sha256(data).hexdigest())
 
 
 def write_text(path: Path, text: str) -> None:
@@ -47,54 +58,89 @@ def write_json(path: Path, value) -> None:
 def write_with(path: Path, save) -> None:
     """Call `save(tmp_path)` for a writer that wants a file name (torch.save, savefig)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    _check_replaceable(path)
+    tmp = _temporary_file(path, keep_suffix=True)
     try:
         save(tmp)
+        digest = _sha256(tmp)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-
-
-def replace_folder(tmp: Path, final: Path) -> None:
-    """Move a fully written folder into place, removing what was there before."""
-    old = final.with_name(f".{final.name}.old")
-    if old.exists():
-        shutil.rmtree(old)
-    if final.exists():
-        os.replace(final, old)
-    os.replace(tmp, final)
-    if old.exists():
-        shutil.rmtree(old)
+    _remember(path, digest)
 
 
 @contextmanager
 def staged_folder(final: Path) -> Iterator[Path]:
     """An empty folder beside `final` to fill; moved over `final` when the block ends without error.
 
-    A crash or Ctrl-C while it is filled leaves `final` as it was (and the half-written
-    folder, which the next call clears).
+    A crash, Ctrl-C or full disk while it is filled leaves `final` as it was; files of the
+    user's in `final` move into the new folder (one of the new files of the same name is refused).
     """
     final = Path(final)
-    tmp = final.with_name(f".{final.name}.tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    yield tmp
-    replace_folder(tmp, final)
+    refuse_foreign(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    _recover(final)
+    for stale in final.parent.glob(f".{final.name}.tmp-*"):   # left by a killed run; the run lock makes this safe
+        shutil.rmtree(stale, ignore_errors=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.tmp-", dir=final.parent))
+    os.chmod(tmp, 0o777 & ~_umask())
+    try:
+        yield tmp
+        _swap_in(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
-def refuse_to_replace(root: Path, marker: str, what: str, instead: str = "an empty or new folder") -> None:
-    """Writing a dataset replaces its folder; refuse when that folder holds something else.
+def _swap_in(tmp: Path, final: Path) -> None:
+    """Move a fully written folder into place; what the toolchain wrote there before goes, the user's files stay."""
+    tmp, final = Path(tmp), Path(final)
+    _record_tree(tmp)
+    _recover(final)
+    if final.exists():
+        refuse_foreign(final)
+        for rel in _foreign_files(final):
+            target = tmp / rel
+            if target.exists() or target.is_symlink():
+                raise UserError(f"{final / rel}: not written by the toolchain; refusing to replace it with a new "
+                                f"file of that name: move it away first")
+            target.parent.mkdir(parents=True, exist_ok=True)
+            _keep(final / rel, target)
+        old = final.with_name(f".{final.name}.old")
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(final, old)
+        os.replace(tmp, final)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, final)
 
-    A folder holding `marker` (the file every such dataset has) was written by us and may go;
-    `what` names the kind of dataset and `instead` what to choose, in the message.
+
+def refuse_foreign(root: Path) -> None:
+    """Refuse (UserError) to replace a folder that the toolchain did not write, or whose files of ours a user changed.
+
+    Files the user added beside ours are not a reason to refuse: `_swap_in` keeps them.
     """
     root = Path(root)
-    if root.is_dir() and any(root.iterdir()) and not (root / marker).is_file():
-        raise UserError(f"{root}: exists and is not {what} (no {marker}); refusing to replace it, "
-                        f"choose {instead}")
+    if root.is_symlink() or (root.exists() and not root.is_dir()):
+        raise UserError(f"{root}: exists and is not a folder; refusing to replace it: choose another --out")
+    if not root.is_dir() or not any(root.iterdir()):
+        return
+    if not (root / RECORD).is_file():
+        raise UserError(f"{root}: exists and was not written by the toolchain; refusing to replace it: "
+                        f"choose an empty or new folder")
+    for folder, _, names in os.walk(root):
+        record = _record(Path(folder))
+        for name in names:
+            if name in record and not _owned(Path(folder) / name, record):
+                raise UserError(f"{Path(folder) / name}: changed since the toolchain wrote it; refusing to replace "
+                                f"it: move it away first")
+
+
+def owned(path: Path) -> bool:
+    """Whether the toolchain wrote `path` and it is unchanged since (so it may be replaced)."""
+    path = Path(path)
+    return _owned(path, _record(path.parent))
 
 
 def read_json(path: Path) -> dict:
@@ -104,12 +150,118 @@ def read_json(path: Path) -> dict:
         raise UserError(f"{path}: not found; run the stage that writes it first") from None
     except json.JSONDecodeError as exc:
         raise UserError(f"{path}:{exc.lineno}: not valid JSON: {exc.msg}") from None
+    except UnicodeDecodeError:
+        raise UserError(f"{path}: not valid JSON (not UTF-8 text)") from None
 
 
 def record_stage(folder: Path, recipe, metrics: dict) -> None:
     """Write the resolved recipe and the stage's metrics into its folder."""
     write_text(Path(folder) / "recipe.yaml", recipe.to_yaml())
     write_json(Path(folder) / "metrics.json", metrics)
+
+
+# ---- ownership records ------------------------------------------------------------------------
+
+def _check_replaceable(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        raise UserError(f"{path}: is a folder; refusing to replace it with a file")
+    if (path.exists() or path.is_symlink()) and not owned(path):
+        raise UserError(f"{path}: not written by the toolchain (or changed since it was); refusing to replace it: "
+                        f"move it away or choose another --out")
+    path.parent.mkdir(parents=True, exist_ok=True)
+
+
+def _record(folder: Path) -> dict:
+    try:
+        files = json.loads((folder / RECORD).read_text(encoding="utf-8")).get("files", {})
+        return files if isinstance(files, dict) else {}
+    except (OSError, ValueError, AttributeError):
+        return {}
+
+
+def _owned(path: Path, record: dict) -> bool:
+    if path.is_symlink() or not path.is_file() or path.name not in record:
+        return False
+    return record[path.name] == _sha256(path)
+
+
+def _remember(path: Path, digest: str) -> None:
+    record = _record(path.parent)
+    record[path.name] = digest
+    _write_record(path.parent, record)
+
+
+def _write_record(folder: Path, record: dict) -> None:
+    text = json.dumps({"written_by": "toolchain", "files": dict(sorted(record.items()))}, indent=1) + "\n"
+    tmp = _temporary_file(folder / RECORD)
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, folder / RECORD)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _record_tree(root: Path) -> None:
+    """Record every file of a freshly filled folder as the toolchain's (one record per sub-folder)."""
+    for folder, _, names in os.walk(root):
+        files = {n: _sha256(Path(folder) / n) for n in names if n != RECORD}
+        _write_record(Path(folder), files)
+
+
+def _foreign_files(root: Path) -> list[Path]:
+    """Paths (relative to `root`) of the files in `root` that the toolchain did not write."""
+    found = []
+    for folder, dirs, names in os.walk(root):
+        record = _record(Path(folder))
+        found += [Path(folder, n).relative_to(root) for n in names
+                  if n != RECORD and not _owned(Path(folder) / n, record)]
+        found += [Path(folder, d).relative_to(root) for d in dirs if Path(folder, d).is_symlink()]
+    return found
+
+
+def _keep(source: Path, target: Path) -> None:
+    """Put a user's file into the new folder without ever having it in neither place (a hard link, else a copy)."""
+    if source.is_symlink():
+        os.symlink(os.readlink(source), target)
+        return
+    try:
+        os.link(source, target)
+    except OSError:
+        shutil.copy2(source, target)
+
+
+def _recover(final: Path) -> None:
+    """A run killed between the two renames of `_swap_in` left only `.<name>.old`: put it back."""
+    old = final.with_name(f".{final.name}.old")
+    if old.is_dir() and not final.exists():
+        os.replace(old, final)
+
+
+# ---- temporary names ------------------------------------------------------------------------
+
+def _temporary_file(path: Path, keep_suffix: bool = False) -> Path:
+    """A new, unique, empty file beside `path` with the permissions a plain open() would give it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=(".tmp" + path.suffix) if keep_suffix else ".tmp",
+                               dir=path.parent)
+    os.close(fd)
+    os.chmod(tmp, 0o666 & ~_umask())
+    return Path(tmp)
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def _plain(value):

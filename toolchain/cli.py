@@ -15,13 +15,14 @@ import sys
 import time
 from pathlib import Path
 
-from toolchain import __version__, recipe as recipes
+from toolchain import __version__, recipe as recipes, run_lock
 from toolchain.errors import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, RunFailure, UserError
 
 COMMANDS = {
     "data": "render the synthetic dataset, check the images of data.path, or --convert labels to YOLO",
     "anchors": "detector recipes: k-means anchors for the training boxes, beside the cfg's",
     "train": "pre-process the images and train the network",
+    "prune": "detector recipes: head contributions, drop heads, prune channels by the BN layers, fine-tune",
     "eval": "evaluate the trained network on the test split, or on --data DIR",
     "quantize": "dynamic fixed point: the trained network as an integer graph",
     "export": "write ROM images (COE/MEM/MIF), C and VHDL headers, ONNX, test vectors, manifest",
@@ -85,6 +86,15 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return EXIT_FAILURE
+    except OSError as exc:               # a full disk, a read-only file system, a folder we may not create
+        print(f"failed: {_os_problem(exc)}", file=sys.stderr)
+        return EXIT_FAILURE
+
+
+def _os_problem(exc: OSError) -> str:
+    """One line for an I/O failure: the file and what the system said, nothing written half (see artifacts)."""
+    what = exc.strerror or (str(exc).splitlines() or [type(exc).__name__])[0][:200]
+    return f"{exc.filename}: {what}" if exc.filename else what
 
 
 def _dispatch(args) -> int:
@@ -105,7 +115,6 @@ def _dispatch(args) -> int:
         raise UserError(f"{args.recipe}: task {recipe.task} has no {args.command} command "
                         f"(it has {', '.join(pipeline.COMMANDS)})")
     out = args.out or Path("exports") / recipe.name
-    out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     extra = {"data_dir": getattr(args, "data", None), "convert": getattr(args, "convert", None)}
     extra = {key: value for key, value in extra.items() if value is not None}
@@ -114,6 +123,7 @@ def _dispatch(args) -> int:
         if key not in accepted:
             flag = {"data_dir": "--data", "convert": "--convert"}[key]
             raise UserError(f"{args.recipe}: {args.command} of a {recipe.task} recipe takes no {flag}")
-    headline = stage(recipe, out, **extra)
+    with run_lock.locked(out, args.command):
+        headline = stage(recipe, out, **extra)
     print(f"{headline}  [{time.perf_counter() - started:.1f} s{' in all' if args.command == 'run' else ''}]")
     return EXIT_OK

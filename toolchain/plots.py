@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from toolchain.artifacts import write_with
+from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, read_image
 
 
 def _pyplot():
@@ -92,14 +93,16 @@ def detector_losses(history: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def detection_examples(samples, predictions, truths, names: list[str], path: Path, threshold: float = 0.25) -> None:
+def detection_examples(samples, predictions, truths, names: list[str], path: Path, threshold: float = 0.25,
+                       max_pixels: int = DEFAULT_MAX_PIXELS) -> None:
     """A JPEG grid of images with their labelled boxes (green) and predictions above `threshold`
-    (red, with class and score)."""
+    (red, with class and score); an image that does not decode or has more than `max_pixels`
+    pixels is left out."""
     import cv2
 
     tiles = []
     for sample, found, truth in zip(samples, predictions, truths):
-        image = cv2.imread(str(sample.image))
+        image, _ = read_image(sample.image, max_pixels)
         if image is None:
             continue
         for x1, y1, x2, y2, _ in truth:
@@ -142,3 +145,47 @@ def pr_curves(report: dict, path: Path, title: str | None = None) -> None:
         write_with(path, lambda tmp: fig.savefig(tmp, format="png"))
     finally:
         plt.close(fig)
+
+
+def prune_thresholds(layers: dict, rule: str, path: Path) -> None:
+    """|a| of every channel per batch-normalized conv (log scale) against the rule's |a| threshold.
+
+    `layers` is `compress.bn_prune.prune`'s report["layers"]; kept channels are dark, removed
+    ones light; the gamma rule's threshold is on |gamma|, so no |a| line is drawn for it.
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.45 * len(layers) + 2), 4.0), dpi=100)
+    for x, (index, layer) in enumerate(sorted(layers.items())):
+        a = np.maximum(np.asarray(layer["abs_a"]), 1e-12)
+        kept = np.zeros(a.size, bool)
+        kept[layer["kept"]] = True
+        jitter = np.linspace(-0.25, 0.25, a.size) if a.size > 1 else np.zeros(1)
+        ax.scatter(x + jitter[kept], a[kept], s=4, color="tab:blue")
+        ax.scatter(x + jitter[~kept], a[~kept], s=4, color="tab:orange")
+        if "a" in layer["thresholds"]:
+            ax.hlines(layer["thresholds"]["a"], x - 0.4, x + 0.4, color="black", linewidth=1)
+    ax.set_yscale("log")
+    ax.set_xticks(range(len(layers)), [str(i) for i in sorted(layers)])
+    ax.set_xlabel("conv layer")
+    ax.set_ylabel("|a| = |gamma| / sqrt(var + eps)")
+    ax.set_title(f"{rule} rule: kept (blue), removed (orange); line: |a| threshold", fontsize=10)
+    fig.tight_layout()
+    write_with(path, lambda tmp: fig.savefig(tmp, format="png"))
+    plt.close(fig)
+
+
+def channels_per_layer(layers: dict, path: Path) -> None:
+    """Channels of every batch-normalized conv before and after pruning (seed 001's Table 3)."""
+    plt = _pyplot()
+    order = sorted(layers)
+    x = np.arange(len(order))
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.45 * len(order) + 2), 3.6), dpi=100)
+    ax.bar(x - 0.2, [layers[i]["before"] for i in order], 0.4, label="before")
+    ax.bar(x + 0.2, [layers[i]["after"] for i in order], 0.4, label="after")
+    ax.set_xticks(x, [str(i) for i in order])
+    ax.set_xlabel("conv layer")
+    ax.set_ylabel("channels")
+    ax.legend()
+    fig.tight_layout()
+    write_with(path, lambda tmp: fig.savefig(tmp, format="png"))
+    plt.close(fig)

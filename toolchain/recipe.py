@@ -5,8 +5,14 @@ the key means). A recipe may start from another with `base: other.yaml` (relativ
 and set only the keys it changes. Checking collects every problem before it reports, each as
 `file:line: key.path: what is wrong`, so a user mends a recipe in one pass. Keys a recipe
 leaves out take the schema's default; a key the schema does not know is an error with a
-did-you-mean. YAML is read with `yaml.safe_load` only, and an override's value is parsed
-the same safe way, then must match the key's type.
+did-you-mean; a schema's `rules` check what single keys cannot (a split that leaves a split
+empty, input bits too narrow for the codes). YAML is read with `yaml.safe_load` only, and an
+override's value is parsed the same safe way, then must match the key's type.
+
+A recipe file is not trusted either: a `base:` must name a .yaml / .yml file, a file whose
+aliases expand past `MAX_VALUES` values is refused before it is built, messages quote at most
+`QUOTE` characters of anything read from a file (escaped), and at most `MOST_PROBLEMS`
+problems are listed per recipe.
 """
 
 from __future__ import annotations
@@ -19,6 +25,16 @@ from typing import Any, Iterator, Mapping
 import yaml
 
 from toolchain.errors import UserError
+
+MAX_VALUES = 100_000       # values a recipe may expand to through YAML aliases (a "billion laughs" file has 10^9)
+QUOTE = 60                 # characters of a value read from a file that a message quotes
+MOST_PROBLEMS = 30         # problems listed for one recipe; the rest are counted
+
+
+def quote(value) -> str:
+    """A short, escaped rendering of a value read from a user's file, safe to put in a one-line message."""
+    text = repr(value)
+    return text if len(text) <= QUOTE else text[:QUOTE - 3] + "..."
 
 
 class Key:
@@ -41,7 +57,7 @@ class Key:
             return (None, None) if self.nullable else (None, f"must not be null ({self._what()})")
         if self.kind is list:
             if not isinstance(value, (list, tuple)):
-                return None, f"expected a list of {self.of.__name__}, got {value!r}"
+                return None, f"expected a list of {self.of.__name__}, got {quote(value)}"
             if self.length is not None:
                 lo, hi = self.length if isinstance(self.length, tuple) else (self.length,) * 2
                 if not lo <= len(value) <= hi:
@@ -67,21 +83,21 @@ def _scalar(kind, value, choices, low, high) -> tuple[Any, str | None]:
         try:
             value = float(value)
         except ValueError:
-            return None, f"expected a number, got {value!r}"
+            return None, f"expected a number, got {quote(value)}"
     if kind is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
     if kind is float and isinstance(value, float) and not math.isfinite(value):
-        return None, f"expected a finite number, got {value!r}"
+        return None, f"expected a finite number, got {quote(value)}"
     if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
-        return None, f"expected {_article(kind)}, got {value!r}"
+        return None, f"expected {_article(kind)}, got {quote(value)}"
     if choices is not None and value not in choices:
         close = difflib.get_close_matches(str(value), [str(c) for c in choices], n=1)
         hint = f"; did you mean {close[0]}?" if close else ""
-        return None, f"expected one of {', '.join(map(str, choices))}, got {value!r}{hint}"
+        return None, f"expected one of {', '.join(map(str, choices))}, got {quote(value)}{hint}"
     if low is not None and value < low:
-        return None, f"must be at least {low}, got {value!r}"
+        return None, f"must be at least {low}, got {quote(value)}"
     if high is not None and value > high:
-        return None, f"must be at most {high}, got {value!r}"
+        return None, f"must be at most {high}, got {quote(value)}"
     return value, None
 
 
@@ -90,10 +106,14 @@ def _article(kind) -> str:
 
 
 class Section:
-    """A mapping of named keys and sub-sections, in the order a recipe lists them."""
+    """A mapping of named keys and sub-sections, in the order a recipe lists them.
 
-    def __init__(self, doc: str, **children: "Key | Section | Table"):
-        self.doc, self.children = doc, children
+    `rules` (on a schema's root) are checks across keys: each takes the resolved values (a
+    `Node`) and returns (key path, what is wrong) pairs, reported at that key's line.
+    """
+
+    def __init__(self, doc: str, *, rules=(), **children: "Key | Section | Table"):
+        self.doc, self.children, self.rules = doc, children, tuple(rules)
 
 
 class Table:
@@ -168,13 +188,23 @@ def load(path: str | Path, overrides: list[str], schemas: Mapping[str, Section])
         where = places.get("task", f"{path}:1")
         close = difflib.get_close_matches(str(task), list(schemas), n=1)
         hint = f"; did you mean {close[0]}?" if close else ""
-        problems.append(f"{where}: task: expected one of {', '.join(schemas)}, got {task!r}{hint}")
-        raise UserError(*problems)
+        problems.append(f"{where}: task: expected one of {', '.join(schemas)}, got {quote(task)}{hint}")
+        raise UserError(*_at_most(problems))
     resolved = check(schemas[task], data, places, path)
     problems += resolved.problems
+    if not problems:
+        values = Node(resolved.values)
+        problems += [f"{places.get(key, path)}: {key}: {what}" for rule in schemas[task].rules
+                     for key, what in rule(values)]
     if problems:
-        raise UserError(*problems)
+        raise UserError(*_at_most(problems))
     return Recipe(resolved.values, path, list(overrides))
+
+
+def _at_most(problems: list[str]) -> list[str]:
+    if len(problems) <= MOST_PROBLEMS:
+        return problems
+    return problems[:MOST_PROBLEMS] + [f"... and {len(problems) - MOST_PROBLEMS} more problems"]
 
 
 def _read_with_bases(path: Path, places: dict, chain: list[Path]) -> tuple[dict, list[str]]:
@@ -185,11 +215,13 @@ def _read_with_bases(path: Path, places: dict, chain: list[Path]) -> tuple[dict,
         raise UserError(f"{path}: cannot read the recipe: {getattr(exc, 'strerror', None) or exc}")
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
+        _check_expansion(root, path)
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
+        # Only the parser's own words and the line: its str() would echo lines of the file.
         mark = getattr(exc, "problem_mark", None)
         where = f"{path}:{mark.line + 1}" if mark else str(path)
-        raise UserError(f"{where}: not valid YAML: {getattr(exc, 'problem', None) or exc}")
+        raise UserError(f"{where}: not valid YAML: {getattr(exc, 'problem', None) or type(exc).__name__}")
     if data is None:
         data = {}
     if not isinstance(data, dict):
@@ -200,12 +232,35 @@ def _read_with_bases(path: Path, places: dict, chain: list[Path]) -> tuple[dict,
     if base is None:
         places.update(own_places)
         return data, problems
-    base_path = (path.parent / str(base)).resolve()
+    if not isinstance(base, str) or Path(base).suffix.lower() not in (".yaml", ".yml"):
+        raise UserError(f"{own_places.get('base', path)}: base: must name another recipe, a .yaml or .yml file, "
+                        f"not {quote(base)}")
+    base_path = (path.parent / base).resolve()
     if base_path in chain or len(chain) > 8:
         raise UserError(f"{own_places.get('base', path)}: base: {base} leads back to itself")
     merged, base_problems = _read_with_bases(base_path, places, chain + [path.resolve()])
     places.update(own_places)
     return _merge(merged, data), base_problems + problems
+
+
+def _check_expansion(root, path) -> None:
+    """Refuse a YAML tree whose aliases expand past MAX_VALUES values, before anything is built from it."""
+    sizes: dict[int, int] = {}
+
+    def size(node) -> int:
+        if id(node) in sizes:           # an alias: the same node again, counted again but computed once
+            return sizes[id(node)]
+        sizes[id(node)] = 1             # a node that contains itself (a recursive alias) counts once
+        children = node.value if isinstance(node.value, list) else []
+        total = 1 + sum(size(part) for child in children
+                        for part in (child if isinstance(child, tuple) else (child,)))
+        sizes[id(node)] = total
+        if total > MAX_VALUES:
+            raise UserError(f"{path}: expands to more than {MAX_VALUES} values through YAML aliases; refusing it")
+        return total
+
+    if root is not None:
+        size(root)
 
 
 def _merge(base: dict, child: dict) -> dict:
@@ -237,7 +292,9 @@ def _check_section(section, data, prefix, places, source, problems, root) -> dic
     for name in data:
         if name not in section.children:
             full = prefix + str(name)
-            problems.append(f"{places.get(full, source)}: {full}: unknown key{_did_you_mean(str(name), prefix, section, root)}")
+            shown = prefix + quote(str(name))[1:-1]         # escaped and cut: a foreign file's lines stay unprinted
+            problems.append(f"{places.get(full, source)}: {shown}: unknown key"
+                            f"{_did_you_mean(str(name), prefix, section, root)}")
     for name, child in section.children.items():
         full = prefix + name
         present = name in data
@@ -252,18 +309,18 @@ def _check_section(section, data, prefix, places, source, problems, root) -> dic
             values[name] = value
         elif isinstance(child, Section):
             if present and not isinstance(value, dict):
-                problems.append(f"{places.get(full, source)}: {full}: expected a section of keys, got {value!r}")
+                problems.append(f"{places.get(full, source)}: {full}: expected a section of keys, got {quote(value)}")
                 value = {}
             values[name] = _check_section(child, value or {}, full + ".", places, source, problems, root)
         else:  # Table
             if present and value is not None and not isinstance(value, dict):
-                problems.append(f"{places.get(full, source)}: {full}: expected a mapping of names to sections, got {value!r}")
+                problems.append(f"{places.get(full, source)}: {full}: expected a mapping of names to sections, got {quote(value)}")
                 value = {}
             table = {}
             for entry, entry_data in (value or {}).items():
                 where = f"{full}.{entry}"
                 if not isinstance(entry_data, dict):
-                    problems.append(f"{places.get(where, source)}: {where}: expected a section of keys, got {entry_data!r}")
+                    problems.append(f"{places.get(where, source)}: {where}: expected a section of keys, got {quote(entry_data)}")
                     continue
                 table[str(entry)] = _check_section(child.entry, entry_data, where + ".", places, source, problems, root)
             values[name] = table
@@ -310,10 +367,12 @@ def _duplicate_keys(node, source: Path, places: dict, prefix: str = "") -> list[
 
 def _apply_override(data: dict, item: str, places: dict) -> list[str]:
     key, sep, text = item.partition("=")
-    where = f"override {item!r}"
+    where = f"override {quote(item)}"
     if not sep or not key or any(not part for part in key.split(".")):
         return [f"{where}: expected key.sub=value"]
     try:
+        if text.strip():
+            _check_expansion(yaml.compose(text, Loader=yaml.SafeLoader), where)
         value = yaml.safe_load(text) if text.strip() else ""
     except yaml.YAMLError:
         value = text

@@ -38,7 +38,7 @@ import cv2
 import numpy as np
 import yaml
 
-from toolchain.artifacts import refuse_to_replace, staged_folder
+from toolchain.artifacts import refuse_foreign, staged_folder
 from toolchain.data.detection_formats import yolo_label_text
 from toolchain.data.image_folder import split_counts
 from toolchain.errors import UserError
@@ -649,7 +649,7 @@ def write_dataset(root: Path, count: int, splits, seed: int, width: int, height:
                         f"{width} x {height}")
     counts = split_counts(count, splits)
     root = Path(root)
-    refuse_to_replace(root, marker="data.yaml", what="a YOLO dataset")
+    refuse_foreign(root)
     jobs = [(i, seed, width, height, style) for i in range(count)]
     files = ordered_map(_render_file, jobs, workers, "render bin scenes")
     card = _card(counts, width, height, style, seed)

@@ -45,7 +45,7 @@ import numpy as np
 import torch
 
 from toolchain.data.detection_formats import LabelledImage
-from toolchain.data.image_folder import read_image
+from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, read_image
 from toolchain.errors import UserError
 
 GREY = 127
@@ -104,12 +104,14 @@ class DetectionImages(torch.utils.data.Dataset):
 
     `dataset[i]` is (RGB uint8 image net_h x net_w x 3, labels (k, 5) [class, cx, cy, w, h]
     normalised to the network input): augmented when `augment` is set (for the epoch given
-    to `set_epoch`), else the plain letterbox.
+    to `set_epoch`), else the plain letterbox. An image that does not decode, or has more
+    than `max_pixels` pixels (checked from its header first), is a `UserError`.
     """
 
     def __init__(self, samples: list[LabelledImage], net_w: int, net_h: int, augment: Augment | None = None,
-                 seed: int = 0, threads: int = 2):
+                 seed: int = 0, threads: int = 2, max_pixels: int = DEFAULT_MAX_PIXELS):
         self.samples = list(samples)
+        self.max_pixels = max_pixels
         self.net_w, self.net_h = int(net_w), int(net_h)
         self.augment, self.seed, self.epoch = augment, seed, 0
         with ThreadPoolExecutor(max(threads, 1)) as pool:      # cv2 decodes without the GIL
@@ -119,7 +121,7 @@ class DetectionImages(torch.utils.data.Dataset):
         self.labels = [_corner_labels(s, box) for s, box in zip(self.samples, self.letterboxes)]
 
     def _load(self, sample: LabelledImage) -> tuple[np.ndarray, Letterbox]:
-        image, problem = read_image(sample.image)
+        image, problem = read_image(sample.image, self.max_pixels)
         if image is None:
             raise UserError(problem)
         height, width = image.shape[:2]

@@ -38,8 +38,8 @@ from pathlib import Path, PureWindowsPath
 import numpy as np
 import yaml
 
-from toolchain.artifacts import refuse_to_replace, staged_folder
-from toolchain.data.image_folder import IMAGE_SUFFIXES, read_image
+from toolchain.artifacts import refuse_foreign, staged_folder
+from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, IMAGE_SUFFIXES, read_image
 from toolchain.errors import UserError
 from toolchain.parallel import ordered_map
 
@@ -122,16 +122,21 @@ def _sample(image: Path, rows: list, width=None, height=None) -> LabelledImage:
     return LabelledImage(image, boxes, np.array([r[0] for r in rows], np.int64), width, height)
 
 
-def _image_size(path: Path) -> tuple:
-    """(width, height, None) of a readable image, or (None, None, why not)."""
-    image, problem = read_image(path)
+def _image_size(job: tuple) -> tuple:
+    """(width, height, None) of a readable image, or (None, None, why not); `job` is (path, max pixels).
+
+    `read_image` refuses an image above the limit from its header, before decoding. The size
+    is then the decoded one, not the header's: OpenCV turns a JPEG, PNG or TIFF by its EXIF
+    orientation, and the boxes are on the image as it is decoded for training.
+    """
+    image, problem = read_image(*job)
     return (None, None, problem) if image is None else (image.shape[1], image.shape[0], None)
 
 
-def _sizes(paths: list, check_images: bool, workers: int) -> list:
+def _sizes(paths: list, check_images: bool, workers: int, max_pixels: int) -> list:
     if not check_images:
         return [(None, None, None)] * len(paths)
-    return ordered_map(_image_size, paths, workers, "check images")
+    return ordered_map(_image_size, [(path, max_pixels) for path in paths], workers, "check images")
 
 
 # ---- YOLO -----------------------------------------------------------------------------------
@@ -194,6 +199,9 @@ def _names(config: dict, yaml_path: Path, lines: dict) -> list[str]:
     if not isinstance(names, list) or not names or not all(isinstance(n, (str, int)) for n in names):
         raise UserError(f"{where}: expected a list of class names or an {{id: name}} mapping")
     names = [str(n) for n in names]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise UserError(f"{where}: {', '.join(map(repr, repeated))[:80]} listed twice; class names must differ")
     if "nc" in config and config["nc"] != len(names):
         raise UserError(f"{yaml_path}:{lines.get('nc', 1)}: nc is {config['nc']} but names lists {len(names)} classes")
     return names
@@ -284,7 +292,8 @@ def _excerpt(line: str, most: int = 60) -> str:
     return repr(line if len(line) <= most else line[:most] + "...")
 
 
-def read_yolo(root: Path, split: str, check_images: bool = True, workers: int = 1) -> tuple[list, list]:
+def read_yolo(root: Path, split: str, check_images: bool = True, workers: int = 1,
+              max_pixels: int = DEFAULT_MAX_PIXELS) -> tuple[list, list]:
     """Read one split of a YOLO dataset: `root` is its folder (holding data.yaml) or the data.yaml.
 
     A split entry is a folder of images (searched recursively) or a text file listing one image
@@ -294,7 +303,8 @@ def read_yolo(root: Path, split: str, check_images: bool = True, workers: int = 
     Ultralytics treat it. A `path:` key names the dataset folder (relative to data.yaml's
     folder); entries are relative to it, and `../x` that leaves it is read as `x` inside it
     (Roboflow exports). Label lines are `class cx cy w h` or a polygon `class x1 y1 x2 y2 ...`,
-    whose box is taken. Class names: `yolo_names(root)`.
+    whose box is taken. Class names: `yolo_names(root)`. With `check_images`, every image must
+    decode and have at most `max_pixels` pixels (read from its header first).
     """
     yaml_path, folder, config, lines = _data_yaml(root)
     names = _names(config, yaml_path, lines)
@@ -315,8 +325,8 @@ def read_yolo(root: Path, split: str, check_images: bool = True, workers: int = 
         except _Bad as bad:
             problems.append(f"{bad}{SKIPPED}")
     samples = []
-    for (rows, image, where), (width, height, problem) in zip(labelled, _sizes([x[1] for x in labelled],
-                                                                               check_images, workers)):
+    sizes = _sizes([x[1] for x in labelled], check_images, workers, max_pixels)
+    for (rows, image, where), (width, height, problem) in zip(labelled, sizes):
         if problem:
             problems.append(f"{where}: {problem}{SKIPPED}" if where else f"{problem}{SKIPPED}")
         else:
@@ -455,14 +465,16 @@ def labelme_names(folder: Path) -> list[str]:
     return sorted(labels)
 
 
-def read_labelme(folder: Path, names: list, check_images: bool = True, workers: int = 1) -> tuple[list, list]:
+def read_labelme(folder: Path, names: list, check_images: bool = True, workers: int = 1,
+                 max_pixels: int = DEFAULT_MAX_PIXELS) -> tuple[list, list]:
     """Read every Labelme JSON under `folder` (recursively), one image each; class ids follow `names`.
 
     Rectangles, polygons, circles and masks become the box around their points; a point, line
     or line strip encloses no area, so its image is skipped and reported. `imagePath` is relative
     to the JSON file. Images with no JSON beside them are not used and are counted in one
     problem line: Labelme writes no file for an image nobody annotated, so they are not known
-    to be empty (save an annotation with no shapes to mark an empty image).
+    to be empty (save an annotation with no shapes to mark an empty image). `check_images` and
+    `max_pixels` as in `read_yolo`.
     """
     folder = Path(folder).resolve()
     if not folder.is_dir():
@@ -481,7 +493,7 @@ def read_labelme(folder: Path, names: list, check_images: bool = True, workers: 
             continue
         claimed.add(image)
         parsed.append((path, image, width, height, rows))
-    samples = _checked(parsed, problems, check_images, workers, "imageWidth x imageHeight")
+    samples = _checked(parsed, problems, check_images, workers, max_pixels, "imageWidth x imageHeight")
     images, refused = _image_files(folder, folder)
     problems += refused
     unannotated = [p for p in images if p not in claimed and (p.parent, p.stem) not in annotated]
@@ -492,10 +504,10 @@ def read_labelme(folder: Path, names: list, check_images: bool = True, workers: 
     return samples, problems
 
 
-def _checked(parsed: list, problems: list, check_images: bool, workers: int, declared: str) -> list:
+def _checked(parsed: list, problems: list, check_images: bool, workers: int, max_pixels: int, declared: str) -> list:
     """Samples from (label file, image, declared size, absolute-corner rows): sizes checked, boxes normalised."""
     samples = []
-    sizes = _sizes([p[1] for p in parsed], check_images, workers)
+    sizes = _sizes([p[1] for p in parsed], check_images, workers, max_pixels)
     for (source, image, width, height, rows), (real_width, real_height, problem) in zip(parsed, sizes):
         try:
             if problem:
@@ -551,7 +563,7 @@ def coco_names(json_path: Path) -> list[str]:
 
 
 def read_coco(json_path: Path, images_dir: Path, names: list | None = None, check_images: bool = True,
-              workers: int = 1) -> tuple[list, list]:
+              workers: int = 1, max_pixels: int = DEFAULT_MAX_PIXELS) -> tuple[list, list]:
     """Read a COCO detection file; `file_name`s are relative to `images_dir`.
 
     Class ids: categories in ascending category id (`coco_names`), so COCO's 80 classes with
@@ -560,7 +572,7 @@ def read_coco(json_path: Path, images_dir: Path, names: list | None = None, chec
     absolute [x, y, width, height] from the top-left corner. Crowd annotations (`iscrowd: 1`)
     mark a region of many objects, not one, so they give no box; like Ultralytics' converter
     we leave them out, and one problem line counts them. Images with no annotations have no
-    objects.
+    objects. `check_images` and `max_pixels` as in `read_yolo`.
     """
     json_path, images_dir = Path(json_path), Path(images_dir).resolve()
     data = _coco_file(json_path)
@@ -609,7 +621,7 @@ def read_coco(json_path: Path, images_dir: Path, names: list | None = None, chec
             images[image_id][4].append(row)
     if crowd:
         problems.append(f"{json_path}: {crowd} crowd annotations (iscrowd: 1) left out; their images are kept")
-    return _checked(list(images.values()), problems, check_images, workers, "width x height"), problems
+    return _checked(list(images.values()), problems, check_images, workers, max_pixels, "width x height"), problems
 
 
 def _coco_image(where: str, entry, images_dir: Path) -> tuple:
@@ -655,7 +667,7 @@ def convert_to_yolo(samples, names: list, out_root: Path, split: str = "train", 
         if not re.fullmatch(r"[A-Za-z0-9_-]+", name):
             raise UserError(f"split name {name!r}: use letters, digits, '-' and '_' only")
     out_root = Path(out_root)
-    refuse_to_replace(out_root, marker="data.yaml", what="a YOLO dataset")
+    refuse_foreign(out_root)
     card = {
         "dataset": out_root.name,
         "what": f"converted to YOLO by toolchain{' from ' + source if source else ''}",

@@ -3,20 +3,30 @@
 This is the layout `toolchain data` writes and the one a user's own photos come in:
 `<root>/<class>/<any name>.jpg|png|bmp|tif|webp`. Class folders are matched to the recipe's
 class names; folders of other names are reported and left out. An image that cannot be
-decoded (corrupt, empty, not an image) is reported by name and skipped, never used.
+decoded (corrupt, empty, not an image) or is larger than the pixel limit (checked from its
+header, before it is decoded) is reported by name and skipped, never used.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from toolchain.data.image_header import image_size
 from toolchain.errors import UserError
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
+# Largest image read (width x height): a 50-megapixel photo decodes to 150 MB of BGR. The
+# recipes' limits.image_pixels sets it per run.
+DEFAULT_MAX_PIXELS = 50_000_000
+# A file larger than this many bytes per allowed pixel (16: uncompressed 16-bit RGBA), plus
+# room for metadata, holds more than an image within the limit: it is not read in.
+MAX_BYTES_PER_PIXEL, SPARE_BYTES = 16, 64 << 20
+NOT_AN_IMAGE = "not a readable image (not a JPEG, PNG, BMP, TIFF or WebP header, or a damaged one)"
 
 
 @dataclass
@@ -52,23 +62,42 @@ def scan(root: Path, classes: list[str]) -> ImageFolder:
     return found
 
 
-def read_image(path: Path) -> tuple[np.ndarray | None, str | None]:
-    """(BGR image, None), or (None, why it cannot be used)."""
+def read_image(path: Path, max_pixels: int = DEFAULT_MAX_PIXELS) -> tuple[np.ndarray | None, str | None]:
+    """(BGR image, None), or (None, why it cannot be used) on one line.
+
+    The header is read first: an image of more than `max_pixels` pixels, a header that is
+    not a JPEG, PNG, BMP, TIFF or WebP one, or a file larger than any image within the limit
+    takes, is refused before the file is read in or decoded.
+    """
     try:
-        data = np.fromfile(path, np.uint8)
+        with open(path, "rb") as file:
+            size = image_size(file)
+            file.seek(0)
+            if size is None:
+                return None, f"{path}: {NOT_AN_IMAGE}" if file.read(1) else f"{path}: empty file"
+            if size[0] * size[1] > max_pixels:
+                return None, f"{path}: {size[0]} x {size[1]} pixels is more than limits.image_pixels ({max_pixels})"
+            length = os.fstat(file.fileno()).st_size
+            if length > MAX_BYTES_PER_PIXEL * max_pixels + SPARE_BYTES:
+                return None, (f"{path}: {length} bytes is more than an image within limits.image_pixels "
+                              f"({max_pixels}) takes")
+            data = np.frombuffer(file.read(), np.uint8)
     except OSError as exc:
         return None, f"{path}: cannot read: {exc.strerror}"
-    if data.size == 0:
-        return None, f"{path}: empty file"
-    image = cv2.imdecode(data, cv2.IMREAD_COLOR)
+    try:
+        image = cv2.imdecode(data, cv2.IMREAD_COLOR)
+    except cv2.error as exc:
+        # OpenCV's message is "OpenCV(version) source:line: error: (code) what"; keep what.
+        reason = " ".join(str(exc).split()).partition("error: ")
+        return None, f"{path}: not a readable image (OpenCV: {reason[2] or reason[0]})"
     if image is None:
-        return None, f"{path}: not a readable image (corrupt or unknown format)"
+        return None, f"{path}: not a readable image (corrupt data)"
     return image, None
 
 
-def image_problem(path: Path) -> str | None:
-    """Why an image cannot be used, or None if it decodes."""
-    return read_image(path)[1]
+def image_problem(path: Path, max_pixels: int = DEFAULT_MAX_PIXELS) -> str | None:
+    """Why an image cannot be used (see `read_image`), or None if it decodes."""
+    return read_image(path, max_pixels)[1]
 
 
 def split_counts(count: int, splits) -> dict:

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 import yaml
 
-from toolchain.artifacts import refuse_to_replace, staged_folder
+from toolchain.artifacts import refuse_foreign, staged_folder
 from toolchain.data.bin_scenes import pixel_grid
 from toolchain.errors import UserError
 from toolchain.parallel import ordered_map
@@ -303,7 +303,7 @@ def write_dataset(root: Path, classes: list[str], per_class: int, seed: int, wid
         raise UserError(f"data.classes: the scene generator renders {', '.join(SHAPES)}, not {', '.join(unknown)}; "
                         f"set data.path to a folder of your own images for other classes")
     root = Path(root)
-    refuse_to_replace(root, marker="card.yaml", what="a rendered dataset", instead="another --out")
+    refuse_foreign(root)
     jobs = [(label, i, shape, seed, width, height, target, tuple(distractors), style)
             for label, shape in enumerate(classes) for i in range(per_class)]
     files = ordered_map(_render_file, jobs, workers, "render scenes")

@@ -55,12 +55,13 @@ def other_origins(result: ShapeCode, settings, count: int, rng: np.random.Genera
 def encode_file(job: tuple) -> tuple:
     """(codes or None, why there are none, whether the file was unreadable, extra codes).
 
-    `job` is (path, features section as a plain dict, number of extra origins, seed), so it
-    travels to worker processes; the extra code vectors (for training) come from
-    `other_origins` with a generator seeded by the job's seed.
+    `job` is (path, features section as a plain dict, number of extra origins, seed, largest
+    image in pixels), so it travels to worker processes; the extra code vectors (for training)
+    come from `other_origins` with a generator seeded by the job's seed. An image above the
+    pixel limit is refused from its header (`read_image`), as an unreadable file.
     """
-    path, settings, extra, seed = job
-    image, problem = read_image(path)
+    path, settings, extra, seed, max_pixels = job
+    image, problem = read_image(path, max_pixels)
     if image is None:
         return None, problem, True, None
     settings = Node(settings)

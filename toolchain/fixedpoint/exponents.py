@@ -33,7 +33,9 @@ def best_exponent(values, fmt: Fixed, norm: str = "l2", span: int = 8) -> int:
     """The exponent for `fmt` (its bits, sign and rounding) with the least error.
 
     Candidates run `span` steps either side of the largest exponent that does not saturate
-    the biggest value: beyond those, error only grows (saturation below, coarse steps above).
+    the biggest value: beyond those, error only grows (more saturation above, coarser steps
+    below). Saturating an outlier wins where it costs less than the coarser steps that keeping
+    it needs; of exponents with equal error the largest (the finest step) wins.
     """
     values = np.asarray(values, np.float64).ravel()
     biggest = float(np.abs(values).max(initial=0.0))

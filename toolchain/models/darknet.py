@@ -1,10 +1,13 @@
 """A PyTorch model built from a Darknet cfg, with Darknet's own semantics, weights and counts.
 
 `DarknetModel(sections)` has one module per cfg layer, indexable by Darknet's layer index
-(`model.layers[i]`), so pruning can address channels by layer and layer degradation can
-edit the cfg (`darknet_cfg.remove_layers`) and rebuild. `forward` returns the raw head
+(`model.layers[i]`), so pruning can address channels by layer and layer degradation
+(`degrade`: `darknet_cfg.drop_heads` on the cfg, the kept layers' weights carried over) can
+edit the cfg and rebuild. `forward` returns the raw head
 tensors, (N, len(mask) * (5 + classes), H, W), one per [yolo] layer in cfg order; decoding
-them is `yolo_decode`, Darknet's decode (not Ultralytics').
+them is `yolo_decode`, Darknet's decode (not Ultralytics'). Its parameters and one image's
+feature maps are counted from the cfg first (`darknet_cfg.model_size`), and a network above
+`max_parameters` or `max_feature_map_elements` is refused before any layer is built.
 
 Where Darknet's implementations disagree, this follows the one a trained model came from:
 - batch norm eps is 1e-5, as in the cuDNN path where Darknet models are trained
@@ -21,7 +24,9 @@ Where Darknet's implementations disagree, this follows the one a trained model c
 `.weights` I/O follows `load_weights_upto`/`save_weights_upto`: int32 major, minor,
 revision; `seen` as int64 when major*10 + minor >= 2 (and both below 1000), else int32;
 then per conv layer in order: biases (BN beta with BN), [scales, rolling mean, rolling
-variance], weights in OIHW order, all little-endian float32.
+variance], weights in OIHW order, all little-endian float32. Like Darknet's `partial`, a
+file may hold only the first layers (`layers=` when writing, `partial=True` when reading),
+the start for transfer learning from a pre-trained backbone.
 """
 
 from __future__ import annotations
@@ -39,13 +44,18 @@ from torch import nn
 from toolchain.artifacts import write_bytes
 from toolchain.errors import UserError
 from toolchain.models.darknet_cfg import (
-    Section, YoloHead, conv_padding, input_size, layer_sections, layer_shapes, maxpool_geometry,
-    parse_cfg, resolve_references, write_cfg, yolo_heads,
+    Section, YoloHead, check_model_size, conv_padding, input_size, layer_sections, layer_shapes,
+    maxpool_geometry, parse_cfg, resolve_references, write_cfg, yolo_heads,
 )
 
 BN_EPS = 1e-5
 BN_MOMENTUM = 0.01
 LEAKY_SLOPE = 0.1
+# Largest network built by default (the recipes' limits set their own): Darknet's stock
+# yolov3-tiny has 8,852,366 parameters and, at 608 x 608, 17,509,222 feature-map values per
+# image; these allow some 23 and 29 times that (about 0.8 GB of weights, 2 GB of maps).
+MAX_PARAMETERS = 200_000_000
+MAX_FEATURE_MAP_ELEMENTS = 500_000_000
 
 
 def activate(x: torch.Tensor, name: str) -> torch.Tensor:
@@ -174,11 +184,19 @@ class YoloLayer(nn.Module):
 
 
 class DarknetModel(nn.Module):
-    def __init__(self, sections: list[Section]):
+    """The network of a cfg; refused (`UserError`) before any layer is built when its parameters
+    or one image's feature maps, counted from the cfg, are above `max_parameters` or
+    `max_feature_map_elements` (the recipes' limits.model_parameters, limits.feature_map_elements)."""
+
+    def __init__(self, sections: list[Section], max_parameters: int = MAX_PARAMETERS,
+                 max_feature_map_elements: int = MAX_FEATURE_MAP_ELEMENTS):
+        # Counted from the cfg text, before anything is allocated: a cfg is a user's file, and
+        # filters=2000000000 or width=100000 would otherwise ask for hundreds of GB.
+        check_model_size(sections, max_parameters, max_feature_map_elements)
         super().__init__()
         self.sections = list(sections)
         self.channels, self.net_height, self.net_width = input_size(sections)
-        shapes = layer_shapes(sections)  # checks that every layer fits before building any
+        shapes = layer_shapes(sections)
         heads = iter(yolo_heads(sections))
         modules = []
         for index, section in enumerate(layer_sections(sections)):
@@ -188,8 +206,8 @@ class DarknetModel(nn.Module):
         self.yolo_heads = [m.head for m in modules if isinstance(m, YoloLayer)]
 
     @classmethod
-    def from_cfg_text(cls, text: str, source: str = "<cfg>") -> "DarknetModel":
-        return cls(parse_cfg(text, source))
+    def from_cfg_text(cls, text: str, source: str = "<cfg>", **limits) -> "DarknetModel":
+        return cls(parse_cfg(text, source), **limits)
 
     def cfg_text(self) -> str:
         return write_cfg(self.sections)
@@ -224,6 +242,8 @@ def _build_layer(section: Section, index: int, in_channels: int, heads) -> nn.Mo
         return YoloLayer(next(heads))
     raise ValueError(f"no module for [{section.type}]")
 
+
+# ---------------------------------------------------------------- layer degradation
 
 # ---------------------------------------------------------------- decode
 
@@ -293,9 +313,25 @@ def _seen_is_int64(major: int, minor: int) -> bool:
     return major * 10 + minor >= 2 and major < 1000 and minor < 1000
 
 
-def read_darknet_weights(model: DarknetModel, path: Path) -> WeightsHeader:
-    """Load a Darknet `.weights` file into `model`; the file must match the cfg exactly.
+class LoadedWeights(NamedTuple):
+    """What `read_darknet_weights` read: the file's header, and `layers`, the cutoff: every
+    layer below it took its weights from the file (all of them for a full file)."""
 
+    major: int
+    minor: int
+    revision: int
+    seen: int
+    layers: int
+
+
+def read_darknet_weights(model: DarknetModel, path: Path, partial: bool = False) -> LoadedWeights:
+    """Load a Darknet `.weights` file into `model`.
+
+    By default the file must match the cfg exactly. With `partial=True` it may also hold only
+    the first layers' weights, as Darknet's `partial` command writes them (yolov3-tiny.conv.15:
+    layers 0..14), provided it ends exactly where a convolutional layer's weights end; the
+    layers after the cutoff keep their values. Darknet reads on to the end of any file, so it
+    would half-load a layer; here a file ending inside a layer is refused in both modes.
     The whole file is checked before any tensor is copied, so a bad file leaves the model as
     it was.
     """
@@ -305,14 +341,32 @@ def read_darknet_weights(model: DarknetModel, path: Path) -> WeightsHeader:
     except FileNotFoundError:
         raise UserError(f"{path}: weights file not found") from None
     header, offset = _read_header(data, path)
-    tensors = [(index, t) for index, layer in model.conv_layers() for t in layer.darknet_tensors()]
-    _check_length(data, offset, tensors, path)
+    layers = [(index, layer.darknet_tensors()) for index, layer in model.conv_layers()]
+    count = _layers_in_file(data, offset, layers, path, partial)
     with torch.no_grad():
-        for _, tensor in tensors:
-            values = np.frombuffer(data, "<f4", tensor.numel(), offset=offset).reshape(tuple(tensor.shape))
-            tensor.copy_(torch.from_numpy(values.copy()))
-            offset += 4 * tensor.numel()
-    return header
+        for _, tensors in layers[:count]:
+            for tensor in tensors:
+                values = np.frombuffer(data, "<f4", tensor.numel(), offset=offset).reshape(tuple(tensor.shape))
+                tensor.copy_(torch.from_numpy(values.copy()))
+                offset += 4 * tensor.numel()
+    cutoff = layers[count][0] if count < len(layers) else len(model.layers)
+    return LoadedWeights(*header, cutoff)
+
+
+def _layers_in_file(data: bytes, offset: int, layers: list, path: Path, partial: bool) -> int:
+    """How many of the conv `layers` the file holds in full; a `UserError` unless that is all of
+    them (or, when `partial`, the file ends exactly after one of them)."""
+    if partial:
+        end = offset
+        for count, (_, tensors) in enumerate(layers):
+            if end == len(data):
+                return count
+            end += sum(4 * t.numel() for t in tensors)
+    flat = [(index, t) for index, tensors in layers for t in tensors]
+    hint = ("; a partial file must end where a layer's weights end (wrong cfg, or an incomplete file?)" if partial
+            else " (wrong cfg, or an incomplete file?)")
+    _check_length(data, offset, flat, path, hint)
+    return len(layers)
 
 
 def _read_header(data: bytes, path: Path) -> tuple[WeightsHeader, int]:
@@ -327,29 +381,36 @@ def _read_header(data: bytes, path: Path) -> tuple[WeightsHeader, int]:
     return WeightsHeader(major, minor, revision, seen), 12 + seen_bytes
 
 
-def _check_length(data: bytes, offset: int, tensors: list[tuple[int, torch.Tensor]], path: Path) -> None:
+def _check_length(data: bytes, offset: int, tensors: list[tuple[int, torch.Tensor]], path: Path, hint: str) -> None:
     for layer, tensor in tensors:
         end = offset + 4 * tensor.numel()
         if end > len(data):
             raise UserError(f"{path}: truncated at byte {len(data)}: convolutional layer {layer} needs bytes "
-                            f"{offset}..{end} for {tensor.numel()} values (wrong cfg, or an incomplete file?)")
+                            f"{offset}..{end} for {tensor.numel()} values{hint}")
         offset = end
     if len(data) > offset:
         raise UserError(f"{path}: {len(data)} bytes, but the cfg's convolutional layers need {offset}; "
                         f"{len(data) - offset} bytes are left over at byte {offset} (wrong cfg for these weights?)")
 
 
-def darknet_weights_bytes(model: DarknetModel, seen: int = 0) -> bytes:
+def darknet_weights_bytes(model: DarknetModel, seen: int = 0, layers: int | None = None) -> bytes:
+    """The `.weights` file of `model`; with `layers=N`, of layers 0..N-1 only, as Darknet's
+    `partial` (save_weights_upto) writes it."""
+    cutoff = len(model.layers) if layers is None else layers
+    if not 0 <= cutoff <= len(model.layers):
+        raise UserError(f"cannot write the weights of the first {cutoff} layers: the network has "
+                        f"{len(model.layers)}")
     chunks = [np.array([0, 2, 0], "<i4").tobytes(), np.array([seen], "<i8").tobytes()]
-    for _, layer in model.conv_layers():
+    for _, layer in (c for c in model.conv_layers() if c[0] < cutoff):
         for tensor in layer.darknet_tensors():
             chunks.append(tensor.detach().cpu().numpy().astype("<f4").tobytes())  # OIHW is C order
     return b"".join(chunks)
 
 
-def write_darknet_weights(model: DarknetModel, path: Path, seen: int = 0) -> None:
-    """Write `model` as a Darknet 0.2.0 `.weights` file, atomically."""
-    write_bytes(Path(path), darknet_weights_bytes(model, seen))
+def write_darknet_weights(model: DarknetModel, path: Path, seen: int = 0, layers: int | None = None) -> None:
+    """Write `model` (or, with `layers=N`, its layers 0..N-1) as a Darknet 0.2.0 `.weights`
+    file, atomically; `read_darknet_weights(..., partial=True)` reads a partial one back."""
+    write_bytes(Path(path), darknet_weights_bytes(model, seen, layers))
 
 
 # ---------------------------------------------------------------- ONNX

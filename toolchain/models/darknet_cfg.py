@@ -15,9 +15,14 @@ the layers supported here):
 
 Unlike Darknet, which warns and carries on, anything this toolchain cannot reproduce
 exactly is a `UserError` naming `file:line`: an unknown section or option of a layer
-section (Darknet would apply it, we would silently not), a bad number, a reference outside
-the network. `[net]` and `[yolo]` accept any other option, since those are training knobs
-that do not change the forward pass (except `new_coords`, which is refused).
+section (Darknet would apply it, we would silently not), a bad number (a size, stride or
+count below 1, a padding below 0), a reference outside the network. `[net]` and `[yolo]`
+accept any other option, since those are training knobs that do not change the forward
+pass (except `new_coords`, which is refused).
+
+`model_size` counts a network's parameters and per-image feature-map values from the cfg
+alone, so that `check_model_size` refuses `filters=2000000000` or `width=100000` against the
+limits before anything is allocated.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 from toolchain.errors import UserError
 
@@ -182,6 +188,7 @@ def _add_option(section: Section, line: str, number: int) -> None:
 def _check_structure(sections: list[Section], source: str) -> None:
     if not sections or sections[0].type != "net":
         raise UserError(f"{source}:{sections[0].line if sections else 1}: a Darknet cfg starts with a [net] section")
+    _check_positive(sections[0], "width", "height", "channels")
     for index, section in enumerate(sections):
         if index and section.type == "net":
             raise UserError(f"{section.where()}: a second [net] section; only the first may be [net]")
@@ -214,9 +221,11 @@ def _check_options(section: Section) -> None:
 def _check_layer(section: Section, index: int) -> None:
     if section.type == "convolutional":
         _check_positive(section, "filters", "size", "stride", "groups")
+        _check_positive(section, "pad", "padding", low=0)
         _check_choice(section, "batch_normalize", (0, 1))
     elif section.type == "maxpool":
         _check_positive(section, "size", "stride")
+        _check_positive(section, "padding", low=0)
     elif section.type == "upsample":
         _check_positive(section, "stride")
     elif section.type == "route":
@@ -231,11 +240,11 @@ def _check_layer(section: Section, index: int) -> None:
             resolve_references(section, index, key)
 
 
-def _check_positive(section: Section, *keys: str) -> None:
+def _check_positive(section: Section, *keys: str, low: int = 1) -> None:
     for key in keys:
-        value = section.get_int(key, 1)
-        if value < 1:
-            raise UserError(f"{section.where(key)}: [{section.type}] {key}={value} must be at least 1")
+        value = section.get_int(key, low)
+        if value < low:
+            raise UserError(f"{section.where(key)}: [{section.type}] {key}={value} must be at least {low}")
 
 
 def _check_choice(section: Section, key: str, choices: tuple) -> None:
@@ -323,7 +332,8 @@ def input_size(sections: list[Section]) -> tuple[int, int, int]:
     net = sections[0]
     shape = net.get_int("channels", 3), net.get_int("height", 416), net.get_int("width", 416)
     if min(shape) < 1:
-        raise UserError(f"{net.where()}: [net] channels, height and width must be at least 1, got {shape}")
+        key = ("channels", "height", "width")[shape.index(min(shape))]
+        raise UserError(f"{net.where(key)}: [net] channels, height and width must be at least 1, got {shape}")
     return shape
 
 
@@ -436,6 +446,76 @@ def conv_weight_count(section: Section, in_channels: int) -> int:
     return section.get_int("filters", 1) * (in_channels // section.get_int("groups", 1)) * size * size
 
 
+# ---------------------------------------------------------------- size before allocation
+
+class ModelSize(NamedTuple):
+    """What a cfg's network holds, counted from the cfg alone (no tensor is made)."""
+
+    parameters: int                # learnable values: conv weights, plus conv biases or BN gamma and beta
+    feature_map_elements: int      # values the layers output for one image, summed over the layers
+    largest_feature_map: int       # values of the largest single layer output
+    layer_parameters: tuple        # per layer, for naming the one that is too large
+    layer_elements: tuple
+
+
+def model_size(sections: list[Section], height: int | None = None, width: int | None = None) -> ModelSize:
+    """Parameters and per-image feature-map values of the network, for the given (or [net]) input size.
+
+    The parameters are what `darknet.count_parameters` counts on the built model (BN running
+    statistics are buffers, not parameters); the shapes are `layer_shapes`'.
+    """
+    shapes = layer_shapes(sections, height, width)
+    channels = input_size(sections)[0]
+    parameters, elements = [], []
+    for index, section in enumerate(layer_sections(sections)):
+        count = 0
+        if section.type == "convolutional":
+            in_channels = shapes[index - 1][0] if index else channels
+            count = conv_weight_count(section, in_channels) + section.get_int("filters", 1) * (
+                2 if section.get_int("batch_normalize", 0) else 1)
+        parameters.append(count)
+        elements.append(math.prod(shapes[index]))
+    return ModelSize(sum(parameters), sum(elements), max(elements, default=0), tuple(parameters), tuple(elements))
+
+
+def check_model_size(sections: list[Section], max_parameters: int, max_feature_map_elements: int) -> ModelSize:
+    """`model_size`, or a `UserError` when either count is above its limit.
+
+    The error names the layer at which the count, summed in cfg order, passes the limit: the
+    first absurd value (filters=2000000000) is where it explodes.
+    """
+    size = model_size(sections)
+    layers = layer_sections(sections)
+    if size.parameters > max_parameters:
+        index = _passes(size.layer_parameters, max_parameters)
+        section = layers[index]
+        shapes = layer_shapes(sections)
+        in_channels = shapes[index - 1][0] if index else input_size(sections)[0]
+        raise UserError(f"{section.where('filters')}: [{section.type}] (layer {index}) filters="
+                        f"{section.get_int('filters', 1)} size={section.get_int('size', 1)} on {in_channels} "
+                        f"channels: {size.parameters} parameters is more than limits.model_parameters "
+                        f"({max_parameters})")
+    if size.feature_map_elements > max_feature_map_elements:
+        index = _passes(size.layer_elements, max_feature_map_elements)
+        section, (channels, height, width) = layers[index], layer_shapes(sections)[index]
+        _, net_h, net_w = input_size(sections)
+        raise UserError(f"{section.where()}: [{section.type}] (layer {index}) outputs {channels} x {height} x "
+                        f"{width} for the {net_w} x {net_h} input of [net] ({sections[0].where('width')}): "
+                        f"{size.feature_map_elements} feature-map elements per image is more than "
+                        f"limits.feature_map_elements ({max_feature_map_elements})")
+    return size
+
+
+def _passes(counts: tuple, limit: int) -> int:
+    """Index of the layer at which the running sum of `counts` first exceeds `limit`."""
+    total = 0
+    for index, count in enumerate(counts):
+        total += count
+        if total > limit:
+            return index
+    return len(counts) - 1
+
+
 # ---------------------------------------------------------------- edits (pure)
 
 def set_classes(sections: list[Section], classes: int) -> list[Section]:
@@ -515,3 +595,63 @@ def _renumbered(section: Section, old: int, new_index: dict[int, int], removed: 
                             f"which is being removed; remove layer {old} too or keep layer {target}")
         refs.append(new_index[target] - new_index[old] if ref < 0 else new_index[target])
     return section.with_options(**{key: refs})
+
+
+def layer_readers(sections: list[Section]) -> list[list[int]]:
+    """For each layer, the layers that read its output.
+
+    A route reads only its `layers=`; every other layer reads the one before it (a shortcut
+    also its `from=`), as in Darknet, where each layer's input is the previous output.
+    """
+    layers = layer_sections(sections)
+    readers: list[list[int]] = [[] for _ in layers]
+    for index, section in enumerate(layers):
+        if section.type in ("route", "shortcut"):
+            for target in resolve_references(section, index):
+                readers[target].append(index)
+        if index and section.type != "route":
+            readers[index - 1].append(index)
+    return readers
+
+
+def head_branch(sections: list[Section], heads) -> list[int]:
+    """The layers `drop_heads` removes: the named heads and every layer whose output feeds
+    only removed layers, sorted.
+
+    `heads` are head positions, 0..k-1 for the k [yolo] layers in cfg order (the order of
+    `yolo_heads` and of the model's outputs; in YOLOv3-tiny 0 is the 13x13 head, 1 the 26x26).
+    Dropping every head, a position that is not a head, or a head another kept layer reads
+    is a `UserError`.
+    """
+    head_layers = [h.layer for h in yolo_heads(sections)]
+    positions = sorted(set(heads))
+    outside = [p for p in positions if not 0 <= p < len(head_layers)]
+    if outside:
+        raise UserError(f"cannot drop heads {outside}: the network has heads 0..{len(head_layers) - 1} "
+                        f"([yolo] layers {head_layers}, in cfg order)")
+    if len(positions) == len(head_layers):
+        raise UserError(f"cannot drop all {len(head_layers)} heads ([yolo] layers {head_layers}): "
+                        f"a detector needs at least one")
+    readers = layer_readers(sections)
+    removed = {head_layers[p] for p in positions}
+    kept_heads = set(head_layers) - removed
+    # Readers come after what they read, so one backward pass settles every layer.
+    for index in range(len(readers) - 1, -1, -1):
+        if index not in kept_heads and readers[index] and all(r in removed for r in readers[index]):
+            removed.add(index)
+    for layer in sorted(removed):
+        kept = [r for r in readers[layer] if r not in removed]
+        if kept:
+            raise UserError(f"{sections[layer + 1].where()}: cannot drop the [yolo] head at layer {layer}: "
+                            f"layer {kept[0]}, which stays, reads its output")
+    return sorted(removed)
+
+
+def drop_heads(sections: list[Section], heads) -> list[Section]:
+    """Layer degradation: the cfg without the given heads (positions, see `head_branch`) and
+    their branches, references renumbered (`remove_layers`).
+
+    In YOLOv3-tiny dropping head 1 (26x26) removes layers 17..23, dropping head 0 (13x13)
+    removes layers 14..16.
+    """
+    return remove_layers(sections, head_branch(sections, heads))

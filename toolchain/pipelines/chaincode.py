@@ -8,19 +8,20 @@
     verify    the exported files run bit-true; accuracy and the gate      -> <out>/verify[-DIR]/
     run       all of them in order
 
-Each stage writes its resolved recipe and metrics.json into its folder and returns the
-one line the CLI prints.
+Each stage writes its resolved recipe, metrics.json and stage.json (the keys and earlier
+results it was made from, `STAGES`) into its folder and returns the one line the CLI prints;
+a stage that reads an earlier stage's results first checks that they fit its recipe.
 """
 
 from __future__ import annotations
 
-import shutil
+import functools
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from toolchain import artifacts, gate, plots
+from toolchain import artifacts, gate, plots, provenance
 from toolchain.data import image_folder, wooden_pieces
 from toolchain.errors import RunFailure, UserError
 from toolchain.export import hardware_files, onnx_mlp, test_vectors
@@ -39,16 +40,32 @@ from toolchain.train.classifier import fit, loss_fn
 
 __all__ = ["SCHEMA", "COMMANDS"]
 
+# The recipe keys that decide each stage's result (each includes those of the stages it reads).
+_DATA = ("seed", "data.path", "data.classes", "data.scenes")
+_TRAIN = _DATA + ("data.split", "features", "model", "train")
+_QUANTIZE = _TRAIN + ("hardware", "quantize")
+STAGES = provenance.Stages({
+    "data": _DATA, "train": _TRAIN, "eval": _TRAIN, "quantize": _QUANTIZE,
+    "export": _QUANTIZE + ("export",), "verify": _QUANTIZE + ("export", "verify", "gate"),
+})
+
 
 def dataset_root(recipe, out: Path) -> Path:
     return Path(recipe.data.path) if recipe.data.path else out / "data" / "images"
 
 
+def _data_stage(recipe, data_dir: Path | None = None) -> tuple[str, ...]:
+    """The data stage a stage reads: none for the user's own folder (data.path, --data)."""
+    return () if recipe.data.path or data_dir is not None else ("data",)
+
+
 def data(recipe, out: Path) -> str:
     folder = out / "data"
+    outputs = ()
     if recipe.data.path:
         found = image_folder.scan(Path(recipe.data.path), recipe.data.classes)
-        images = ordered_map(image_folder.image_problem, found.paths, recipe.workers, "check images")
+        check = functools.partial(image_folder.image_problem, max_pixels=recipe.limits.image_pixels)
+        images = ordered_map(check, found.paths, recipe.workers, "check images")
         unreadable = [problem for problem in images if problem]
         metrics = {"source": str(found.root), "images": len(found.paths) - len(unreadable),
                    "per_class": _count(found.labels, recipe.data.classes), "unreadable": len(unreadable),
@@ -62,7 +79,8 @@ def data(recipe, out: Path) -> str:
                                            scenes.style, recipe.workers)
         metrics = {"source": str(folder / "images"), "images": card["images_per_class"] * len(card["classes"]),
                    "per_class": {c: scenes.per_class for c in recipe.data.classes}, "unreadable": 0, "card": card}
-    artifacts.record_stage(folder, recipe, metrics)
+        outputs = ("images/card.yaml",)
+    STAGES.record(folder, "data", recipe, metrics, {}, outputs)
     return (f"data: {metrics['images']} images in {len(recipe.data.classes)} classes at {metrics['source']}"
             + (f" ({metrics['unreadable']} unreadable, skipped)" if metrics["unreadable"] else ""))
 
@@ -75,8 +93,10 @@ def _count(labels, classes) -> dict:
 def train(recipe, out: Path) -> str:
     folder = out / "train"
     checked_device(recipe.device)
+    inputs = STAGES.require(out, recipe, *_data_stage(recipe))
     found = image_folder.scan(dataset_root(recipe, out), recipe.data.classes)
     split = image_folder.split_indices(found.labels, recipe.data.split, recipe.seed)
+    _check_split(found, split, recipe)
     extra = np.zeros(len(found.paths), np.int64)
     extra[split["train"]] = recipe.train.origin_shifts
     encoded = encode(found.paths, found.labels, recipe, extra)
@@ -107,16 +127,27 @@ def train(recipe, out: Path) -> str:
     report.update({
         "split_accuracy": {name: _report(model, encoded, index, recipe)["accuracy"] for name, index in split.items()},
         "epochs": result.epochs_run, "best_epoch": result.best_epoch, "resumed_from": result.resumed_from,
-        "preprocessing": {"images": len(found.paths), "misses": len(encoded.misses), "unreadable": len(encoded.unreadable)},
+        "preprocessing": {"images": len(found.paths), "misses": len(encoded.misses),
+                          "skipped_unreadable": len(encoded.unreadable)},
         "history": result.history,
     })
     plots.training_curves(result.history, result.best_epoch, recipe.train.loss, folder / "curves.png")
     plots.confusion_matrix(report["confusion"], recipe.data.classes,
                            f"test split: accuracy {report['accuracy']:.3f}", folder / "confusion.png")
-    artifacts.record_stage(folder, recipe, report)
+    STAGES.record(folder, "train", recipe, report, inputs, ("model.pt",))
     resumed = f", resumed at epoch {result.resumed_from}" if result.resumed_from else ""
     return (f"train: test accuracy {report['accuracy']:.4f} ({report['correct']}/{report['count']}), "
             f"MSE {report['mse']:.4f}, best epoch {result.best_epoch} of {result.epochs_run}{resumed} -> {folder}")
+
+
+def _check_split(found: image_folder.ImageFolder, split: dict, recipe) -> None:
+    """Every split must hold images of every class, or its figures mean nothing (NaN, then a crash at export)."""
+    labels = np.asarray(found.labels)
+    for name, index in split.items():
+        empty = [c for i, c in enumerate(recipe.data.classes) if not np.any(labels[index] == i)]
+        if empty:
+            raise UserError(f"{found.root}: data.split {list(recipe.data.split)} leaves the {name} split without "
+                            f"images of {', '.join(empty)}; add images or change data.split")
 
 
 def architecture(recipe) -> dict:
@@ -135,6 +166,7 @@ def _training_inputs(recipe) -> dict:
 @torch.no_grad()
 def _report(model: MLP, encoded: Encoded, index: np.ndarray, recipe, classes=None) -> dict:
     classes = classes or list(recipe.data.classes)
+    index = index[encoded.readable[index]]
     found = index[encoded.found[index]]
     predictions = np.full(len(index), MISS, np.int64)
     mse = float("nan")
@@ -154,16 +186,11 @@ def float_classes(model: MLP, codes: np.ndarray) -> np.ndarray:
 
 
 def load_model(out: Path, recipe) -> tuple[MLP, dict]:
+    """The trained network; `STAGES.require(out, recipe, "train")` has checked that it fits the recipe."""
     saved = checkpoint.load(out / "train" / "model.pt")
     model = MLP.from_arch(saved["arch"])
     model.load_state_dict(saved["model"])
     model.eval()
-    trained = saved["features"]
-    changed = [k for k in ("parts", "levels", "encoding") if trained[k] != recipe.features[k]]
-    if changed:
-        raise UserError(f"{out / 'train' / 'model.pt'}: trained with features "
-                        + ", ".join(f"{k}={trained[k]}" for k in changed)
-                        + "; the recipe now says " + ", ".join(f"{k}={recipe.features[k]}" for k in changed))
     return model, saved
 
 
@@ -195,11 +222,18 @@ def _evaluation_set(recipe, out: Path, classes: list[str], data_dir: Path | None
 
 
 def _preprocessing(encoded) -> dict:
-    return {"images": len(encoded.paths), "misses": len(encoded.misses), "unreadable": len(encoded.unreadable),
-            "missed": encoded.misses[:50]}
+    """Scored images (misses count as errors) and skipped ones (unreadable: reported, not scored)."""
+    return {"images": int(encoded.readable.sum()), "misses": len(encoded.misses),
+            "skipped_unreadable": len(encoded.unreadable), "missed": encoded.misses[:50],
+            "skipped": encoded.unreadable[:50]}
+
+
+def _skipped(encoded) -> str:
+    return f", {len(encoded.unreadable)} unreadable skipped" if encoded.unreadable else ""
 
 
 def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
+    inputs = STAGES.require(out, recipe, *_data_stage(recipe, data_dir), "train")
     model, saved = load_model(out, recipe)
     classes = saved["classes"]
     encoded, suffix, what = _evaluation_set(recipe, out, classes, data_dir)
@@ -208,14 +242,15 @@ def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
     report.update({"data": what, "preprocessing": _preprocessing(encoded)})
     plots.confusion_matrix(report["confusion"], classes, f"{what}: accuracy {report['accuracy']:.3f}",
                            folder / "confusion.png")
-    artifacts.record_stage(folder, recipe, report)
+    STAGES.record(folder, "eval", recipe, report, inputs)
     return (f"eval: {what} accuracy {report['accuracy']:.4f} ({report['correct']}/{report['count']}, "
-            f"{report['misses']} misses), MSE {report['mse']:.4f} -> {folder}")
+            f"{report['misses']} misses{_skipped(encoded)}), MSE {report['mse']:.4f} -> {folder}")
 
 
 def quantize(recipe, out: Path) -> str:
     """Dynamic fixed point of the trained MLP into the core's integer graph (calibrated on train)."""
     folder = out / "quantize"
+    inputs = STAGES.require(out, recipe, *_data_stage(recipe), "train")
     model, saved = load_model(out, recipe)
     encoded = encoded_split(recipe, out, saved["classes"], "train")
     codes = encoded.codes[encoded.found]
@@ -234,7 +269,7 @@ def quantize(recipe, out: Path) -> str:
         "calibration": {"samples": int(len(codes)), "agreement_with_float": agreement,
                         "saturated": deployed.saturated},
     }
-    artifacts.record_stage(folder, recipe, metrics)
+    STAGES.record(folder, "quantize", recipe, metrics, inputs, ("graph.json", "graph.npz"))
     f = metrics["formats"]
     return (f"quantize: ROM1 {f['rom1']}, ROM2 {f['rom2']}, ROM3 address {f['address']} -> {f['h']}; "
             f"{cycles['total']} cycles ({metrics['latency_us']:.2f} us at {recipe.hardware.clock_mhz:g} MHz); "
@@ -243,45 +278,44 @@ def quantize(recipe, out: Path) -> str:
 
 def export(recipe, out: Path) -> str:
     """ROM images, headers, the float ONNX model and test vectors, from the integer graph."""
+    inputs = STAGES.require(out, recipe, *_data_stage(recipe), "train", "quantize")
     graph = IntegerGraph.load(out / "quantize")
     model, saved = load_model(out, recipe)
     folder = out / "export"
-    tmp = folder.with_name(".export.tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    onnx_mlp.export_mlp(model, tmp / "mlp.onnx")
-    extra = {"mlp.onnx": "the float network as ONNX (input codes, output class scores)"}
-    if recipe.export.test_vectors:
-        encoded, _, _ = _evaluation_set(recipe, out, saved["classes"], None)
-        codes = encoded.codes[encoded.found][:recipe.export.test_vectors]
-        expected = engine.run(graph, {"codes": codes}).words("class")
-        extra |= test_vectors.write(tmp, codes, expected, graph.tensors["class"].format.bits)
-    manifest = hardware_files.write(graph, tmp, f"{recipe.name}_core", recipe.export.layout, recipe.export.formats,
-                                    recipe.to_dict(), extra)
-    artifacts.replace_folder(tmp, folder)
+    with artifacts.staged_folder(folder) as tmp:
+        onnx_mlp.export_mlp(model, tmp / "mlp.onnx")
+        extra = {"mlp.onnx": "the float network as ONNX (input codes, output class scores)"}
+        if recipe.export.test_vectors:
+            encoded, _, _ = _evaluation_set(recipe, out, saved["classes"], None)
+            codes = encoded.codes[encoded.found][:recipe.export.test_vectors]
+            expected = engine.run(graph, {"codes": codes}).words("class")
+            extra |= test_vectors.write(tmp, codes, expected, graph.tensors["class"].format.bits)
+        manifest = hardware_files.write(graph, tmp, f"{recipe.name}_core", recipe.export.layout,
+                                        recipe.export.formats, recipe.to_dict(), extra)
     metrics = {"files": manifest["files"], "layout": recipe.export.layout,
                "roms": {name: {k: rom[k] for k in ("depth", "width", "format", "layout")}
                         for name, rom in manifest["roms"].items()}}
-    artifacts.record_stage(folder, recipe, metrics)
+    STAGES.record(folder, "export", recipe, metrics, inputs, ("manifest.json",))
     return f"export: {len(manifest['files'])} files, {recipe.export.layout} layout -> {folder}"
 
 
 def verify(recipe, out: Path, data_dir: Path | None = None) -> str:
     """Run the exported files bit-true on the test split (or --data DIR) and apply the gate."""
+    inputs = STAGES.require(out, recipe, *_data_stage(recipe, data_dir), "train", "export")
     graph = hardware_files.read(out / "export", recipe.verify.source)
     model, saved = load_model(out, recipe)
     classes = graph.meta["classes"]
     encoded, suffix, what = _evaluation_set(recipe, out, classes, data_dir)
     folder = out / f"verify{suffix}"
+    scored = encoded.readable
     found = encoded.found
     deployed = np.full(len(encoded.paths), MISS, np.int64)
     floating = np.full(len(encoded.paths), MISS, np.int64)
     run_ = engine.run(graph, {"codes": encoded.codes[found]})
     deployed[found] = run_.words("class")
     floating[found] = float_classes(model, encoded.codes[found])
-    deployed_report = classification_report(encoded.labels, deployed, classes)
-    float_report = classification_report(encoded.labels, floating, classes)
+    deployed_report = classification_report(encoded.labels[scored], deployed[scored], classes)
+    float_report = classification_report(encoded.labels[scored], floating[scored], classes)
     agreement = float((deployed[found] == floating[found]).mean()) if found.any() else 0.0
     report = {
         "data": what, "source": recipe.verify.source,
@@ -295,10 +329,11 @@ def verify(recipe, out: Path, data_dir: Path | None = None) -> str:
                            f"{report['deployed_accuracy']:.3f}", folder / "confusion.png")
     failure = gate.check(report, recipe.gate)
     report["gate"] = {"passed": failure is None, "reason": failure, **recipe.gate.to_dict()}
-    artifacts.record_stage(folder, recipe, report)
+    STAGES.record(folder, "verify", recipe, report, inputs)
     line = (f"verify: {what} deployed accuracy {report['deployed_accuracy']:.4f} (float "
             f"{report['float_accuracy']:.4f}, difference {report['difference']:+.4f}), agreement "
-            f"{agreement:.4f}, {sum(run_.saturated.values())} saturations, read from {recipe.verify.source} -> {folder}")
+            f"{agreement:.4f}, {sum(run_.saturated.values())} saturations{_skipped(encoded)}, read from "
+            f"{recipe.verify.source} -> {folder}")
     if failure:
         print(line)
         raise RunFailure(f"gate: {failure}")

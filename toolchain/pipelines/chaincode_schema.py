@@ -4,6 +4,7 @@ Defaults are seed 000's configuration; `recipes/chaincode-mlp.yaml` lists every 
 the same meaning as a comment.
 """
 
+from toolchain.data.image_folder import split_counts
 from toolchain.data.wooden_pieces import PAINTS, SHAPES, STYLES
 from toolchain.export.hardware_files import SOURCES
 from toolchain.fixedpoint.exponents import NORMS
@@ -15,8 +16,38 @@ from toolchain.models.mlp import ACTIVATIONS
 from toolchain.recipe import Key, Section, Table
 from toolchain.train.classifier import LOSSES, OPTIMIZERS
 
+
+
+def _rules(r) -> list[tuple[str, str]]:
+    """What `validate` can know across keys, so that no stage fails late on it."""
+    problems = []
+    repeated = sorted({c for c in r.data.classes if r.data.classes.count(c) > 1})
+    if repeated:
+        problems.append(("data.classes", f"{', '.join(repeated)} listed twice"))
+    if sum(r.data.split) <= 0:
+        problems.append(("data.split", "the fractions add up to 0"))
+    elif r.data.path is None:
+        unknown = [c for c in r.data.classes if c not in SHAPES]
+        if unknown:
+            problems.append(("data.classes", f"the scene generator renders {', '.join(SHAPES)}, not "
+                             f"{', '.join(unknown)}; set data.path to a folder of your own images for other classes"))
+        counts = split_counts(r.data.scenes.per_class, r.data.split)
+        empty = [name for name, n in counts.items() if n == 0]
+        if empty:
+            problems.append(("data.split", f"{list(r.data.split)} of data.scenes.per_class={r.data.scenes.per_class} "
+                             f"leaves {' and '.join(empty)} without images ({counts})"))
+    if r.features.levels > 2 ** r.hardware.input_bits:
+        problems.append(("hardware.input_bits", f"{r.hardware.input_bits} bits carry {2 ** r.hardware.input_bits} "
+                         f"codes, but features.levels is {r.features.levels}"))
+    if r.verify.source not in r.export.formats:
+        problems.append(("verify.source", f"{r.verify.source} files are not among export.formats "
+                         f"{list(r.export.formats)}"))
+    return problems
+
+
 SCHEMA = Section(
     "chain-code shape classifier (seed 000)",
+    rules=(_rules,),
     task=Key(str, "chaincode", "which pipeline the recipe drives", choices=("chaincode",)),
     seed=Key(int, 0, "seed of the scene generator, the split and the weight initialisation", low=0),
     device=Key(str, "cpu", "torch device for training: cpu, cuda or cuda:N"),
@@ -120,6 +151,11 @@ SCHEMA = Section(
         "the bit-true check of the exported files",
         source=Key(str, "coe", "which exported files to read the ROMs from: coe, mem, mif, c or vhdl",
                    choices=SOURCES),
+    ),
+    limits=Section(
+        "sizes checked before anything is allocated, so a bad or hostile file fails with one line",
+        image_pixels=Key(int, 50_000_000, "largest image accepted (width x height, read from the file's header "
+                         "before decoding); larger ones are reported and skipped", low=1),
     ),
     gate=Section(
         "the accuracy gate: verify exits 1 when it fails",

@@ -6,12 +6,16 @@
            the result also as Darknet cfg + .weights and ONNX           -> <out>/train/
     anchors  k-means anchors for the training boxes (model.anchors: kmeans uses them)
                                                                          -> <out>/anchors/
-    eval   mAP@0.5 (Darknet's rules), COCO mAP@[.5:.95], per class, PR curves,
-           on the test split or on a YOLO folder (--data DIR)            -> <out>/eval[-DIR]/
-    run    data + train + eval
+    prune  seed 001's TYDET: head contributions, drop heads, prune channels by the
+           BN layers' a and b, fine-tune; the smaller Darknet model     -> <out>/prune/
+    eval   mAP@0.5 (Darknet's rules), COCO mAP@[.5:.95], per class, PR curves, of the
+           pruned model if the recipe prunes, on the test split or --data DIR
+                                                                         -> <out>/eval[-DIR]/
+    run    data + train (+ prune) + eval
 
 Every stage of the network reads and writes the one model description: the Darknet cfg
-(`toolchain/models/darknet_cfg.py`) with its weights.
+(`toolchain/models/darknet_cfg.py`) with its weights. Each stage records the keys and earlier
+results it was made from (`STAGES`, see toolchain/provenance.py) and checks those it reads.
 """
 
 from __future__ import annotations
@@ -21,16 +25,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from toolchain import artifacts, plots
+from toolchain import artifacts, gate, plots, provenance
+from toolchain.compress import bn_prune
+from toolchain.compress.degrade import degrade
 from toolchain.data import anchors as anchor_fit
 from toolchain.data import bin_scenes, detection_formats
 from toolchain.data.bin_scenes import SPLITS
 from toolchain.data.detection_batches import DetectionImages
 from toolchain.data.image_folder import split_order
-from toolchain.errors import UserError
+from toolchain.errors import RunFailure, UserError
 from toolchain.metrics.detection import without_curves
 from toolchain.models import darknet, darknet_cfg
-from toolchain.models.yolo_postprocess import evaluate_images
+from toolchain.models.yolo_postprocess import evaluate_images, head_contributions
 from toolchain.pipelines.detector_schema import SCHEMA
 from toolchain.pipelines.timing import timed
 from toolchain.train import checkpoint
@@ -38,6 +44,26 @@ from toolchain.train.device import checked_device
 from toolchain.train.detector import init_head_priors, train_detector
 
 __all__ = ["SCHEMA", "COMMANDS"]
+
+# The recipe keys that decide each stage's result (each includes those of the stages it reads).
+_TRAIN = ("seed", "data", "model", "train")
+STAGES = provenance.Stages({"data": ("seed", "data"), "train": _TRAIN, "prune": _TRAIN + ("prune",),
+                            "eval": _TRAIN + ("prune", "eval"), "anchors": ("seed", "data", "model.cfg", "model.size")})
+
+
+def prunes(recipe) -> bool:
+    """Whether the recipe compresses the trained model (then eval, and later stages, use the pruned one)."""
+    p = recipe.prune
+    return bool(p.drop_heads) or p.auto_drop_below is not None or p.rule != "none"
+
+
+def _model_stage(recipe) -> str:
+    return "prune" if prunes(recipe) else "train"
+
+
+def _data_stage(recipe, data_dir: Path | None = None) -> tuple[str, ...]:
+    """The data stage a stage reads: none for the user's own dataset (data.path, --data)."""
+    return () if recipe.data.path or data_dir is not None else ("data",)
 
 
 def dataset_root(recipe, out: Path) -> Path:
@@ -49,10 +75,11 @@ def _relative_to_recipe(recipe, path: str) -> Path:
     return path if path.is_absolute() else recipe.source.parent / path
 
 
-def _read_split(root: Path, split: str, workers: int, required: bool = True, problems: list | None = None) -> list:
+def _read_split(recipe, root: Path, split: str, required: bool = True, problems: list | None = None) -> list:
     """One split's labelled images; every skipped image is printed (and added to `problems`)."""
     try:
-        samples, found = detection_formats.read_yolo(root, split, workers=workers)
+        samples, found = detection_formats.read_yolo(root, split, workers=recipe.workers,
+                                                     max_pixels=recipe.limits.image_pixels)
     except UserError:
         if required:
             raise
@@ -67,18 +94,22 @@ def _read_split(root: Path, split: str, workers: int, required: bool = True, pro
 def data(recipe, out: Path, convert: Path | None = None) -> str:
     folder = out / "data"
     problems: list[str] = []
+    outputs = ()
     if convert is not None:
         card = _convert(recipe, Path(convert), folder / "dataset", problems)
+        outputs = ("dataset/data.yaml",)
     elif recipe.data.path:
         root = Path(recipe.data.path)
-        counts = {split: len(_read_split(root, split, recipe.workers, split == "train", problems))
+        counts = {split: len(_read_split(recipe, root, split, split == "train", problems))
                   for split in SPLITS}
         card = {"source": str(root), "names": detection_formats.yolo_names(root), "images": counts}
     else:
         s = recipe.data.scenes
         card = bin_scenes.write_dataset(folder / "dataset", s.count, s.split, recipe.seed, s.width, s.height,
                                         s.style, recipe.workers)
-    artifacts.record_stage(folder, recipe, {"card": card, "skipped": len(problems), "problems": problems})
+        outputs = ("dataset/data.yaml",)
+    STAGES.record(folder, "data", recipe, {"card": card, "skipped": len(problems), "problems": problems}, {},
+                  outputs)
     root = folder / "dataset" if (convert is not None or not recipe.data.path) else Path(recipe.data.path)
     names = detection_formats.yolo_names(root)
     skipped = f", {len(problems)} images skipped (listed above)" if problems else ""
@@ -89,10 +120,12 @@ def _convert(recipe, source: Path, target: Path, problems: list) -> dict:
     """Labelme folder or COCO JSON -> a YOLO dataset, split by data.scenes.split."""
     if source.is_file() and source.suffix == ".json":
         names = detection_formats.coco_names(source)
-        samples, found = detection_formats.read_coco(source, source.parent, names, workers=recipe.workers)
+        samples, found = detection_formats.read_coco(source, source.parent, names, workers=recipe.workers,
+                                                     max_pixels=recipe.limits.image_pixels)
     elif source.is_dir():
         names = detection_formats.labelme_names(source)
-        samples, found = detection_formats.read_labelme(source, names, workers=recipe.workers)
+        samples, found = detection_formats.read_labelme(source, names, workers=recipe.workers,
+                                                        max_pixels=recipe.limits.image_pixels)
     else:
         raise UserError(f"{source}: --convert takes a Labelme folder or a COCO .json file")
     for line in found:
@@ -106,6 +139,11 @@ def _convert(recipe, source: Path, target: Path, problems: list) -> dict:
     parts = split_order(order, recipe.data.scenes.split)
     return detection_formats.convert_to_yolo({k: [samples[i] for i in v] for k, v in parts.items()}, names, target,
                                              source=str(source))
+
+
+def _model_limits(recipe) -> dict:
+    return {"max_parameters": recipe.limits.model_parameters,
+            "max_feature_map_elements": recipe.limits.feature_map_elements}
 
 
 def build_model(recipe, names: list[str], train_samples: list) -> tuple[darknet.DarknetModel, dict]:
@@ -125,10 +163,14 @@ def build_model(recipe, names: list[str], train_samples: list) -> tuple[darknet.
         sections = anchor_fit.set_anchors(sections, fitted)
         info["anchors"] = {"sizes": fitted.as_cfg_values(0), "mean_iou": fitted.mean_iou}
     torch.manual_seed(recipe.seed)
-    model = darknet.DarknetModel(sections)
+    model = darknet.DarknetModel(sections, **_model_limits(recipe))
+    loaded = 0
     if recipe.model.weights:
-        info["weights"] = str(darknet.read_darknet_weights(model, _relative_to_recipe(recipe, recipe.model.weights)))
-    else:
+        # Darknet's published backbones (yolov3-tiny.conv.15) hold only the first layers.
+        path = _relative_to_recipe(recipe, recipe.model.weights)
+        loaded = darknet.read_darknet_weights(model, path, partial=True).layers
+        info["weights"] = {"file": str(path), "layers": loaded}
+    if loaded < len(model.layers):          # the heads start untrained: give them Darknet-like priors
         objects = sum(len(s.classes) for s in train_samples) / max(len(train_samples), 1)
         init_head_priors(model, objects)
         info["objects_per_image"] = objects
@@ -138,10 +180,11 @@ def build_model(recipe, names: list[str], train_samples: list) -> tuple[darknet.
 def train(recipe, out: Path) -> str:
     folder = out / "train"
     checked_device(recipe.device)
+    inputs = STAGES.require(out, recipe, *_data_stage(recipe))
     root = dataset_root(recipe, out)
     names = detection_formats.yolo_names(root)
-    train_samples = _read_split(root, "train", recipe.workers)
-    val_samples = _read_split(root, "val", recipe.workers, required=False)
+    train_samples = _read_split(recipe, root, "train")
+    val_samples = _read_split(recipe, root, "val", required=False)
     if not train_samples:
         raise UserError(f"{root}: the train split has no usable image")
     model, info = build_model(recipe, names, train_samples)
@@ -150,9 +193,7 @@ def train(recipe, out: Path) -> str:
     fit = train_detector(model, train_samples, val_samples, recipe.train.to_dict(), recipe.seed, folder / "last.pt",
                          run_digest, recipe.device)
     model = model.cpu().eval()
-    artifacts.write_text(folder / "model.cfg", model.cfg_text())
-    darknet.write_darknet_weights(model, folder / "model.weights")
-    darknet.export_onnx(model, folder / "model.onnx")
+    _write_model(model, folder)
     plots.detector_losses(fit.history, folder / "losses.png")
     metrics = {"epochs": fit.epochs_run, "best_epoch": fit.best_epoch, "best_val_map50": fit.best_map50,
                "images_per_second": fit.images_per_second, "train_seconds": fit.train_seconds,
@@ -160,17 +201,111 @@ def train(recipe, out: Path) -> str:
                "bflops": darknet_cfg.darknet_bflops(model.sections), "images": {"train": len(train_samples),
                                                                                  "val": len(val_samples)},
                "history": fit.history, **info}
-    artifacts.record_stage(folder, recipe, metrics)
+    STAGES.record(folder, "train", recipe, metrics, inputs, ("model.cfg", "model.weights"))
     val = f", val mAP50 {fit.best_map50:.4f} (epoch {fit.best_epoch})" if fit.best_map50 is not None else ""
     return (f"train: {fit.epochs_run} epochs on {len(train_samples)} images, {fit.images_per_second:.1f} images/s, "
             f"{fit.train_seconds / 60:.1f} min{val}; {metrics['parameters']:,} parameters, "
             f"{metrics['bflops']:.3f} BFLOPs -> {folder}")
 
 
+def _write_model(model: darknet.DarknetModel, folder: Path) -> None:
+    """The model as Darknet files (what later stages and Darknet itself read) and as ONNX."""
+    artifacts.write_text(folder / "model.cfg", model.cfg_text())
+    darknet.write_darknet_weights(model, folder / "model.weights")
+    darknet.export_onnx(model, folder / "model.onnx")
+
+
+def prune(recipe, out: Path) -> str:
+    """Seed 001's TYDET: drop the heads that do not contribute, prune channels by the BN layers, fine-tune."""
+    if not prunes(recipe):
+        raise UserError(f"{recipe.source}: prune: nothing to do; set prune.drop_heads, prune.auto_drop_below "
+                        f"or prune.rule")
+    folder = out / "prune"
+    checked_device(recipe.device)
+    inputs = STAGES.require(out, recipe, *_data_stage(recipe), "train")
+    trained, names = load_model(recipe, out, "train")
+    root = dataset_root(recipe, out)
+    train_samples, test_samples = _read_split(recipe, root, "train"), _read_split(recipe, root, "test")
+    val_samples = _read_split(recipe, root, "val", required=False) or train_samples
+    p = recipe.prune
+    table = head_contributions(trained, _images(recipe, val_samples, trained), names, recipe.eval.conf,
+                               recipe.eval.nms_iou, recipe.eval.threshold, recipe.device)
+    for row in table:
+        print(f"  heads {'+'.join(map(str, row.heads))} ({row.grid}): val mAP@0.5 {row.map50:.4f}"
+              + (f", removing it costs {row.drop_map50:+.4f}" if row.drop_map50 is not None else ""))
+    dropped = sorted(p.drop_heads)
+    if p.auto_drop_below is not None:
+        cheap = [row for row in table[:-1] if row.drop_map50 < p.auto_drop_below]
+        if len(cheap) == len(table) - 1:        # never all: the head that finds most alone stays
+            cheap.remove(max(cheap, key=lambda row: row.map50))
+        dropped = sorted(row.heads[0] for row in cheap)
+    degraded = degrade(trained, dropped, **_model_limits(recipe)) if dropped else trained
+    pruned, channels = degraded, None
+    if p.rule != "none":
+        options = {"threshold_area": p.area, "b_limit": p.b_limit} if p.rule == "ab" else {"percentile": p.percentile}
+        pruned, channels = bn_prune.prune(degraded, p.rule, min_channels=p.min_channels, multiple=p.multiple,
+                                          **options)
+    stages = {"trained": trained, "degraded": degraded, "pruned": pruned}
+    scores = {name: _scores(recipe, model, test_samples, names) for name, model in stages.items()}
+    few = val_samples[:4]
+    border = bn_prune.border_effect(degraded, pruned, _images(recipe, few, pruned).batch(range(len(few)))[0]) \
+        if channels else None
+
+    fit = None
+    if p.epochs:
+        settings = recipe.train.to_dict() | {"epochs": p.epochs, "lr": recipe.train.lr * p.lr_scale,
+                                             "warmup_epochs": 0.0, "sparsity": 0.0}
+        run_digest = checkpoint.digest({k: recipe.to_dict()[k] for k in ("seed", "model", "data", "train", "prune")},
+                                       [str(s.image) for s in train_samples])
+        fit = train_detector(pruned, train_samples, val_samples, settings, recipe.seed, folder / "last.pt",
+                             run_digest, recipe.device)
+    pruned = pruned.cpu().eval()
+    _write_model(pruned, folder)
+    scores["fine_tuned"] = _scores(recipe, pruned, test_samples, names) if fit else scores["pruned"]
+    if channels:
+        plots.prune_thresholds(channels["layers"], p.rule, folder / "thresholds.png")
+        plots.channels_per_layer(channels["layers"], folder / "channels.png")
+    metrics = {
+        "heads": [row._asdict() for row in table], "dropped_heads": dropped,
+        "parameters": {name: darknet.count_parameters(m) for name, m in stages.items()},
+        "bflops": {name: darknet_cfg.darknet_bflops(m.sections) for name, m in stages.items()},
+        "test": scores, "border_effect": border,
+        "channels": {str(i): {"before": layer["before"], "after": layer["after"]}
+                     for i, layer in (channels or {"layers": {}})["layers"].items()},
+        "fine_tune": {"epochs": fit.epochs_run, "best_epoch": fit.best_epoch, "resumed_from": fit.resumed_from,
+                      "history": fit.history} if fit else None,
+    }
+    failure = gate.check_metric("pruned test mAP@0.5", scores["fine_tuned"]["map50"], "the trained model",
+                                scores["trained"]["map50"], recipe.gate.min_map50, "gate.min_map50",
+                                recipe.gate.max_drop)
+    metrics["gate"] = {"passed": failure is None, "reason": failure, **recipe.gate.to_dict()}
+    STAGES.record(folder, "prune", recipe, metrics, inputs, ("model.cfg", "model.weights"))
+    share = metrics["parameters"]["pruned"] / metrics["parameters"]["trained"]
+    line = (f"prune: dropped heads {dropped or 'none'}, {metrics['parameters']['trained']:,} -> "
+            f"{metrics['parameters']['pruned']:,} parameters ({share:.1%}), test mAP@0.5 trained "
+            f"{scores['trained']['map50']:.4f}, degraded {scores['degraded']['map50']:.4f}, pruned "
+            f"{scores['pruned']['map50']:.4f}, fine-tuned {scores['fine_tuned']['map50']:.4f} -> {folder}")
+    if failure:
+        print(line)
+        raise RunFailure(f"gate: {failure}")
+    return line
+
+
+def _images(recipe, samples: list, model: darknet.DarknetModel) -> DetectionImages:
+    return DetectionImages(samples, model.net_width, model.net_height, max_pixels=recipe.limits.image_pixels)
+
+
+def _scores(recipe, model: darknet.DarknetModel, samples: list, names: list[str]) -> dict:
+    report = evaluate_images(model, _images(recipe, samples, model), names, recipe.eval.conf, recipe.eval.nms_iou,
+                             recipe.eval.threshold, recipe.device).report
+    return {"map50": report["map50"], "map50_95": report["map50_95"]}
+
+
 def anchors(recipe, out: Path) -> str:
     """K-means anchors for the training boxes at the network size, beside the cfg's own."""
+    inputs = STAGES.require(out, recipe, *_data_stage(recipe))
     root = dataset_root(recipe, out)
-    samples = _read_split(root, "train", recipe.workers)
+    samples = _read_split(recipe, root, "train")
     size = recipe.model.size
     sections = darknet_cfg.set_input_size(darknet_cfg.read_cfg(_relative_to_recipe(recipe, recipe.model.cfg)), size, size)
     count = len(darknet_cfg.yolo_heads(sections)[0].all_anchors)
@@ -181,20 +316,20 @@ def anchors(recipe, out: Path) -> str:
     line = "anchors = " + ",  ".join(f"{w:g},{h:g}" for w, h in np.round(fitted.sizes).reshape(-1, 2))
     metrics = {"boxes": int(len(shapes)), "size": size, "anchors": fitted.as_cfg_values(0),
                "mean_iou": fitted.mean_iou, "cfg_anchors_mean_iou": stock_iou, "cfg_line": line}
-    artifacts.record_stage(out / "anchors", recipe, metrics)
+    STAGES.record(out / "anchors", "anchors", recipe, metrics, inputs)
     print(line)
     return (f"anchors: {count} k-means anchors for {len(shapes)} training boxes at {size} px: mean IoU "
             f"{fitted.mean_iou:.3f} (the cfg's: {stock_iou:.3f}) -> {out / 'anchors'}")
 
 
-def load_model(recipe, out: Path) -> tuple[darknet.DarknetModel, list[str]]:
-    """The trained model from its Darknet files (model.cfg + model.weights, float32 as trained)
-    and its class names from the data.yaml of the dataset it was trained on."""
-    folder = out / "train"
+def load_model(recipe, out: Path, stage: str | None = None) -> tuple[darknet.DarknetModel, list[str]]:
+    """The model from its Darknet files (model.cfg + model.weights, float32 as trained) of `stage`
+    (train, or prune where the recipe prunes), and its class names from the dataset's data.yaml."""
+    folder = out / (stage or _model_stage(recipe))
     if not (folder / "model.cfg").exists() or not (folder / "model.weights").exists():
-        raise UserError(f"{folder}: no trained model here (model.cfg, model.weights); run `toolchain train` "
+        raise UserError(f"{folder}: no model here (model.cfg, model.weights); run `toolchain {folder.name}` "
                         f"with the same recipe and --out first")
-    model = darknet.DarknetModel(darknet_cfg.read_cfg(folder / "model.cfg"))
+    model = darknet.DarknetModel(darknet_cfg.read_cfg(folder / "model.cfg"), **_model_limits(recipe))
     darknet.read_darknet_weights(model, folder / "model.weights")
     names = detection_formats.yolo_names(dataset_root(recipe, out))
     if len(names) != model.yolo_heads[0].classes:
@@ -204,6 +339,7 @@ def load_model(recipe, out: Path) -> tuple[darknet.DarknetModel, list[str]]:
 
 
 def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
+    inputs = STAGES.require(out, recipe, *_data_stage(recipe, data_dir), _model_stage(recipe))
     model, names = load_model(recipe, out)
     if data_dir is not None:
         root = Path(data_dir)
@@ -214,18 +350,25 @@ def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
     else:
         root, split = dataset_root(recipe, out), "test"
         folder, what = out / "eval", "test split"
-    samples = _read_split(root, split, recipe.workers)
-    images = DetectionImages(samples, model.net_width, model.net_height)
+    skipped: list[str] = []
+    samples = _read_split(recipe, root, split, problems=skipped)
+    if not samples:
+        raise UserError(f"{root}: the {split} split has no usable image to evaluate on"
+                        + (f" ({len(skipped)} skipped, listed above)" if skipped else ""))
+    images = _images(recipe, samples, model)
     report, found, truths = evaluate_images(model, images, names, recipe.eval.conf, recipe.eval.nms_iou,
                                             recipe.eval.threshold, recipe.device)
     plots.pr_curves(report, folder / "pr_curves.png", f"{what}: mAP@0.5 {report['map50']:.3f}")
     plots.detection_examples(samples[:recipe.eval.draw], found, truths, names, folder / "examples.jpg",
-                             recipe.eval.threshold)
-    metrics = {"data": what, "images": len(samples), **without_curves(report)}
-    artifacts.record_stage(folder, recipe, metrics)
+                             recipe.eval.threshold, max_pixels=recipe.limits.image_pixels)
+    # Skipped images are reported and counted, never scored as images with nothing found.
+    metrics = {"data": what, "images": len(samples), "skipped": len(skipped), "problems": skipped[:50],
+               **without_curves(report)}
+    STAGES.record(folder, "eval", recipe, metrics, inputs)
     return (f"eval: {what} mAP@0.5 {report['map50']:.4f}, mAP@[.5:.95] {report['map50_95']:.4f}, "
             f"precision {report['precision'] or 0:.3f} recall {report['recall'] or 0:.3f} at "
-            f"{recipe.eval.threshold} on {len(samples)} images -> {folder}")
+            f"{recipe.eval.threshold} on {len(samples)} images"
+            + (f" ({len(skipped)} skipped)" if skipped else "") + f" -> {folder}")
 
 
 def _has_split(root: Path, split: str) -> bool:
@@ -237,9 +380,9 @@ def _has_split(root: Path, split: str) -> bool:
 
 
 def run(recipe, out: Path) -> str:
-    for stage in ([] if recipe.data.path else [data]) + [train]:
+    for stage in ([] if recipe.data.path else [data]) + [train] + ([prune] if prunes(recipe) else []):
         print(timed(stage, recipe, out))
     return evaluate(recipe, out)
 
 
-COMMANDS = {"data": data, "anchors": anchors, "train": train, "eval": evaluate, "run": run}
+COMMANDS = {"data": data, "anchors": anchors, "train": train, "prune": prune, "eval": evaluate, "run": run}

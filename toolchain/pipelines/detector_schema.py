@@ -7,14 +7,35 @@ CPU-sized `recipes/yolov3-tiny-cpu.yaml` changes the few that make it train on 2
 """
 
 from toolchain.data.bin_scenes import STYLES
+from toolchain.data.image_folder import split_counts
 from toolchain.recipe import Key, Section
 from toolchain.train.detector import AMPS, OPTIMIZERS, SCHEDULES, WARMUPS, DetectorSettings
 from toolchain.train.yolo_loss import BOX_LOSSES
 
 TRAIN = DetectorSettings()      # the train section's defaults are the training loop's own
 
+
+
+def _rules(r) -> list[tuple[str, str]]:
+    """What `validate` can know across keys, so that no stage fails late on it."""
+    problems = []
+    if r.model.size % 32:
+        problems.append(("model.size", f"{r.model.size} is not a multiple of 32 (YOLOv3-tiny downsamples by 32)"))
+    split = r.data.scenes.split
+    if sum(split) <= 0:
+        problems.append(("data.scenes.split", "the fractions add up to 0"))
+    elif r.data.path is None:
+        counts = split_counts(r.data.scenes.count, split)
+        empty = [name for name in ("train", "test") if counts[name] == 0]
+        if empty:
+            problems.append(("data.scenes.split", f"{list(split)} of data.scenes.count={r.data.scenes.count} leaves "
+                             f"{' and '.join(empty)} without images ({counts})"))
+    return problems
+
+
 SCHEMA = Section(
     "YOLOv3-tiny detector (seed 001)",
+    rules=(_rules,),
     task=Key(str, "detector", "which pipeline the recipe drives", choices=("detector",)),
     seed=Key(int, 0, "seed of the scene generator, anchors, weights and augmentation", low=0),
     device=Key(str, "cpu", "torch device for training: cpu, cuda or cuda:N"),
@@ -64,6 +85,8 @@ SCHEMA = Section(
                 high=0.99999),
         box_loss=Key(str, TRAIN.box_loss, "box term: mse (Darknet) or giou (AlexeyAB iou_loss=giou)",
                      choices=BOX_LOSSES),
+        sparsity=Key(float, TRAIN.sparsity, "L1 penalty on the batch-norm scales (network slimming), so that "
+                     "prune.rule finds channels to remove; 0 = off", low=0.0),
         grad_clip=Key(float, TRAIN.grad_clip, "clip the gradient norm to this; 0 = off (Darknet does not clip)",
                       low=0.0),
         flip=Key(float, TRAIN.flip, "chance of a horizontal flip", low=0.0, high=1.0),
@@ -78,6 +101,41 @@ SCHEMA = Section(
                              "the last)", low=1),
         amp=Key(str, TRAIN.amp, "mixed precision: auto (bf16 on CUDA), off, or bf16 (also on CPU)", choices=AMPS),
         threads=Key(int, TRAIN.threads, "torch threads per process; 0 = the cores it may use", low=0),
+    ),
+    limits=Section(
+        "sizes checked before anything is allocated, so a bad or hostile file fails with one line",
+        image_pixels=Key(int, 50_000_000, "largest image accepted (width x height, read from the file's header "
+                         "before decoding); larger ones are reported and skipped", low=1),
+        model_parameters=Key(int, 200_000_000, "most parameters of the network the cfg describes, counted from "
+                             "the cfg before any layer is built", low=1),
+        feature_map_elements=Key(int, 500_000_000, "most feature-map values of one image through the network, "
+                                 "counted from the cfg before any layer is built", low=1),
+    ),
+    prune=Section(
+        "TYDET compression (seed 001): drop heads, prune channels by the BN layers, fine-tune; off while "
+        "drop_heads is empty, auto_drop_below null and rule none",
+        drop_heads=Key(list, [], "[yolo] heads to drop, by position in cfg order (0 = the 13 x 13 head of "
+                       "yolov3-tiny, 1 = the 26 x 26 one), with the branch that only feeds them", of=int, low=0),
+        auto_drop_below=Key(float, None, "instead of drop_heads: drop every head whose removal costs less than "
+                            "this much val mAP@0.5", nullable=True, low=0.0, high=1.0),
+        rule=Key(str, "none", "channel rule: ab (the paper: |a| < 1/(C x W x H) and |b| < b_limit), gamma "
+                 "(network slimming: a global percentile of |gamma|), a (a global percentile of |a|), or none",
+                 choices=("none", "ab", "gamma", "a")),
+        area=Key(str, "kernel", "ab: W x H of the kernel or of the layer's feature map",
+                 choices=("kernel", "feature_map")),
+        b_limit=Key(float, 1e-4, "ab: the largest |b| of a channel that goes", low=0.0),
+        percentile=Key(float, 50.0, "gamma, a: the percentile of all prunable channels that goes", low=0.0,
+                       high=100.0),
+        min_channels=Key(int, 8, "fewest channels a conv keeps", low=1),
+        multiple=Key(int, 8, "kept channels are rounded up to a multiple of this (FPGA tiles)", low=1),
+        epochs=Key(int, 10, "fine-tuning epochs after pruning (resumable, as training); 0 = none", low=0),
+        lr_scale=Key(float, 0.1, "fine-tuning learning rate as a fraction of train.lr", low=0.0),
+    ),
+    gate=Section(
+        "the mAP gate on the pruned model: prune exits 1 when it fails",
+        min_map50=Key(float, 0.0, "lowest accepted test mAP@0.5 of the fine-tuned model", low=0.0, high=1.0),
+        max_drop=Key(float, 1.0, "largest accepted drop of test mAP@0.5 from the trained model", low=0.0,
+                     high=1.0),
     ),
     eval=Section(
         "evaluation as Darknet's `detector map` does it",

@@ -7,8 +7,10 @@ validation state is what the run keeps. `batch_size: 0` is batch training over t
 split, as MATLAB's `traingd` does.
 
 The loop saves a checkpoint every `checkpoint_every` epochs and, on Ctrl-C, at the end of
-the epoch under way; a run given the same digest resumes from it. Mini-batch order is drawn from a generator
-seeded by (seed, epoch), so a resumed run continues bit for bit where it stopped.
+the epoch under way; a run given the same digest resumes from it, once `checkpoint.expect_classifier`
+has found it fit for this network, optimizer and epoch count. A second Ctrl-C stops at once and
+saves nothing (see `stop_request`). Mini-batch order is drawn from a generator seeded by
+(seed, epoch), so a resumed run continues bit for bit where it stopped.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from tqdm import tqdm
 
 from toolchain.errors import RunFailure
 from toolchain.train import checkpoint
-from toolchain.train.stop_request import StopRequest
+from toolchain.train.stop_request import StopRequest, held_signals, stopped_at_once
 
 LOSSES = ("mse", "cross_entropy")
 OPTIMIZERS = ("gd", "adam")
@@ -67,23 +69,30 @@ def fit(model: torch.nn.Module, splits: dict, settings, seed: int, checkpoint_pa
     state = Fit()
     best_weights = copy.deepcopy(model.state_dict())
     start = 0
-    saved = checkpoint.resumable(checkpoint_path, run_digest)
+    saved = checkpoint.resumable(checkpoint_path, run_digest,
+                                 lambda saved: checkpoint.expect_classifier(saved, model, optimizer, settings.epochs))
     if saved is not None:
         model.load_state_dict(saved["model"])
         optimizer.load_state_dict(saved["optimizer"])
         best_weights = saved["best_model"]
         state.history, state.best_epoch, state.best_val = saved["history"], saved["best_epoch"], saved["best_val"]
         start = state.resumed_from = saved["epoch"]
+    saved_at = start if saved is not None else None
+    # A run stopped at the epoch its patience ran out has no epoch left, as the straight run had not.
+    end = start if start and start - state.best_epoch >= settings.patience else settings.epochs
 
     def save(epoch: int, finished: bool) -> None:
-        checkpoint.save(checkpoint_path, {
-            "arch": model.arch(), "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-            "best_model": best_weights, "best_epoch": state.best_epoch, "best_val": state.best_val,
-            "history": state.history, "epoch": epoch, "finished": finished, "digest": run_digest,
-        })
+        nonlocal saved_at
+        with held_signals():         # a Ctrl-C now is taken once saved_at tells what is on disk
+            checkpoint.save(checkpoint_path, {
+                "arch": model.arch(), "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                "best_model": best_weights, "best_epoch": state.best_epoch, "best_val": state.best_val,
+                "history": state.history, "epoch": epoch, "finished": finished, "digest": run_digest,
+            })
+            saved_at = epoch
 
     x_train, y_train = data["train"]
-    bar = tqdm(range(start, settings.epochs), desc="train", leave=False, dynamic_ncols=True,
+    bar = tqdm(range(start, end), desc="train", leave=False, dynamic_ncols=True,
                initial=start, total=settings.epochs, mininterval=0.5)
     try:
         with StopRequest() as stop:
@@ -111,7 +120,7 @@ def fit(model: torch.nn.Module, splits: dict, settings, seed: int, checkpoint_pa
                                 refresh=False)
                 if on_epoch is not None:
                     on_epoch(epoch + 1)
-                if stop.requested:       # Ctrl-C: stop at this epoch boundary, resumable exactly
+                if stop.agreed():       # Ctrl-C: stop at this epoch boundary, resumable exactly
                     save(epoch + 1, False)
                     raise RunFailure(f"training interrupted after epoch {epoch + 1}; checkpoint saved to "
                                      f"{checkpoint_path}; run the same command again to resume")
@@ -119,9 +128,8 @@ def fit(model: torch.nn.Module, splits: dict, settings, seed: int, checkpoint_pa
                     save(epoch + 1, False)
                 if epoch + 1 - state.best_epoch >= settings.patience:
                     break
-    except KeyboardInterrupt:             # a second Ctrl-C: the last checkpoint stays as it was
-        raise RunFailure(f"training stopped; resume from the last checkpoint in {checkpoint_path} "
-                         f"by running the same command again") from None
+    except KeyboardInterrupt:             # a second Ctrl-C, perhaps mid-epoch: nothing more is saved
+        raise RunFailure(stopped_at_once(checkpoint_path, None if saved_at is None else f"epoch {saved_at}")) from None
     finally:
         bar.close()
     state.epochs_run = len(state.history["epoch"])

@@ -19,10 +19,12 @@ Darknet's (s / B)^4 (`warmup: darknet`, its `burn_in` with `power=4`) or s / B
 Checkpoints (`checkpoint.save`: atomic, plain dicts, `weights_only`-safe) are written
 every `checkpoint_every` epochs, at the end, and when the run is stopped; a run given the
 same digest resumes from one. Ctrl-C (SIGINT, or SIGTERM) is taken at the next step
-boundary, so the saved state is exactly that of a finished step and the resumed run goes
-on bit for bit (same device and thread count): image order and augmentation are drawn from
-(seed, epoch, index), never from a running generator. A second Ctrl-C stops at once and
-saves nothing (it may come mid-step), so the last checkpoint stays what it was.
+boundary (or at the end of the epoch under way, its evaluation included), so the saved state
+is exactly that of a finished step and the resumed run goes on bit for bit (same device and
+thread count): image order and augmentation are drawn from (seed, epoch, index), never from
+a running generator. A second Ctrl-C stops at once and saves nothing (it may come mid-step),
+so the last checkpoint stays what it was. A checkpoint is resumed from only once
+`checkpoint.expect_detector` has found it fit for this network, optimizer, EMA and schedule.
 
 Distributed (`torchrun --nproc_per_node=K`): RANK, WORLD_SIZE and LOCAL_RANK come from the
 environment; gloo on CPU, nccl on CUDA (one GPU per process). `batch_size` is the global
@@ -65,7 +67,7 @@ from toolchain.models.yolo_postprocess import evaluate_images
 from toolchain.parallel import worker_count
 from toolchain.train import checkpoint
 from toolchain.train.device import checked_device
-from toolchain.train.stop_request import StopRequest
+from toolchain.train.stop_request import StopRequest, held_signals, stopped_at_once
 from toolchain.train.yolo_loss import BOX_LOSSES, YoloLoss
 
 OPTIMIZERS = ("sgd", "adam", "adamw")
@@ -113,6 +115,9 @@ class DetectorSettings:
     channels_last: bool = True        # NHWC memory layout: oneDNN's fast path on CPU
     # The first steps' gradients are huge, and SGD at lr 0.01 without clipping stalls for good.
     grad_clip: float = 10.0
+    # Network slimming's L1 penalty on every batch-norm scale (gamma): drives the channels that
+    # do not matter to |gamma| ~ 0, so that pruning them (compress/bn_prune.py) costs little.
+    sparsity: float = 0.0
 
     def augment(self) -> Augment:
         names = {f.name for f in dataclasses.fields(Augment)}
@@ -349,19 +354,30 @@ def _train(model, train, val, settings, seed, checkpoint_path, run_digest, world
         val_images = DetectionImages(val, model.net_width, model.net_height)
     tools = make_tools(model, settings, device)
     fit, progress = Fit(), Progress()
-    saved = checkpoint.resumable(checkpoint_path, run_digest)
+    steps_per_epoch = max(len(images) // settings.batch_size, 1)
+    total_steps = settings.epochs * steps_per_epoch
+    burn_in = round(settings.warmup_epochs * steps_per_epoch)
+    saved = checkpoint.resumable(checkpoint_path, run_digest, lambda saved: checkpoint.expect_detector(
+        saved, model, tools.optimizer, tools.ema, tools.scaler, settings.epochs, steps_per_epoch, HISTORY,
+        tuple(f.name for f in dataclasses.fields(Progress))))
     if saved is not None:
         _resume(saved, model, tools, fit, progress)
+    saved_at = fit.resumed_from
     net = model
     if world.size > 1:
         ids = [device.index] if device.type == "cuda" else None
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
-    steps_per_epoch = max(len(images) // settings.batch_size, 1)
-    total_steps = settings.epochs * steps_per_epoch
-    burn_in = round(settings.warmup_epochs * steps_per_epoch)
 
     def save(finished: bool) -> None:
-        _save(checkpoint_path, world, model, tools, progress, fit, run_digest, finished)
+        nonlocal saved_at
+        with held_signals():         # a Ctrl-C now is taken once saved_at tells what is on disk
+            _save(checkpoint_path, world, model, tools, progress, fit, run_digest, finished)
+            saved_at = (progress.epoch, progress.step)
+
+    def interrupted() -> RunFailure:
+        save(False)
+        return RunFailure(f"training interrupted {_position(progress.epoch, progress.step)}; checkpoint saved to "
+                          f"{checkpoint_path}; run the same command again to resume")
 
     bar = tqdm(total=total_steps, initial=progress.epoch * steps_per_epoch + progress.step, desc="train",
                unit="step", leave=False, dynamic_ncols=True, mininterval=0.5, disable=not world.main)
@@ -374,10 +390,7 @@ def _train(model, train, val, settings, seed, checkpoint_path, run_digest, world
                 net.train()
                 while progress.step < steps_per_epoch:
                     if stop.agreed(world, device):      # at a step boundary: the state is a finished step's
-                        save(False)
-                        raise RunFailure(f"training interrupted at epoch {progress.epoch + 1}, step "
-                                         f"{progress.step}; checkpoint saved to {checkpoint_path}; run the same "
-                                         f"command again to resume")
+                        raise interrupted()
                     step = epoch * steps_per_epoch + progress.step
                     chosen = order[progress.step * settings.batch_size:(progress.step + 1) * settings.batch_size]
                     lr = learning_rate(settings, step, total_steps, burn_in)
@@ -389,17 +402,24 @@ def _train(model, train, val, settings, seed, checkpoint_path, run_digest, world
                            tools.ema.model if tools.ema else model, val_images)
                 if on_epoch is not None:
                     on_epoch(epoch + 1)
+                if stop.agreed(world, device):          # asked during the epoch's last step or its evaluation
+                    raise interrupted()
                 if (epoch + 1) % settings.checkpoint_every == 0 and progress.epoch < settings.epochs:
                     save(False)
     except KeyboardInterrupt:       # a second signal, perhaps mid-step: the last checkpoint stays as it was
-        raise RunFailure(f"training stopped; resume from the last checkpoint in {checkpoint_path} by running the "
-                         f"same command again") from None
+        where = None if saved_at is None else _position(*saved_at).removeprefix("after ").removeprefix("at ")
+        raise RunFailure(stopped_at_once(checkpoint_path, where)) from None
     finally:
         bar.close()
     _finish(fit, progress, model, tools.ema)
     _adopt_main_state(model, world)
     save(True)
     return fit
+
+
+def _position(epoch: int, step: int) -> str:
+    """Where a run of `epoch` whole epochs and `step` steps into the next one stands, in words."""
+    return f"after epoch {epoch}" if step == 0 and epoch else f"at epoch {epoch + 1}, step {step}"
 
 
 def _record_step(progress: Progress, parts: dict, images: int, seconds: float, bar) -> None:
@@ -459,6 +479,8 @@ def _train_step(net, model, images, indices, tools: Tools, lr: float, settings, 
         tools.scaler.unscale_(tools.optimizer)
     else:
         loss.backward()
+    if settings.sparsity > 0:
+        _add_sparsity_gradient(model, settings.sparsity)
     if settings.grad_clip > 0:
         torch.nn.utils.clip_grad_norm_(model.parameters(), settings.grad_clip)
     if tools.scaler is not None:
@@ -469,6 +491,17 @@ def _train_step(net, model, images, indices, tools: Tools, lr: float, settings, 
     if tools.ema is not None:
         tools.ema.update(model)
     return {"loss": float(loss.detach()), **parts}
+
+
+def _add_sparsity_gradient(model: torch.nn.Module, strength: float) -> None:
+    """The subgradient of strength * sum |gamma| over the batch-norm layers (Liu et al. 2017).
+
+    Added after DDP has averaged the loss gradients, to the same weights on every rank, so the
+    ranks stay identical.
+    """
+    for module in model.modules():
+        if isinstance(module, torch.nn.BatchNorm2d) and module.weight.grad is not None:
+            module.weight.grad.add_(torch.sign(module.weight.detach()), alpha=strength)
 
 
 def _end_epoch(fit, progress, settings, world, device, lr, steps_per_epoch, scored_model, val_images) -> None:
@@ -535,9 +568,9 @@ def _resume(saved: dict, model, tools: Tools, fit: Fit, progress: Progress) -> N
     """Model, optimizer, EMA, scaler, progress and history as the checkpoint left them."""
     model.load_state_dict(saved["model"])
     tools.optimizer.load_state_dict(saved["optimizer"])
-    if tools.ema is not None and saved.get("ema"):
+    if tools.ema is not None:
         tools.ema.load(saved["ema"])
-    if tools.scaler is not None and saved.get("scaler"):
+    if tools.scaler is not None and saved["scaler"] is not None:      # none from a run on another device
         tools.scaler.load_state_dict(saved["scaler"])
     for key, value in saved["progress"].items():
         setattr(progress, key, value)

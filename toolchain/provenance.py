@@ -1,0 +1,131 @@
+"""What each stage's results were made from, so that no stage mixes results of different settings.
+
+Every stage writes `stage.json` into its folder beside `recipe.yaml` and `metrics.json`: the
+recipe keys that decide its result (its pipeline's table, `Stages`), the fingerprints of the
+earlier stages' results it read, and the sha256 of its own principal files. A stage that reads
+an earlier stage's folder calls `Stages.require` first, which refuses with one line per
+problem, naming what to re-run, when
+
+- the earlier stage has no results here (or ones from a toolchain before stage records),
+- the recipe given now disagrees with a key that decided the earlier result
+  (`export hardware.rom1_bits=10` after a 12-bit `quantize`), or
+- the earlier stage was made from results that have since been replaced (a new `train` after
+  `quantize`), or its own files are not the ones it recorded (edited, or left by a run of it
+  that did not finish).
+
+A fingerprint is the sha256 of a stage.json, so it changes whenever the keys, the inputs or
+the files of that result change, and not when the same recipe gives the same bytes again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+from toolchain import artifacts
+from toolchain.errors import UserError
+
+RECORD = "stage.json"
+MOST_LISTED = 5                  # differing keys listed per stage before "and N more"
+
+
+class Stages:
+    """A pipeline's stages: for each, the recipe keys (paths or section prefixes) that decide its result."""
+
+    def __init__(self, decided_by: dict[str, tuple[str, ...]]):
+        self.decided_by = decided_by
+
+    def require(self, out: Path, recipe, *names: str) -> dict[str, str]:
+        """Check that the results of stages `names` in run folder `out` fit `recipe`; their fingerprints."""
+        problems, prints = [], {}
+        for name in names:
+            folder = Path(out) / name
+            saved = _read(folder)
+            if saved is None:
+                problems.append(f"{folder}: no results of `{name}` here (or ones made before stage records); "
+                                f"run `toolchain {name}` with this recipe and --out first")
+                continue
+            now = _plain(recipe.to_dict())
+            lines = []
+            for key, old in saved.get("keys", {}).items():
+                lines += [f"{folder} was made with {path}={_short(a)}, the recipe now says {_short(b)}"
+                          for path, a, b in _differences(key, old, _lookup(now, key))]
+            if len(lines) > MOST_LISTED:
+                lines = lines[:MOST_LISTED] + [f"{folder}: and {len(lines) - MOST_LISTED} more keys differ"]
+            if lines:
+                problems += lines
+                problems.append(f"{folder}: re-run `toolchain {name}` (or `toolchain run`) with this recipe, "
+                                f"or choose another --out")
+            for file, digest in saved.get("outputs", {}).items():
+                if not (folder / file).is_file() or _sha256(folder / file) != digest:
+                    problems.append(f"{folder / file}: not the file `{name}` recorded (changed, or written by a run "
+                                    f"that did not finish); re-run `toolchain {name}` with this recipe")
+            for upstream, fingerprint in saved.get("inputs", {}).items():
+                if fingerprint != _fingerprint(Path(out) / upstream):
+                    problems.append(f"{folder} was made from `{upstream}` results that have since been replaced; "
+                                    f"re-run `toolchain {name}` with this recipe")
+            prints[name] = _fingerprint(folder)
+        if problems:
+            raise UserError(*problems)
+        return prints
+
+    def record(self, folder: Path, name: str, recipe, metrics: dict, inputs: dict[str, str],
+               outputs: tuple[str, ...] = ()) -> None:
+        """Write the stage's recipe.yaml, metrics.json and stage.json (keys, inputs, its files' sha256)."""
+        folder = Path(folder)
+        values = _plain(recipe.to_dict())
+        record = {
+            "stage": name,
+            "keys": {key: _lookup(values, key) for key in self.decided_by[name]},
+            "inputs": dict(sorted(inputs.items())),
+            "outputs": {file: _sha256(folder / file) for file in outputs},
+        }
+        artifacts.record_stage(folder, recipe, metrics)
+        artifacts.write_text(folder / RECORD, json.dumps(record, indent=1, sort_keys=True) + "\n")
+
+
+def _read(folder: Path) -> dict | None:
+    path = folder / RECORD
+    if not path.is_file():
+        return None
+    saved = artifacts.read_json(path)
+    if not isinstance(saved, dict):
+        raise UserError(f"{path}: not a stage record; re-run `toolchain {folder.name}`")
+    return saved
+
+
+def _fingerprint(folder: Path) -> str | None:
+    try:
+        return hashlib.sha256((folder / RECORD).read_bytes()).hexdigest()[:16]
+    except OSError:
+        return None
+
+
+def _lookup(values: dict, key: str):
+    for part in key.split("."):
+        values = values.get(part) if isinstance(values, dict) else None
+    return values
+
+
+def _differences(path: str, old, new):
+    """(key path, old, new) for every leaf where the recorded and present values differ."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        for key in sorted(set(old) | set(new)):
+            yield from _differences(f"{path}.{key}", old.get(key), new.get(key))
+    elif old != new:
+        yield path, old, new
+
+
+def _plain(value):
+    """As JSON would give it back (tuples are lists), so recorded and present values compare."""
+    return json.loads(json.dumps(value))
+
+
+def _short(value, most: int = 60) -> str:
+    text = json.dumps(value)
+    return text if len(text) <= most else text[:most - 3] + "..."
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
