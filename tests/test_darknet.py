@@ -27,6 +27,7 @@ from toolchain.models.darknet_cfg import (
     YoloHead, darknet_bflops, parse_cfg, read_cfg, remove_layers, scale_width, scaled_filters, set_classes,
     set_input_size, write_cfg, yolo_heads,
 )
+from conftest import randomised
 
 STOCK = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")
 if not STOCK.exists():
@@ -306,20 +307,6 @@ def stock():
     return read_cfg(STOCK)
 
 
-def randomised(sections, seed=0):
-    """A model with random weights and non-trivial BN statistics, in eval mode."""
-    torch.manual_seed(seed)
-    model = DarknetModel(sections)
-    with torch.no_grad():
-        for _, layer in model.conv_layers():
-            if layer.bn is not None:
-                layer.bn.weight.uniform_(0.5, 1.5)
-                layer.bn.bias.normal_(0, 0.2)
-                layer.bn.running_mean.normal_(0, 0.2)
-                layer.bn.running_var.uniform_(0.5, 2.0)
-            else:
-                layer.conv.bias.normal_(0, 0.2)
-    return model.eval()
 
 
 def close(actual, expected, rel=1e-4):

@@ -26,6 +26,7 @@ from toolchain.models.darknet_cfg import (
     set_input_size, write_cfg, yolo_heads,
 )
 from toolchain.models.yolo_postprocess import evaluate_images, head_contributions, predict_images
+from conftest import randomised
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE_CFG = ROOT / "recipes/cfg/yolov3-tiny.cfg"
@@ -41,20 +42,6 @@ def small() -> list:
     return set_input_size(set_classes(read_cfg(RECIPE_CFG), 1), SIZE, SIZE)
 
 
-def randomised(sections, seed=0) -> DarknetModel:
-    """Random weights and non-trivial BN statistics, in eval mode."""
-    torch.manual_seed(seed)
-    model = DarknetModel(sections)
-    with torch.no_grad():
-        for _, layer in model.conv_layers():
-            if layer.bn is not None:
-                layer.bn.weight.uniform_(0.5, 1.5)
-                layer.bn.bias.normal_(0, 0.2)
-                layer.bn.running_mean.normal_(0, 0.2)
-                layer.bn.running_var.uniform_(0.5, 2.0)
-            else:
-                layer.conv.bias.normal_(0, 0.2)
-    return model.eval()
 
 
 def layer_states(model) -> list[dict]:

@@ -19,6 +19,7 @@ from toolchain.models.darknet_cfg import (
     darknet_bflops, model_size, parse_cfg, read_cfg, set_classes, set_input_size, yolo_heads,
 )
 from toolchain.compress.bn_prune import border_effect, bn_scale_shift, prune, prune_channels, select_channels
+from conftest import randomised
 
 STOCK = Path(__file__).resolve().parents[1] / "recipes/cfg/yolov3-tiny.cfg"
 
@@ -45,20 +46,6 @@ ONE_BY_ONE = (conv(16, 3), conv(16, 1), head_conv(), HEAD)
 THREE_BY_THREE = (conv(16, 3), conv(16, 3), "[maxpool]\nsize=2\nstride=2\n", head_conv(), HEAD)
 
 
-def randomised(sections, seed=0):
-    """Random weights and non-trivial BN statistics, in eval mode."""
-    torch.manual_seed(seed)
-    model = DarknetModel(sections)
-    with torch.no_grad():
-        for _, layer in model.conv_layers():
-            if layer.bn is not None:
-                layer.bn.weight.uniform_(0.5, 1.5)
-                layer.bn.bias.normal_(0, 0.2)
-                layer.bn.running_mean.normal_(0, 0.2)
-                layer.bn.running_var.uniform_(0.5, 2.0)
-            else:
-                layer.conv.bias.normal_(0, 0.2)
-    return model.eval()
 
 
 def set_bn(model, layer, channels=slice(None), **values):

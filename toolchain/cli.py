@@ -17,6 +17,7 @@ from pathlib import Path
 
 from toolchain import __version__, recipe as recipes, run_lock
 from toolchain.errors import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, RunFailure, UserError
+from toolchain.train import stop_request
 
 COMMANDS = {
     "data": "render the synthetic dataset, check the images of data.path, or --convert labels to YOLO",
@@ -84,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"failed: {exc}", file=sys.stderr)
         return EXIT_FAILURE
     except KeyboardInterrupt:
+        stop_request.absorb_repeats()      # a second Ctrl-C now would turn this one line into a traceback
         print("interrupted", file=sys.stderr)
         return EXIT_FAILURE
     except OSError as exc:               # a full disk, a read-only file system, a folder we may not create

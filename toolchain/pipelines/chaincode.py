@@ -186,12 +186,9 @@ def float_classes(model: MLP, codes: np.ndarray) -> np.ndarray:
 
 
 def load_model(out: Path, recipe) -> tuple[MLP, dict]:
-    """The trained network; `STAGES.require(out, recipe, "train")` has checked that it fits the recipe."""
-    saved = checkpoint.load(out / "train" / "model.pt")
-    model = MLP.from_arch(saved["arch"])
-    model.load_state_dict(saved["model"])
-    model.eval()
-    return model, saved
+    """The trained network, its file checked; `STAGES.require(out, recipe, "train")` has checked
+    that it fits the recipe."""
+    return checkpoint.load_trained_mlp(out / "train" / "model.pt")
 
 
 def encoded_split(recipe, out: Path, classes: list[str], split: str) -> Encoded:

@@ -23,6 +23,7 @@ Saving holds Ctrl-C until the file and its ownership record are both written
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import math
 import pickle
@@ -33,7 +34,7 @@ from typing import Callable
 
 import torch
 
-from toolchain.artifacts import write_with
+from toolchain.artifacts import write_bytes
 from toolchain.errors import UserError
 from toolchain.models.mlp import ACTIVATIONS, MLP
 from toolchain.train.stop_request import held_signals
@@ -48,8 +49,12 @@ class Unusable(Exception):
 
 
 def save(path: Path, state: dict) -> None:
+    # Into memory first: torch's own file writer reports a full disk as a RuntimeError with a
+    # C++ trace, where `write_bytes` raises the OSError the CLI turns into one line.
     with held_signals():
-        write_with(path, lambda tmp: torch.save(state, tmp))
+        buffer = io.BytesIO()
+        torch.save(state, buffer)
+        write_bytes(path, buffer.getvalue())
 
 
 def load(path: Path, kind: tuple[str, str] = ("not a readable toolchain checkpoint",

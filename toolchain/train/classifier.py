@@ -128,6 +128,10 @@ def fit(model: torch.nn.Module, splits: dict, settings, seed: int, checkpoint_pa
                     save(epoch + 1, False)
                 if epoch + 1 - state.best_epoch >= settings.patience:
                     break
+            if stop.agreed():           # asked after the last epoch's check: the run is whole, and stops here
+                save(len(state.history["epoch"]), False)
+                raise RunFailure(f"training interrupted after its last epoch; checkpoint saved to {checkpoint_path}; "
+                                 f"run the same command again to finish")
     except KeyboardInterrupt:             # a second Ctrl-C, perhaps mid-epoch: nothing more is saved
         raise RunFailure(stopped_at_once(checkpoint_path, None if saved_at is None else f"epoch {saved_at}")) from None
     finally:

@@ -406,6 +406,8 @@ def _train(model, train, val, settings, seed, checkpoint_path, run_digest, world
                     raise interrupted()
                 if (epoch + 1) % settings.checkpoint_every == 0 and progress.epoch < settings.epochs:
                     save(False)
+            if stop.agreed(world, device):              # asked during the last periodic save
+                raise interrupted()
     except KeyboardInterrupt:       # a second signal, perhaps mid-step: the last checkpoint stays as it was
         where = None if saved_at is None else _position(*saved_at).removeprefix("after ").removeprefix("at ")
         raise RunFailure(stopped_at_once(checkpoint_path, where)) from None

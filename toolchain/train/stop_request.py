@@ -23,9 +23,6 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-import torch
-import torch.distributed as dist
-
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 # Seconds after the last signal (or the end of an interrupted loop) in which another is a
 # repeat of the same request; later, signals behave as they did before training.
@@ -68,22 +65,22 @@ class StopRequest:
             return
         self._hook(info)
 
-    def __exit__(self, exc_type, exc, tb):
+    def __exit__(self, *exc):
         if self._hook is not None and sys.unraisablehook == self._unraisable:
             sys.unraisablehook = self._hook
         for sig, handler in self.previous.items():
             signal.signal(sig, _Repeats(handler) if self.signals else handler)
-        if self.signals and exc_type is None:
-            # A request that came after the loop's last boundary: the caller stops now, before its next work.
-            raise KeyboardInterrupt
 
-    def agreed(self, world=None, device: torch.device | None = None) -> bool:
+    def agreed(self, world=None, device=None) -> bool:
         """Whether any rank was asked to stop (every rank must stop at the same step); raises
         KeyboardInterrupt if this rank's stop was forced and the loop has got here all the same."""
         if self.forced:
             raise KeyboardInterrupt
         if world is None or world.size == 1:
             return self.requested
+        import torch                # here, so that the CLI can import this module before torch
+        import torch.distributed as dist
+
         flag = torch.tensor([float(self.requested)], device=device)
         dist.all_reduce(flag, op=dist.ReduceOp.MAX)
         return bool(flag.item())
@@ -160,11 +157,12 @@ _exit_hook = False
 
 
 def _ignore_at_exit() -> None:
-    """At interpreter exit, signals still in a repeat window are ignored at the OS level.
+    """At interpreter exit, signals that repeats are absorbed for are ignored at the OS level.
 
     Python sets every signal with a Python handler back to its default action once the atexit
     callbacks have run, so a repeat in the last moments of an interrupted run would kill the
-    process (exit status -2 instead of 1). Registered last, this runs first of the callbacks.
+    process (exit status -2 instead of 1). Registered when the first repeat window opens, after
+    the libraries' own callbacks, it runs before them.
     """
     global _exit_hook
     if not _exit_hook:

@@ -1,0 +1,130 @@
+"""TYDET (seed 001) on a 2-core CPU: the compressed detector beside the CPU recipe it comes from.
+
+    python benchmarks/tydet_cpu.py             # both recipes end to end (about 45 minutes on 2 cores)
+    python benchmarks/tydet_cpu.py --rules     # also the three channel rules at one parameter budget
+
+It runs `toolchain run recipes/tydet-cpu.yaml` (data, train with sparsity, prune, eval) and
+`toolchain run recipes/yolov3-tiny-cpu.yaml` into run folders under --out (a folder whose
+stage records already fit is reused, so a second call only prints), scores both models on
+300 `shifted` scenes (rendered once into --data, as benchmarks/detector_train_cpu.py does),
+and prints: wall time of the TYDET run, parameters and BFLOPs with their share of the CPU
+recipe's, test mAP@0.5 and mAP@[.5:.95] of the trained, degraded, pruned and fine-tuned
+models, the shifted-scene mAP of both, and the head contribution table (the paper's Table 1).
+
+--rules prunes the TYDET run's degraded model by each rule at the parameter count that the
+recipe's rule reached (the percentile of `gamma` and `a` found by bisection; `ab` gives what
+its thresholds give), and reports test mAP@0.5 before and after `prune.epochs` of fine-tuning.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from toolchain import recipe as recipes
+from toolchain.compress import bn_prune
+from toolchain.compress.degrade import degrade
+from toolchain.data.bin_scenes import write_dataset
+from toolchain.data.detection_formats import read_yolo
+from toolchain.models import darknet
+from toolchain.pipelines import SCHEMAS
+from toolchain.pipelines.detector import _read_split, _scores, dataset_root, load_model
+from toolchain.train.checkpoint import digest
+from toolchain.train.detector import train_detector
+
+ROOT = Path(__file__).resolve().parents[1]
+TYDET, CPU = ROOT / "recipes" / "tydet-cpu.yaml", ROOT / "recipes" / "yolov3-tiny-cpu.yaml"
+SHIFTED_IMAGES = 300
+
+
+def toolchain(*args) -> float:
+    """Run one toolchain command as a user would; its wall time in seconds."""
+    started = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "toolchain", *map(str, args)], check=True)
+    return time.perf_counter() - started
+
+
+def shifted_scenes(data: Path) -> Path:
+    folder = data / "shifted"
+    if not (folder / "data.yaml").exists():
+        write_dataset(folder, SHIFTED_IMAGES, (0, 0, 1), 1, 256, 256, "shifted", 0)
+    return folder
+
+
+def run_once(recipe: Path, out: Path) -> float | None:
+    """`toolchain run` of the recipe into `out`, unless its eval is already there (then None)."""
+    if (out / "eval" / "stage.json").exists():
+        return None
+    return toolchain("run", recipe, "--out", out)
+
+
+def same_budget_rules(out: Path) -> list[dict]:
+    """Each rule at the parameter count the recipe's own rule reached, before and after fine-tuning."""
+    recipe = recipes.load(TYDET, [], SCHEMAS)
+    p = recipe.prune
+    trained, names = load_model(recipe, out, "train")
+    degraded = degrade(trained, sorted(p.drop_heads))
+    root = dataset_root(recipe, out)
+    train, val, test = (_read_split(recipe, root, s) for s in ("train", "val", "test"))
+    budget = json.loads((out / "prune" / "metrics.json").read_text())["parameters"]["pruned"]
+    guards = {"min_channels": p.min_channels, "multiple": p.multiple}
+    rows = []
+    for rule in ("ab", "gamma", "a"):
+        if rule == "ab":
+            pruned, _ = bn_prune.prune(degraded, "ab", threshold_area=p.area, b_limit=p.b_limit, **guards)
+        else:
+            low, high = 0.0, 99.0
+            for _ in range(12):            # the percentile whose pruned model is closest to the budget
+                middle = (low + high) / 2
+                pruned, _ = bn_prune.prune(degraded, rule, percentile=middle, **guards)
+                low, high = (middle, high) if darknet.count_parameters(pruned) > budget else (low, middle)
+            pruned, _ = bn_prune.prune(degraded, rule, percentile=high, **guards)
+        before = _scores(recipe, pruned, test, names)["map50"]
+        settings = recipe.train.to_dict() | {"epochs": p.epochs, "lr": recipe.train.lr * p.lr_scale,
+                                             "warmup_epochs": 0.0, "sparsity": 0.0}
+        train_detector(pruned, train, val, settings, recipe.seed, out / f"rules-{rule}.pt",
+                       digest(rule, budget), recipe.device)
+        after = _scores(recipe, pruned.cpu().eval(), test, names)["map50"]
+        rows.append({"rule": rule, "parameters": darknet.count_parameters(pruned), "map50_pruned": before,
+                     "map50_fine_tuned": after})
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=ROOT / "exports" / "bench-tydet")
+    parser.add_argument("--data", type=Path, default=ROOT / "datasets" / "detector-bench")
+    parser.add_argument("--rules", action="store_true", help="also the three rules at one parameter budget")
+    args = parser.parse_args()
+    tydet, cpu = args.out / "tydet", args.out / "cpu"
+    seconds = run_once(TYDET, tydet)
+    run_once(CPU, cpu)
+    shifted = shifted_scenes(args.data)
+    for recipe, folder in ((TYDET, tydet), (CPU, cpu)):
+        if not (folder / "eval-shifted" / "stage.json").exists():
+            toolchain("eval", recipe, "--out", folder, "--data", shifted)
+    prune = json.loads((tydet / "prune" / "metrics.json").read_text())
+    base = json.loads((cpu / "train" / "metrics.json").read_text())
+    figures = {
+        "tydet_run_seconds": seconds,
+        "parameters": prune["parameters"], "bflops": prune["bflops"],
+        "cpu_recipe": {"parameters": base["parameters"], "bflops": base["bflops"]},
+        "parameter_share": prune["parameters"]["pruned"] / base["parameters"],
+        "bflops_share": prune["bflops"]["pruned"] / base["bflops"],
+        "test": prune["test"],
+        "cpu_recipe_test": json.loads((cpu / "eval" / "metrics.json").read_text())["map50"],
+        "shifted": {name: json.loads((folder / "eval-shifted" / "metrics.json").read_text())["map50"]
+                    for name, folder in (("tydet", tydet), ("cpu_recipe", cpu))},
+        "heads": prune["heads"], "channels": prune["channels"],
+    }
+    if args.rules:
+        figures["rules"] = same_budget_rules(tydet)
+    print(json.dumps(figures, indent=1))
+
+
+if __name__ == "__main__":
+    main()
