@@ -156,6 +156,55 @@ def test_a_folder_swap_cut_short_loses_nothing(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["export"]
 
 
+def test_a_crash_between_the_rename_and_the_record_leaves_the_file_ours(tmp_path, monkeypatch):
+    target = tmp_path / "last.pt"
+    artifacts.write_bytes(target, b"epoch 5")
+    monkeypatch.setattr(artifacts, "_remember", lambda path, digest: (_ for _ in ()).throw(KeyboardInterrupt))
+    with pytest.raises(KeyboardInterrupt):
+        artifacts.write_bytes(target, b"epoch 10")      # killed after the rename, before the record's last word
+    monkeypatch.undo()
+    assert target.read_bytes() == b"epoch 10" and artifacts.owned(target)
+    artifacts.write_bytes(target, b"epoch 15")
+    assert target.read_bytes() == b"epoch 15"
+
+
+def test_a_copy_of_our_folder_made_by_the_user_is_theirs(tmp_path):
+    """A backup copied into the folder carries our record, but the toolchain did not make that folder."""
+    final = tmp_path / "export"
+    with artifacts.staged_folder(final) as tmp:
+        (tmp / "rom.coe").write_text("v1")
+    shutil.copytree(final, final / "previous")
+    (final / "empty").mkdir()
+    with artifacts.staged_folder(final) as tmp:
+        (tmp / "rom.coe").write_text("v2")
+    assert (final / "previous" / "rom.coe").read_text() == "v1" and (final / "empty").is_dir()
+    assert (final / "rom.coe").read_text() == "v2"
+
+
+def test_a_stage_refuses_a_foreign_file_before_its_work(run, capsys, monkeypatch):
+    (run / "train" / "curves.png").write_bytes(b"the user's own plot")
+    monkeypatch.setattr("toolchain.pipelines.chaincode.fit", lambda *a, **k: pytest.fail("trained first"))
+    code, out, err = cli(capsys, "train", RECIPE, *SMALL, "--out", run)
+    assert code == 2 and "curves.png: not written by the toolchain" in err
+
+
+@pytest.mark.parametrize("text,message", [
+    ("task: chaincode\ntrain: " + "[" * 3000 + "]" * 3000 + "\n", "nested too deeply"),
+    ('base: "x\\0.yaml"\ntask: chaincode\n', "is not a usable path"),
+])
+def test_deep_nesting_and_nul_paths_are_one_line(tmp_path, capsys, text, message):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text)
+    code, out, err = cli(capsys, "validate", bad)
+    assert code == 2 and len(errors(err)) == 1 and message in err
+
+
+def test_torchrun_runs_only_a_detectors_training(capsys, monkeypatch, tmp_path):
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    code, out, err = cli(capsys, "data", RECIPE, "--out", tmp_path)
+    assert code == 2 and "under torchrun only a detector's train and prune run" in err
+
+
 # ---- 2. skipped images are counted, not scored ------------------------------------------------------
 
 def test_verify_data_counts_unreadable_images_apart(run, tmp_path, capsys):
@@ -304,6 +353,10 @@ def test_export_refuses_keys_that_contradict_quantize(run, capsys):
     assert f"error: {run / 'quantize'} was made with hardware.rom1_bits=12, the recipe now says 10" in err
     assert f"error: {run / 'quantize'}: re-run `toolchain quantize` (or `toolchain run`)" in err
     assert tree(run / "export") == before
+
+
+def test_keys_that_do_not_decide_a_result_are_not_contradictions(run, capsys):
+    assert cli(capsys, "eval", RECIPE, *SMALL, "train.checkpoint_every=7", "--out", run)[0] == 0
 
 
 def test_verify_refuses_an_export_made_from_replaced_results(run, capsys):

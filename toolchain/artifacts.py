@@ -37,14 +37,16 @@ def write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
     _check_replaceable(path)
     tmp = _temporary_file(path)
+    digest = hashlib.sha256(data).hexdigest()
     try:
         with open(tmp, "wb") as f:
             f.write(data)
+        _accept(path, digest)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    _remember(path, hashlib.sha256(data).hexdigest())
+    _remember(path, digest)
 
 
 def write_text(path: Path, text: str) -> None:
@@ -63,6 +65,7 @@ def write_with(path: Path, save) -> None:
     try:
         save(tmp)
         digest = _sha256(tmp)
+        _accept(path, digest)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -129,12 +132,18 @@ def refuse_foreign(root: Path) -> None:
     if not (root / RECORD).is_file():
         raise UserError(f"{root}: exists and was not written by the toolchain; refusing to replace it: "
                         f"choose an empty or new folder")
-    for folder, _, names in os.walk(root):
-        record = _record(Path(folder))
+    for folder, _, names in _our_tree(root):
+        record = _record(folder)
         for name in names:
-            if name in record and not _owned(Path(folder) / name, record):
-                raise UserError(f"{Path(folder) / name}: changed since the toolchain wrote it; refusing to replace "
+            if name in record and not _owned(folder / name, record):
+                raise UserError(f"{folder / name}: changed since the toolchain wrote it; refusing to replace "
                                 f"it: move it away first")
+
+
+def check_replaceable(folder: Path, names) -> None:
+    """Refuse at once, before a stage's long work, the files it would only be refused at its end."""
+    for name in names:
+        _check_replaceable(Path(folder) / name)
 
 
 def owned(path: Path) -> bool:
@@ -168,21 +177,43 @@ def _check_replaceable(path: Path) -> None:
     if (path.exists() or path.is_symlink()) and not owned(path):
         raise UserError(f"{path}: not written by the toolchain (or changed since it was); refusing to replace it: "
                         f"move it away or choose another --out")
-    path.parent.mkdir(parents=True, exist_ok=True)
 
 
 def _record(folder: Path) -> dict:
+    return _read_record(folder).get("files", {})
+
+
+def _folders(folder: Path) -> list[str]:
+    """The sub-folders the toolchain created in `folder` (only those are searched for its files)."""
+    return _read_record(folder).get("folders", [])
+
+
+def _read_record(folder: Path) -> dict:
     try:
-        files = json.loads((folder / RECORD).read_text(encoding="utf-8")).get("files", {})
-        return files if isinstance(files, dict) else {}
-    except (OSError, ValueError, AttributeError):
+        saved = json.loads((folder / RECORD).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
         return {}
+    if not isinstance(saved, dict):
+        return {}
+    files, folders = saved.get("files"), saved.get("folders")
+    return {"files": files if isinstance(files, dict) else {},
+            "folders": [f for f in folders if isinstance(f, str)] if isinstance(folders, list) else []}
 
 
 def _owned(path: Path, record: dict) -> bool:
     if path.is_symlink() or not path.is_file() or path.name not in record:
         return False
-    return record[path.name] == _sha256(path)
+    allowed = record[path.name]
+    return _sha256(path) in (allowed if isinstance(allowed, list) else [allowed])
+
+
+def _accept(path: Path, digest: str) -> None:
+    """Before a rename: the record accepts the old content and the new, so a crash between the
+    rename and `_remember` never leaves a file of ours that the record disowns."""
+    record = _record(path.parent)
+    old = record.get(path.name)
+    record[path.name] = sorted({*(old if isinstance(old, list) else [old] if old else []), digest})
+    _write_record(path.parent, record)
 
 
 def _remember(path: Path, digest: str) -> None:
@@ -191,8 +222,10 @@ def _remember(path: Path, digest: str) -> None:
     _write_record(path.parent, record)
 
 
-def _write_record(folder: Path, record: dict) -> None:
-    text = json.dumps({"written_by": "toolchain", "files": dict(sorted(record.items()))}, indent=1) + "\n"
+def _write_record(folder: Path, record: dict, folders: list[str] | None = None) -> None:
+    folders = _folders(folder) if folders is None else folders
+    text = json.dumps({"written_by": "toolchain", "files": dict(sorted(record.items())),
+                       "folders": sorted(folders)}, indent=1) + "\n"
     tmp = _temporary_file(folder / RECORD)
     try:
         tmp.write_text(text, encoding="utf-8")
@@ -203,28 +236,44 @@ def _write_record(folder: Path, record: dict) -> None:
 
 
 def _record_tree(root: Path) -> None:
-    """Record every file of a freshly filled folder as the toolchain's (one record per sub-folder)."""
-    for folder, _, names in os.walk(root):
+    """Record every file and sub-folder of a freshly filled folder as the toolchain's (a record per folder)."""
+    for folder, dirs, names in os.walk(root):
         files = {n: _sha256(Path(folder) / n) for n in names if n != RECORD}
-        _write_record(Path(folder), files)
+        _write_record(Path(folder), files, [d for d in dirs if not Path(folder, d).is_symlink()])
+
+
+def _our_tree(root: Path):
+    """os.walk of `root` that enters only the sub-folders a record says the toolchain created:
+    a folder the user made or copied in (a backup of ours with its record) is theirs, whole."""
+    for folder, dirs, names in os.walk(root):
+        ours = set(_folders(Path(folder)))
+        foreign = [d for d in dirs if d not in ours or Path(folder, d).is_symlink()]
+        dirs[:] = [d for d in dirs if d not in foreign]
+        yield Path(folder), foreign, names
 
 
 def _foreign_files(root: Path) -> list[Path]:
-    """Paths (relative to `root`) of the files in `root` that the toolchain did not write."""
+    """Paths (relative to `root`) of what in `root` the toolchain did not write: files, and whole folders."""
     found = []
-    for folder, dirs, names in os.walk(root):
-        record = _record(Path(folder))
-        found += [Path(folder, n).relative_to(root) for n in names
-                  if n != RECORD and not _owned(Path(folder) / n, record)]
-        found += [Path(folder, d).relative_to(root) for d in dirs if Path(folder, d).is_symlink()]
+    for folder, foreign, names in _our_tree(root):
+        record = _record(folder)
+        found += [(folder / n).relative_to(root) for n in names if n != RECORD and not _owned(folder / n, record)]
+        found += [(folder / d).relative_to(root) for d in foreign]
     return found
 
 
 def _keep(source: Path, target: Path) -> None:
-    """Put a user's file into the new folder without ever having it in neither place (a hard link, else a copy)."""
+    """Put a user's file or folder into the new folder without ever having it in neither place
+    (hard links, else copies; a folder's empty sub-folders too)."""
     if source.is_symlink():
         os.symlink(os.readlink(source), target)
-        return
+    elif source.is_dir():
+        shutil.copytree(source, target, symlinks=True, copy_function=_link_or_copy)
+    else:
+        _link_or_copy(source, target)
+
+
+def _link_or_copy(source, target) -> None:
     try:
         os.link(source, target)
     except OSError:

@@ -88,6 +88,10 @@ def main(argv: list[str] | None = None) -> int:
         stop_request.absorb_repeats()      # a second Ctrl-C now would turn this one line into a traceback
         print("interrupted", file=sys.stderr)
         return EXIT_FAILURE
+    except RecursionError:               # a user's YAML or JSON nested thousands deep
+        print("error: an input file is nested too deeply to read (thousands of levels); refusing it",
+              file=sys.stderr)
+        return EXIT_USAGE
     except OSError as exc:               # a full disk, a read-only file system, a folder we may not create
         print(f"failed: {_os_problem(exc)}", file=sys.stderr)
         return EXIT_FAILURE
@@ -125,6 +129,10 @@ def _dispatch(args) -> int:
         if key not in accepted:
             flag = {"data_dir": "--data", "convert": "--convert"}[key]
             raise UserError(f"{args.recipe}: {args.command} of a {recipe.task} recipe takes no {flag}")
+    distributed = os.environ.get("WORLD_SIZE", "1").strip() not in ("", "0", "1")
+    if distributed and not (recipe.task == "detector" and args.command in ("train", "prune")):
+        raise UserError(f"{args.command}: under torchrun only a detector's train and prune run (they train on "
+                        f"every process); run the other commands as one process")
     with run_lock.locked(out, args.command):
         headline = stage(recipe, out, **extra)
     print(f"{headline}  [{time.perf_counter() - started:.1f} s{' in all' if args.command == 'run' else ''}]")

@@ -30,11 +30,19 @@ RECORD = "stage.json"
 MOST_LISTED = 5                  # differing keys listed per stage before "and N more"
 
 
-class Stages:
-    """A pipeline's stages: for each, the recipe keys (paths or section prefixes) that decide its result."""
+RECORDS = ("recipe.yaml", "metrics.json", RECORD)    # what every stage writes besides its own files
 
-    def __init__(self, decided_by: dict[str, tuple[str, ...]]):
-        self.decided_by = decided_by
+
+class Stages:
+    """A pipeline's stages: for each, the recipe keys (paths or section prefixes) that decide its
+    result; `ignored` are keys inside those sections that do not (threads, checkpoint spacing)."""
+
+    def __init__(self, decided_by: dict[str, tuple[str, ...]], ignored: tuple[str, ...] = ()):
+        self.decided_by, self.ignored = decided_by, set(ignored)
+
+    def writable(self, folder: Path, *names: str) -> None:
+        """Refuse now what the stage could only be refused when it writes: files in its folder that are not ours."""
+        artifacts.check_replaceable(folder, names + RECORDS)
 
     def require(self, out: Path, recipe, *names: str) -> dict[str, str]:
         """Check that the results of stages `names` in run folder `out` fit `recipe`; their fingerprints."""
@@ -50,7 +58,7 @@ class Stages:
             lines = []
             for key, old in saved.get("keys", {}).items():
                 lines += [f"{folder} was made with {path}={_short(a)}, the recipe now says {_short(b)}"
-                          for path, a, b in _differences(key, old, _lookup(now, key))]
+                          for path, a, b in _differences(key, old, _lookup(now, key)) if path not in self.ignored]
             if len(lines) > MOST_LISTED:
                 lines = lines[:MOST_LISTED] + [f"{folder}: and {len(lines) - MOST_LISTED} more keys differ"]
             if lines:

@@ -235,7 +235,10 @@ def _read_with_bases(path: Path, places: dict, chain: list[Path]) -> tuple[dict,
     if not isinstance(base, str) or Path(base).suffix.lower() not in (".yaml", ".yml"):
         raise UserError(f"{own_places.get('base', path)}: base: must name another recipe, a .yaml or .yml file, "
                         f"not {quote(base)}")
-    base_path = (path.parent / base).resolve()
+    try:
+        base_path = (path.parent / base).resolve()
+    except (OSError, ValueError, RuntimeError):       # a NUL byte, a link loop
+        raise UserError(f"{own_places.get('base', path)}: base: {quote(base)} is not a usable path") from None
     if base_path in chain or len(chain) > 8:
         raise UserError(f"{own_places.get('base', path)}: base: {base} leads back to itself")
     merged, base_problems = _read_with_bases(base_path, places, chain + [path.resolve()])

@@ -23,12 +23,17 @@ except ImportError:             # Windows: no flock; commands there are not lock
 LOCK = ".toolchain.lock"
 
 
+def main_process() -> bool:
+    """Whether this is the process that writes the run's files: the only one, or torchrun's rank 0."""
+    return os.environ.get("RANK", "0").strip() in ("0", "")
+
+
 @contextmanager
 def locked(out: Path, command: str):
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise UserError(f"{out}: --out names a file, not a folder")
-    if fcntl is None or int(os.environ.get("RANK", "0")) != 0:
+    if fcntl is None or not main_process():
         yield
         return
     out.mkdir(parents=True, exist_ok=True)

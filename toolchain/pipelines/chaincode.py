@@ -47,7 +47,7 @@ _QUANTIZE = _TRAIN + ("hardware", "quantize")
 STAGES = provenance.Stages({
     "data": _DATA, "train": _TRAIN, "eval": _TRAIN, "quantize": _QUANTIZE,
     "export": _QUANTIZE + ("export",), "verify": _QUANTIZE + ("export", "verify", "gate"),
-})
+}, ignored=("train.checkpoint_every",))
 
 
 def dataset_root(recipe, out: Path) -> Path:
@@ -94,6 +94,7 @@ def train(recipe, out: Path) -> str:
     folder = out / "train"
     checked_device(recipe.device)
     inputs = STAGES.require(out, recipe, *_data_stage(recipe))
+    STAGES.writable(folder, "model.pt", "curves.png", "confusion.png")   # last.pt is checked as a checkpoint
     found = image_folder.scan(dataset_root(recipe, out), recipe.data.classes)
     split = image_folder.split_indices(found.labels, recipe.data.split, recipe.seed)
     _check_split(found, split, recipe)

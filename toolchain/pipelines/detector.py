@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from toolchain import artifacts, gate, plots, provenance
+from toolchain import artifacts, gate, plots, provenance, run_lock
 from toolchain.compress import bn_prune
 from toolchain.compress.degrade import degrade
 from toolchain.data import anchors as anchor_fit
@@ -47,8 +47,12 @@ __all__ = ["SCHEMA", "COMMANDS"]
 
 # The recipe keys that decide each stage's result (each includes those of the stages it reads).
 _TRAIN = ("seed", "data", "model", "train")
-STAGES = provenance.Stages({"data": ("seed", "data"), "train": _TRAIN, "prune": _TRAIN + ("prune",),
-                            "eval": _TRAIN + ("prune", "eval"), "anchors": ("seed", "data", "model.cfg", "model.size")})
+# prune's head table (and so auto_drop_below's choice) is scored with the eval settings.
+_PRUNE = _TRAIN + ("prune", "eval.conf", "eval.nms_iou", "eval.threshold")
+STAGES = provenance.Stages({"data": ("seed", "data"), "train": _TRAIN, "prune": _PRUNE, "eval": _PRUNE + ("eval",),
+                            "anchors": ("seed", "data", "model.cfg", "model.size")},
+                           ignored=("train.threads", "train.checkpoint_every"))
+_MODEL_FILES = ("model.cfg", "model.weights", "model.onnx")   # last.pt is checked as a checkpoint first
 
 
 def prunes(recipe) -> bool:
@@ -181,6 +185,7 @@ def train(recipe, out: Path) -> str:
     folder = out / "train"
     checked_device(recipe.device)
     inputs = STAGES.require(out, recipe, *_data_stage(recipe))
+    STAGES.writable(folder, *_MODEL_FILES, "losses.png")
     root = dataset_root(recipe, out)
     names = detection_formats.yolo_names(root)
     train_samples = _read_split(recipe, root, "train")
@@ -192,6 +197,8 @@ def train(recipe, out: Path) -> str:
                                    [str(s.image) for s in train_samples])
     fit = train_detector(model, train_samples, val_samples, recipe.train.to_dict(), recipe.seed, folder / "last.pt",
                          run_digest, recipe.device)
+    if not run_lock.main_process():         # under torchrun, rank 0 alone writes the run's files
+        return "train: done on this rank"
     model = model.cpu().eval()
     _write_model(model, folder)
     plots.detector_losses(fit.history, folder / "losses.png")
@@ -223,6 +230,7 @@ def prune(recipe, out: Path) -> str:
     folder = out / "prune"
     checked_device(recipe.device)
     inputs = STAGES.require(out, recipe, *_data_stage(recipe), "train")
+    STAGES.writable(folder, *_MODEL_FILES, "thresholds.png", "channels.png")
     trained, names = load_model(recipe, out, "train")
     root = dataset_root(recipe, out)
     train_samples, test_samples = _read_split(recipe, root, "train"), _read_split(recipe, root, "test")
@@ -259,6 +267,8 @@ def prune(recipe, out: Path) -> str:
                                        [str(s.image) for s in train_samples])
         fit = train_detector(pruned, train_samples, val_samples, settings, recipe.seed, folder / "last.pt",
                              run_digest, recipe.device)
+    if not run_lock.main_process():
+        return "prune: done on this rank"
     pruned = pruned.cpu().eval()
     _write_model(pruned, folder)
     scores["fine_tuned"] = _scores(recipe, pruned, test_samples, names) if fit else scores["pruned"]
@@ -365,7 +375,8 @@ def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
     metrics = {"data": what, "images": len(samples), "skipped": len(skipped), "problems": skipped[:50],
                **without_curves(report)}
     STAGES.record(folder, "eval", recipe, metrics, inputs)
-    return (f"eval: {what} mAP@0.5 {report['map50']:.4f}, mAP@[.5:.95] {report['map50_95']:.4f}, "
+    map50_95 = f"{report['map50_95']:.4f}" if report["map50_95"] is not None else "n/a (no labelled boxes)"
+    return (f"eval: {what} mAP@0.5 {report['map50']:.4f}, mAP@[.5:.95] {map50_95}, "
             f"precision {report['precision'] or 0:.3f} recall {report['recall'] or 0:.3f} at "
             f"{recipe.eval.threshold} on {len(samples)} images"
             + (f" ({len(skipped)} skipped)" if skipped else "") + f" -> {folder}")
