@@ -98,9 +98,15 @@ def _read(folder: Path) -> dict | None:
     if not path.is_file():
         return None
     saved = artifacts.read_json(path)
-    if not isinstance(saved, dict):
+    if not isinstance(saved, dict) or not all(isinstance(saved.get(k, {}), dict) for k in ("keys", "inputs", "outputs")):
         raise UserError(f"{path}: not a stage record; re-run `toolchain {folder.name}`")
     return saved
+
+
+def dataset_records(folder: Path, dataset: str) -> tuple[str, ...]:
+    """A written dataset's ownership records (relative to `folder`): they hold the sha256 of every
+    image and label, so a stage's outputs that list them change with any file of the dataset."""
+    return tuple(str(p.relative_to(folder)) for p in sorted((Path(folder) / dataset).rglob(artifacts.RECORD)))
 
 
 def _fingerprint(folder: Path) -> str | None:

@@ -79,7 +79,7 @@ def data(recipe, out: Path) -> str:
                                            scenes.style, recipe.workers)
         metrics = {"source": str(folder / "images"), "images": card["images_per_class"] * len(card["classes"]),
                    "per_class": {c: scenes.per_class for c in recipe.data.classes}, "unreadable": 0, "card": card}
-        outputs = ("images/card.yaml",)
+        outputs = provenance.dataset_records(folder, "images")
     STAGES.record(folder, "data", recipe, metrics, {}, outputs)
     return (f"data: {metrics['images']} images in {len(recipe.data.classes)} classes at {metrics['source']}"
             + (f" ({metrics['unreadable']} unreadable, skipped)" if metrics["unreadable"] else ""))

@@ -101,7 +101,7 @@ def data(recipe, out: Path, convert: Path | None = None) -> str:
     outputs = ()
     if convert is not None:
         card = _convert(recipe, Path(convert), folder / "dataset", problems)
-        outputs = ("dataset/data.yaml",)
+        outputs = provenance.dataset_records(folder, "dataset")
     elif recipe.data.path:
         root = Path(recipe.data.path)
         counts = {split: len(_read_split(recipe, root, split, split == "train", problems))
@@ -111,7 +111,7 @@ def data(recipe, out: Path, convert: Path | None = None) -> str:
         s = recipe.data.scenes
         card = bin_scenes.write_dataset(folder / "dataset", s.count, s.split, recipe.seed, s.width, s.height,
                                         s.style, recipe.workers)
-        outputs = ("dataset/data.yaml",)
+        outputs = provenance.dataset_records(folder, "dataset")
     STAGES.record(folder, "data", recipe, {"card": card, "skipped": len(problems), "problems": problems}, {},
                   outputs)
     root = folder / "dataset" if (convert is not None or not recipe.data.path) else Path(recipe.data.path)
