@@ -355,6 +355,16 @@ def test_export_refuses_keys_that_contradict_quantize(run, capsys):
     assert tree(run / "export") == before
 
 
+def test_a_users_folder_changed_after_training_is_noticed(run, tmp_path, capsys):
+    photos = photo_folder(run, tmp_path / "mine", 6)
+    mine = [*SMALL, f"data.path={photos}"]
+    assert cli(capsys, "train", RECIPE, *mine, "train.epochs=5", "--out", tmp_path / "r")[0] == 0
+    assert cli(capsys, "eval", RECIPE, *mine, "train.epochs=5", "--out", tmp_path / "r")[0] == 0
+    shutil.copy(next((photos / CLASSES[0]).glob("*.jpg")), photos / CLASSES[0] / "added.jpg")
+    code, out, err = cli(capsys, "eval", RECIPE, *mine, "train.epochs=5", "--out", tmp_path / "r")
+    assert code == 2 and f"was made from {photos}, whose files have changed since" in err
+
+
 def test_keys_that_do_not_decide_a_result_are_not_contradictions(run, capsys):
     assert cli(capsys, "eval", RECIPE, *SMALL, "train.checkpoint_every=7", "--out", run)[0] == 0
 

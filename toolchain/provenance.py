@@ -69,6 +69,10 @@ class Stages:
                 if not (folder / file).is_file() or _sha256(folder / file) != digest:
                     problems.append(f"{folder / file}: not the file `{name}` recorded (changed, or written by a run "
                                     f"that did not finish); re-run `toolchain {name}` with this recipe")
+            for source, listing in saved.get("sources", {}).items():
+                if listing != folder_listing(Path(source)):
+                    problems.append(f"{folder} was made from {source}, whose files have changed since (added, "
+                                    f"removed or edited); re-run `toolchain {name}` with this recipe")
             for upstream, fingerprint in saved.get("inputs", {}).items():
                 if fingerprint != _fingerprint(Path(out) / upstream):
                     problems.append(f"{folder} was made from `{upstream}` results that have since been replaced; "
@@ -79,8 +83,9 @@ class Stages:
         return prints
 
     def record(self, folder: Path, name: str, recipe, metrics: dict, inputs: dict[str, str],
-               outputs: tuple[str, ...] = ()) -> None:
-        """Write the stage's recipe.yaml, metrics.json and stage.json (keys, inputs, its files' sha256)."""
+               outputs: tuple[str, ...] = (), sources: tuple[Path, ...] = ()) -> None:
+        """Write the stage's recipe.yaml, metrics.json and stage.json (keys, inputs, its files' sha256,
+        and a listing of each of the user's folders in `sources` it read, such as data.path)."""
         folder = Path(folder)
         values = _plain(recipe.to_dict())
         record = {
@@ -88,6 +93,7 @@ class Stages:
             "keys": {key: _lookup(values, key) for key in self.decided_by[name]},
             "inputs": dict(sorted(inputs.items())),
             "outputs": {file: _sha256(folder / file) for file in outputs},
+            "sources": {str(source): folder_listing(Path(source)) for source in sources},
         }
         artifacts.record_stage(folder, recipe, metrics)
         artifacts.write_text(folder / RECORD, json.dumps(record, indent=1, sort_keys=True) + "\n")
@@ -98,7 +104,8 @@ def _read(folder: Path) -> dict | None:
     if not path.is_file():
         return None
     saved = artifacts.read_json(path)
-    if not isinstance(saved, dict) or not all(isinstance(saved.get(k, {}), dict) for k in ("keys", "inputs", "outputs")):
+    if not isinstance(saved, dict) or not all(isinstance(saved.get(k, {}), dict)
+                                              for k in ("keys", "inputs", "outputs", "sources")):
         raise UserError(f"{path}: not a stage record; re-run `toolchain {folder.name}`")
     return saved
 
@@ -107,6 +114,18 @@ def dataset_records(folder: Path, dataset: str) -> tuple[str, ...]:
     """A written dataset's ownership records (relative to `folder`): they hold the sha256 of every
     image and label, so a stage's outputs that list them change with any file of the dataset."""
     return tuple(str(p.relative_to(folder)) for p in sorted((Path(folder) / dataset).rglob(artifacts.RECORD)))
+
+
+def folder_listing(root: Path) -> str | None:
+    """A digest of every file's path, size and modification time under a user's folder (no file is read)."""
+    if not root.is_dir():
+        return None
+    entries = []
+    for path in sorted(root.rglob("*")):
+        if path.is_file() and not any(part.startswith(".") for part in path.relative_to(root).parts):
+            stat = path.stat()
+            entries.append(f"{path.relative_to(root)}\t{stat.st_size}\t{stat.st_mtime_ns}")
+    return hashlib.sha256("\n".join(entries).encode()).hexdigest()[:16]
 
 
 def _fingerprint(folder: Path) -> str | None:

@@ -59,6 +59,11 @@ def _data_stage(recipe, data_dir: Path | None = None) -> tuple[str, ...]:
     return () if recipe.data.path or data_dir is not None else ("data",)
 
 
+def _sources(recipe) -> tuple[Path, ...]:
+    """The user's own image folder a result was made from (its listing is recorded and checked later)."""
+    return (Path(recipe.data.path),) if recipe.data.path else ()
+
+
 def data(recipe, out: Path) -> str:
     folder = out / "data"
     outputs = ()
@@ -135,7 +140,7 @@ def train(recipe, out: Path) -> str:
     plots.training_curves(result.history, result.best_epoch, recipe.train.loss, folder / "curves.png")
     plots.confusion_matrix(report["confusion"], recipe.data.classes,
                            f"test split: accuracy {report['accuracy']:.3f}", folder / "confusion.png")
-    STAGES.record(folder, "train", recipe, report, inputs, ("model.pt",))
+    STAGES.record(folder, "train", recipe, report, inputs, ("model.pt",), _sources(recipe))
     resumed = f", resumed at epoch {result.resumed_from}" if result.resumed_from else ""
     return (f"train: test accuracy {report['accuracy']:.4f} ({report['correct']}/{report['count']}), "
             f"MSE {report['mse']:.4f}, best epoch {result.best_epoch} of {result.epochs_run}{resumed} -> {folder}")

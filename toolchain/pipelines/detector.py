@@ -208,7 +208,8 @@ def train(recipe, out: Path) -> str:
                "bflops": darknet_cfg.darknet_bflops(model.sections), "images": {"train": len(train_samples),
                                                                                  "val": len(val_samples)},
                "history": fit.history, **info}
-    STAGES.record(folder, "train", recipe, metrics, inputs, ("model.cfg", "model.weights"))
+    STAGES.record(folder, "train", recipe, metrics, inputs, ("model.cfg", "model.weights"),
+                  (Path(recipe.data.path),) if recipe.data.path else ())
     val = f", val mAP50 {fit.best_map50:.4f} (epoch {fit.best_epoch})" if fit.best_map50 is not None else ""
     return (f"train: {fit.epochs_run} epochs on {len(train_samples)} images, {fit.images_per_second:.1f} images/s, "
             f"{fit.train_seconds / 60:.1f} min{val}; {metrics['parameters']:,} parameters, "
