@@ -11,7 +11,8 @@ problem, naming what to re-run, when
   (`export hardware.rom1_bits=10` after a 12-bit `quantize`), or
 - the earlier stage was made from results that have since been replaced (a new `train` after
   `quantize`), or its own files are not the ones it recorded (edited, or left by a run of it
-  that did not finish).
+  that did not finish), or from a user's folder (`data.path`) whose listing of paths, sizes
+  and modification times has changed since.
 
 A fingerprint is the sha256 of a stage.json, so it changes whenever the keys, the inputs or
 the files of that result change, and not when the same recipe gives the same bytes again.
