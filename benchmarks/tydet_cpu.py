@@ -29,10 +29,9 @@ from toolchain import recipe as recipes
 from toolchain.compress import bn_prune
 from toolchain.compress.degrade import degrade
 from toolchain.data.bin_scenes import write_dataset
-from toolchain.data.detection_formats import read_yolo
 from toolchain.models import darknet
 from toolchain.pipelines import SCHEMAS
-from toolchain.pipelines.detector import _read_split, _scores, dataset_root, load_model
+from toolchain.pipelines.detector import dataset_root, fine_tune_settings, load_model, map_scores, read_split
 from toolchain.train.checkpoint import digest
 from toolchain.train.detector import train_detector
 
@@ -67,10 +66,11 @@ def same_budget_rules(out: Path) -> list[dict]:
     recipe = recipes.load(TYDET, [], SCHEMAS)
     p = recipe.prune
     trained, names = load_model(recipe, out, "train")
-    degraded = degrade(trained, sorted(p.drop_heads))
+    made = json.loads((out / "prune" / "metrics.json").read_text())
+    degraded = degrade(trained, made["dropped_heads"]) if made["dropped_heads"] else trained
     root = dataset_root(recipe, out)
-    train, val, test = (_read_split(recipe, root, s) for s in ("train", "val", "test"))
-    budget = json.loads((out / "prune" / "metrics.json").read_text())["parameters"]["pruned"]
+    train, val, test = (read_split(recipe, root, s) for s in ("train", "val", "test"))
+    budget = made["parameters"]["pruned"]
     guards = {"min_channels": p.min_channels, "multiple": p.multiple}
     rows = []
     for rule in ("ab", "gamma", "a"):
@@ -83,12 +83,10 @@ def same_budget_rules(out: Path) -> list[dict]:
                 pruned, _ = bn_prune.prune(degraded, rule, percentile=middle, **guards)
                 low, high = (middle, high) if darknet.count_parameters(pruned) > budget else (low, middle)
             pruned, _ = bn_prune.prune(degraded, rule, percentile=high, **guards)
-        before = _scores(recipe, pruned, test, names)["map50"]
-        settings = recipe.train.to_dict() | {"epochs": p.epochs, "lr": recipe.train.lr * p.lr_scale,
-                                             "warmup_epochs": 0.0, "sparsity": 0.0}
-        train_detector(pruned, train, val, settings, recipe.seed, out / f"rules-{rule}.pt",
+        before = map_scores(recipe, pruned, test, names)["map50"]
+        train_detector(pruned, train, val, fine_tune_settings(recipe), recipe.seed, out / f"rules-{rule}.pt",
                        digest(rule, budget), recipe.device)
-        after = _scores(recipe, pruned.cpu().eval(), test, names)["map50"]
+        after = map_scores(recipe, pruned.cpu().eval(), test, names)["map50"]
         rows.append({"rule": rule, "parameters": darknet.count_parameters(pruned), "map50_pruned": before,
                      "map50_fine_tuned": after})
     return rows

@@ -1,5 +1,6 @@
 """Export: exact file syntax, read-back of every format, bad files named, same bytes twice, ONNX."""
 
+import hashlib
 import numpy as np
 import onnx
 import onnxruntime
@@ -123,7 +124,7 @@ def test_manifest_lists_hashes_and_refuses_an_edited_rom(tmp_path, graph_and_cod
     manifest = hardware_files.write(graph, tmp_path, "core", "flat", ["coe", "c"], {"r": 1})
     listed = {entry["path"]: entry["sha256"] for entry in manifest["files"]}
     assert set(listed) == {"rom1.coe", "bias1.coe", "rom3.coe", "rom2.coe", "bias2.coe", "core.h"}
-    assert listed["rom1.coe"] == hardware_files.sha256(tmp_path / "rom1.coe")
+    assert listed["rom1.coe"] == hashlib.sha256((tmp_path / "rom1.coe").read_bytes()).hexdigest()
     text = (tmp_path / "rom1.coe").read_text().replace("\n0", "\n1", 1)
     (tmp_path / "rom1.coe").write_text(text)
     with pytest.raises(UserError, match="rom1.coe: its bytes differ from the sha256"):

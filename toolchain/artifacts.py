@@ -54,7 +54,7 @@ def write_text(path: Path, text: str) -> None:
 
 
 def write_json(path: Path, value) -> None:
-    write_text(path, json.dumps(_plain(value), indent=2) + "\n")
+    write_text(path, json.dumps(plain(value), indent=2) + "\n")
 
 
 def write_with(path: Path, save) -> None:
@@ -64,7 +64,7 @@ def write_with(path: Path, save) -> None:
     tmp = _temporary_file(path, keep_suffix=True)
     try:
         save(tmp)
-        digest = _sha256(tmp)
+        digest = sha256(tmp)
         _accept(path, digest)
         os.replace(tmp, path)
     except BaseException:
@@ -204,7 +204,7 @@ def _owned(path: Path, record: dict) -> bool:
     if path.is_symlink() or not path.is_file() or path.name not in record:
         return False
     allowed = record[path.name]
-    return _sha256(path) in (allowed if isinstance(allowed, list) else [allowed])
+    return sha256(path) in (allowed if isinstance(allowed, list) else [allowed])
 
 
 def _accept(path: Path, digest: str) -> None:
@@ -238,7 +238,7 @@ def _write_record(folder: Path, record: dict, folders: list[str] | None = None) 
 def _record_tree(root: Path) -> None:
     """Record every file and sub-folder of a freshly filled folder as the toolchain's (a record per folder)."""
     for folder, dirs, names in os.walk(root):
-        files = {n: _sha256(Path(folder) / n) for n in names if n != RECORD}
+        files = {n: sha256(Path(folder) / n) for n in names if n != RECORD}
         _write_record(Path(folder), files, [d for d in dirs if not Path(folder, d).is_symlink()])
 
 
@@ -305,7 +305,8 @@ def _umask() -> int:
     return mask
 
 
-def _sha256(path: Path) -> str:
+def sha256(path: Path) -> str:
+    """The sha256 of a file, read in blocks."""
     digest = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -313,14 +314,14 @@ def _sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-def _plain(value):
+def plain(value):
     """JSON-ready copy: NumPy scalars and arrays become Python numbers and lists."""
     if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
+        return {str(k): plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
+        return [plain(v) for v in value]
     if isinstance(value, np.ndarray):
-        return _plain(value.tolist())
+        return plain(value.tolist())
     if isinstance(value, np.generic):
         return value.item()
     if isinstance(value, Path):

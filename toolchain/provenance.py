@@ -55,7 +55,7 @@ class Stages:
                 problems.append(f"{folder}: no results of `{name}` here (or ones made before stage records); "
                                 f"run `toolchain {name}` with this recipe and --out first")
                 continue
-            now = _plain(recipe.to_dict())
+            now = artifacts.plain(recipe.to_dict())
             lines = []
             for key, old in saved.get("keys", {}).items():
                 lines += [f"{folder} was made with {path}={_short(a)}, the recipe now says {_short(b)}"
@@ -67,7 +67,7 @@ class Stages:
                 problems.append(f"{folder}: re-run `toolchain {name}` (or `toolchain run`) with this recipe, "
                                 f"or choose another --out")
             for file, digest in saved.get("outputs", {}).items():
-                if not (folder / file).is_file() or _sha256(folder / file) != digest:
+                if not (folder / file).is_file() or artifacts.sha256(folder / file) != digest:
                     problems.append(f"{folder / file}: not the file `{name}` recorded (changed, or written by a run "
                                     f"that did not finish); re-run `toolchain {name}` with this recipe")
             for source, listing in saved.get("sources", {}).items():
@@ -88,16 +88,26 @@ class Stages:
         """Write the stage's recipe.yaml, metrics.json and stage.json (keys, inputs, its files' sha256,
         and a listing of each of the user's folders in `sources` it read, such as data.path)."""
         folder = Path(folder)
-        values = _plain(recipe.to_dict())
+        values = artifacts.plain(recipe.to_dict())
         record = {
             "stage": name,
             "keys": {key: _lookup(values, key) for key in self.decided_by[name]},
             "inputs": dict(sorted(inputs.items())),
-            "outputs": {file: _sha256(folder / file) for file in outputs},
+            "outputs": {file: artifacts.sha256(folder / file) for file in outputs},
             "sources": {str(source): folder_listing(Path(source)) for source in sources},
         }
         artifacts.record_stage(folder, recipe, metrics)
         artifacts.write_text(folder / RECORD, json.dumps(record, indent=1, sort_keys=True) + "\n")
+
+
+def data_stages(recipe, data_dir: Path | None = None) -> tuple[str, ...]:
+    """The data stage a stage reads: none for the user's own folder (data.path, --data DIR)."""
+    return () if recipe.data.path or data_dir is not None else ("data",)
+
+
+def user_folders(recipe) -> tuple[Path, ...]:
+    """The user's own data folder a result is made from, whose listing `record` keeps (data.path)."""
+    return (Path(recipe.data.path),) if recipe.data.path else ()
 
 
 def _read(folder: Path) -> dict | None:
@@ -151,15 +161,6 @@ def _differences(path: str, old, new):
         yield path, old, new
 
 
-def _plain(value):
-    """As JSON would give it back (tuples are lists), so recorded and present values compare."""
-    return json.loads(json.dumps(value))
-
-
 def _short(value, most: int = 60) -> str:
     text = json.dumps(value)
     return text if len(text) <= most else text[:most - 3] + "..."
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()

@@ -57,7 +57,9 @@ from toolchain.models.darknet import (
     BN_EPS, MAX_FEATURE_MAP_ELEMENTS, MAX_PARAMETERS, ConvLayer, DarknetModel, MaxPoolLayer, RouteLayer,
     ShortcutLayer, UpsampleLayer, YoloLayer, activate, count_parameters,
 )
-from toolchain.models.darknet_cfg import darknet_bflops, layer_sections, layer_shapes, model_size, resolve_references
+from toolchain.models.darknet_cfg import (
+    darknet_bflops, layer_inputs, layer_sections, layer_shapes, model_size,
+)
 
 RULES = ("ab", "gamma", "a")
 THRESHOLD_AREAS = ("kernel", "feature_map")
@@ -78,15 +80,25 @@ def bn_scale_shift(model: DarknetModel) -> dict[int, tuple[np.ndarray, np.ndarra
 
 # ---------------------------------------------------------------- selection
 
-def select_channels(model: DarknetModel, rule: str, *, threshold_area: str = "kernel", percentile: float | None = None,
-                    b_limit: float = 1e-4, min_channels: int = 8, multiple: int = 8,
-                    protect=()) -> dict[int, np.ndarray]:
+DEFAULTS = {"threshold_area": "kernel", "percentile": None, "b_limit": 1e-4, "min_channels": 8, "multiple": 8,
+            "protect": ()}
+
+
+def select_channels(model: DarknetModel, rule: str, **options) -> dict[int, np.ndarray]:
     """Prunable layer index -> boolean keep-mask over its output channels (see the module text).
 
-    Defaults: multiple=8 and min_channels=8 are the FPGA tile width (as `scaled_filters`);
-    `percentile` (0..100) is required by the `gamma` and `a` rules and refused by `ab`.
+    Options and their `DEFAULTS`: threshold_area ("kernel"), percentile (0..100, required by the
+    `gamma` and `a` rules and refused by `ab`), b_limit (1e-4), min_channels and multiple (8,
+    the FPGA tile width, as `scaled_filters`), protect (layers never pruned).
     """
-    return _select(model, rule, threshold_area, percentile, b_limit, min_channels, multiple, protect)[0]
+    return _select(model, rule, **_options(options))[0]
+
+
+def _options(options: dict) -> dict:
+    unknown = sorted(set(options) - set(DEFAULTS))
+    if unknown:
+        raise UserError(f"unknown pruning options: {', '.join(unknown)}")
+    return {**DEFAULTS, **options}
 
 
 def _select(model, rule, threshold_area, percentile, b_limit, min_channels, multiple, protect):
@@ -148,15 +160,6 @@ def _guarded(drop: np.ndarray, score: np.ndarray, tie: int, min_channels: int, m
     return np.tile(keep, tie)
 
 
-def _layer_inputs(section, index: int) -> list[int]:
-    """Layers whose outputs layer `index` reads (-1 is the network input)."""
-    if section.type == "route":
-        return resolve_references(section, index)
-    if section.type == "shortcut":
-        return [index - 1] + resolve_references(section, index)
-    return [index - 1]
-
-
 def _prunable_layers(model: DarknetModel, protect: set[int]) -> dict[int, int]:
     """Convs whose output channels may go -> how many channel groups must share one pattern (1 unless
     a grouped route reads them)."""
@@ -165,7 +168,7 @@ def _prunable_layers(model: DarknetModel, protect: set[int]) -> dict[int, int]:
     # channels layer j's output is, unchanged and in order (None after a concatenation or slice).
     carries, exact = [], []
     for j, section in enumerate(layers):
-        inputs = [i for i in _layer_inputs(section, j) if i >= 0]
+        inputs = [i for i in layer_inputs(section, j) if i >= 0]
         if section.type == "convolutional":
             carries.append({j}), exact.append(j)
         elif section.type in ("shortcut", "yolo"):
@@ -179,7 +182,7 @@ def _prunable_layers(model: DarknetModel, protect: set[int]) -> dict[int, int]:
     blocked = set()
     for j, section in enumerate(layers):
         groups = section.get_int("groups", 1) if section.type in ("route", "convolutional") else 1
-        for i in (i for i in _layer_inputs(section, j) if i >= 0):
+        for i in (i for i in layer_inputs(section, j) if i >= 0):
             for conv in carries[i] & ties.keys():
                 if section.type == "route" and groups > 1 and exact[i] == conv:
                     ties[conv] = math.lcm(ties[conv], groups)
@@ -308,11 +311,7 @@ def prune(model: DarknetModel, rule: str, **options) -> tuple[DarknetModel, dict
     indices, whether it was prunable, |a| per channel and the thresholds (for a plot);
     report["parameters"] and report["bflops"] before/after (BFLOPs at the [net] size).
     """
-    keep, thresholds = _select(model, rule, options.pop("threshold_area", "kernel"), options.pop("percentile", None),
-                                  options.pop("b_limit", 1e-4), options.pop("min_channels", 8),
-                                  options.pop("multiple", 8), options.pop("protect", ()))
-    if options:
-        raise UserError(f"unknown pruning options: {', '.join(sorted(options))}")
+    keep, thresholds = _select(model, rule, **_options(options))
     pruned = prune_channels(model, keep)
     layers = {}
     for i, (a, _) in bn_scale_shift(model).items():

@@ -38,7 +38,7 @@ from pathlib import Path, PureWindowsPath
 import numpy as np
 import yaml
 
-from toolchain.artifacts import refuse_foreign, staged_folder
+from toolchain.artifacts import staged_folder
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, IMAGE_SUFFIXES, read_image
 from toolchain.errors import UserError
 from toolchain.parallel import ordered_map
@@ -667,7 +667,6 @@ def convert_to_yolo(samples, names: list, out_root: Path, split: str = "train", 
         if not re.fullmatch(r"[A-Za-z0-9_-]+", name):
             raise UserError(f"split name {name!r}: use letters, digits, '-' and '_' only")
     out_root = Path(out_root)
-    refuse_foreign(out_root)
     card = {
         "dataset": out_root.name,
         "what": f"converted to YOLO by toolchain{' from ' + source if source else ''}",

@@ -12,7 +12,6 @@ Nothing written depends on time or machine, so the same recipe and seed give the
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 from toolchain import __version__, artifacts
@@ -24,10 +23,6 @@ from toolchain.hw import rom_layout
 
 SOURCES = (*memory_files.FORMATS, "c", "vhdl")
 MANIFEST_VERSION = 1
-
-
-def sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def write(graph: IntegerGraph, folder: Path, name: str, layout: str, formats: list[str], recipe: dict,
@@ -73,7 +68,7 @@ def write(graph: IntegerGraph, folder: Path, name: str, layout: str, formats: li
         "layout": layout,
         "roms": roms,
         "graph": graph.describe(),
-        "files": [{"path": p, "sha256": sha256(folder / p), "what": what} for p, what in sorted(files.items())],
+        "files": [{"path": p, "sha256": artifacts.sha256(folder / p), "what": what} for p, what in sorted(files.items())],
         "recipe": recipe,
     }
     artifacts.write_json(folder / "manifest.json", manifest)
@@ -95,7 +90,7 @@ def read(folder: Path, source: str = "coe") -> IntegerGraph:
         if file is None:
             raise UserError(f"{where}: ROM {pname} was not exported as {source} (export.formats)")
         path = folder / file
-        if path.exists() and sha256(path) != hashes.get(file):
+        if path.exists() and artifacts.sha256(path) != hashes.get(file):
             raise UserError(f"{path}: its bytes differ from the sha256 in manifest.json (edited after export?)")
         try:
             fmt = Fixed.parse(manifest["graph"]["params"][pname]["format"])

@@ -243,8 +243,6 @@ def _build_layer(section: Section, index: int, in_channels: int, heads) -> nn.Mo
     raise ValueError(f"no module for [{section.type}]")
 
 
-# ---------------------------------------------------------------- layer degradation
-
 # ---------------------------------------------------------------- decode
 
 class YoloBoxes(NamedTuple):

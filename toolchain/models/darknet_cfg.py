@@ -597,20 +597,27 @@ def _renumbered(section: Section, old: int, new_index: dict[int, int], removed: 
     return section.with_options(**{key: refs})
 
 
-def layer_readers(sections: list[Section]) -> list[list[int]]:
-    """For each layer, the layers that read its output.
+def layer_inputs(section: Section, index: int) -> list[int]:
+    """The layers whose outputs layer `index` reads (-1 is the network input).
 
     A route reads only its `layers=`; every other layer reads the one before it (a shortcut
     also its `from=`), as in Darknet, where each layer's input is the previous output.
     """
+    if section.type == "route":
+        return resolve_references(section, index)
+    if section.type == "shortcut":
+        return [index - 1] + resolve_references(section, index)
+    return [index - 1]
+
+
+def layer_readers(sections: list[Section]) -> list[list[int]]:
+    """For each layer, the layers that read its output (`layer_inputs` turned around)."""
     layers = layer_sections(sections)
     readers: list[list[int]] = [[] for _ in layers]
     for index, section in enumerate(layers):
-        if section.type in ("route", "shortcut"):
-            for target in resolve_references(section, index):
+        for target in layer_inputs(section, index):
+            if target >= 0:
                 readers[target].append(index)
-        if index and section.type != "route":
-            readers[index - 1].append(index)
     return readers
 
 

@@ -54,16 +54,6 @@ def dataset_root(recipe, out: Path) -> Path:
     return Path(recipe.data.path) if recipe.data.path else out / "data" / "images"
 
 
-def _data_stage(recipe, data_dir: Path | None = None) -> tuple[str, ...]:
-    """The data stage a stage reads: none for the user's own folder (data.path, --data)."""
-    return () if recipe.data.path or data_dir is not None else ("data",)
-
-
-def _sources(recipe) -> tuple[Path, ...]:
-    """The user's own image folder a result was made from (its listing is recorded and checked later)."""
-    return (Path(recipe.data.path),) if recipe.data.path else ()
-
-
 def data(recipe, out: Path) -> str:
     folder = out / "data"
     outputs = ()
@@ -98,7 +88,7 @@ def _count(labels, classes) -> dict:
 def train(recipe, out: Path) -> str:
     folder = out / "train"
     checked_device(recipe.device)
-    inputs = STAGES.require(out, recipe, *_data_stage(recipe))
+    inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe))
     STAGES.writable(folder, "model.pt", "curves.png", "confusion.png")   # last.pt is checked as a checkpoint
     found = image_folder.scan(dataset_root(recipe, out), recipe.data.classes)
     split = image_folder.split_indices(found.labels, recipe.data.split, recipe.seed)
@@ -140,7 +130,7 @@ def train(recipe, out: Path) -> str:
     plots.training_curves(result.history, result.best_epoch, recipe.train.loss, folder / "curves.png")
     plots.confusion_matrix(report["confusion"], recipe.data.classes,
                            f"test split: accuracy {report['accuracy']:.3f}", folder / "confusion.png")
-    STAGES.record(folder, "train", recipe, report, inputs, ("model.pt",), _sources(recipe))
+    STAGES.record(folder, "train", recipe, report, inputs, ("model.pt",), provenance.user_folders(recipe))
     resumed = f", resumed at epoch {result.resumed_from}" if result.resumed_from else ""
     return (f"train: test accuracy {report['accuracy']:.4f} ({report['correct']}/{report['count']}), "
             f"MSE {report['mse']:.4f}, best epoch {result.best_epoch} of {result.epochs_run}{resumed} -> {folder}")
@@ -236,7 +226,7 @@ def _skipped(encoded) -> str:
 
 
 def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
-    inputs = STAGES.require(out, recipe, *_data_stage(recipe, data_dir), "train")
+    inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe, data_dir), "train")
     model, saved = load_model(out, recipe)
     classes = saved["classes"]
     encoded, suffix, what = _evaluation_set(recipe, out, classes, data_dir)
@@ -253,7 +243,7 @@ def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
 def quantize(recipe, out: Path) -> str:
     """Dynamic fixed point of the trained MLP into the core's integer graph (calibrated on train)."""
     folder = out / "quantize"
-    inputs = STAGES.require(out, recipe, *_data_stage(recipe), "train")
+    inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe), "train")
     model, saved = load_model(out, recipe)
     encoded = encoded_split(recipe, out, saved["classes"], "train")
     codes = encoded.codes[encoded.found]
@@ -281,7 +271,7 @@ def quantize(recipe, out: Path) -> str:
 
 def export(recipe, out: Path) -> str:
     """ROM images, headers, the float ONNX model and test vectors, from the integer graph."""
-    inputs = STAGES.require(out, recipe, *_data_stage(recipe), "train", "quantize")
+    inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe), "train", "quantize")
     graph = IntegerGraph.load(out / "quantize")
     model, saved = load_model(out, recipe)
     folder = out / "export"
@@ -304,7 +294,7 @@ def export(recipe, out: Path) -> str:
 
 def verify(recipe, out: Path, data_dir: Path | None = None) -> str:
     """Run the exported files bit-true on the test split (or --data DIR) and apply the gate."""
-    inputs = STAGES.require(out, recipe, *_data_stage(recipe, data_dir), "train", "export")
+    inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe, data_dir), "train", "export")
     graph = hardware_files.read(out / "export", recipe.verify.source)
     model, saved = load_model(out, recipe)
     classes = graph.meta["classes"]

@@ -4,7 +4,7 @@ Defaults are seed 000's configuration; `recipes/chaincode-mlp.yaml` lists every 
 the same meaning as a comment.
 """
 
-from toolchain.data.image_folder import split_counts
+from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, split_counts
 from toolchain.data.wooden_pieces import PAINTS, SHAPES, STYLES
 from toolchain.export.hardware_files import SOURCES
 from toolchain.fixedpoint.exponents import NORMS
@@ -154,7 +154,7 @@ SCHEMA = Section(
     ),
     limits=Section(
         "sizes checked before anything is allocated, so a bad or hostile file fails with one line",
-        image_pixels=Key(int, 50_000_000, "largest image accepted (width x height, read from the file's header "
+        image_pixels=Key(int, DEFAULT_MAX_PIXELS, "largest image accepted (width x height, read from the file's header "
                          "before decoding); larger ones are reported and skipped", low=1),
     ),
     gate=Section(

@@ -65,11 +65,6 @@ def _model_stage(recipe) -> str:
     return "prune" if prunes(recipe) else "train"
 
 
-def _data_stage(recipe, data_dir: Path | None = None) -> tuple[str, ...]:
-    """The data stage a stage reads: none for the user's own dataset (data.path, --data)."""
-    return () if recipe.data.path or data_dir is not None else ("data",)
-
-
 def dataset_root(recipe, out: Path) -> Path:
     return Path(recipe.data.path) if recipe.data.path else out / "data" / "dataset"
 
@@ -79,7 +74,7 @@ def _relative_to_recipe(recipe, path: str) -> Path:
     return path if path.is_absolute() else recipe.source.parent / path
 
 
-def _read_split(recipe, root: Path, split: str, required: bool = True, problems: list | None = None) -> list:
+def read_split(recipe, root: Path, split: str, required: bool = True, problems: list | None = None) -> list:
     """One split's labelled images; every skipped image is printed (and added to `problems`)."""
     try:
         samples, found = detection_formats.read_yolo(root, split, workers=recipe.workers,
@@ -104,7 +99,7 @@ def data(recipe, out: Path, convert: Path | None = None) -> str:
         outputs = provenance.dataset_records(folder, "dataset")
     elif recipe.data.path:
         root = Path(recipe.data.path)
-        counts = {split: len(_read_split(recipe, root, split, split == "train", problems))
+        counts = {split: len(read_split(recipe, root, split, split == "train", problems))
                   for split in SPLITS}
         card = {"source": str(root), "names": detection_formats.yolo_names(root), "images": counts}
     else:
@@ -145,6 +140,15 @@ def _convert(recipe, source: Path, target: Path, problems: list) -> dict:
                                              source=str(source))
 
 
+def _recipe_cfg(recipe) -> list:
+    """The recipe's Darknet cfg, which must describe a detector (at least one [yolo] layer)."""
+    path = _relative_to_recipe(recipe, recipe.model.cfg)
+    sections = darknet_cfg.read_cfg(path)
+    if not darknet_cfg.yolo_heads(sections):
+        raise UserError(f"{path}: no [yolo] layer; model.cfg must describe a YOLO detector")
+    return sections
+
+
 def _model_limits(recipe) -> dict:
     return {"max_parameters": recipe.limits.model_parameters,
             "max_feature_map_elements": recipe.limits.feature_map_elements}
@@ -152,7 +156,7 @@ def _model_limits(recipe) -> dict:
 
 def build_model(recipe, names: list[str], train_samples: list) -> tuple[darknet.DarknetModel, dict]:
     """The recipe's cfg edited for this dataset: classes, input size, width, anchors."""
-    sections = darknet_cfg.read_cfg(_relative_to_recipe(recipe, recipe.model.cfg))
+    sections = _recipe_cfg(recipe)
     size = recipe.model.size
     if size % 32:
         raise UserError(f"model.size: {size} is not a multiple of 32 (YOLOv3-tiny downsamples by 32)")
@@ -184,12 +188,12 @@ def build_model(recipe, names: list[str], train_samples: list) -> tuple[darknet.
 def train(recipe, out: Path) -> str:
     folder = out / "train"
     checked_device(recipe.device)
-    inputs = STAGES.require(out, recipe, *_data_stage(recipe))
+    inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe))
     STAGES.writable(folder, *_MODEL_FILES, "losses.png")
     root = dataset_root(recipe, out)
     names = detection_formats.yolo_names(root)
-    train_samples = _read_split(recipe, root, "train")
-    val_samples = _read_split(recipe, root, "val", required=False)
+    train_samples = read_split(recipe, root, "train")
+    val_samples = read_split(recipe, root, "val", required=False)
     if not train_samples:
         raise UserError(f"{root}: the train split has no usable image")
     model, info = build_model(recipe, names, train_samples)
@@ -209,7 +213,7 @@ def train(recipe, out: Path) -> str:
                                                                                  "val": len(val_samples)},
                "history": fit.history, **info}
     STAGES.record(folder, "train", recipe, metrics, inputs, ("model.cfg", "model.weights"),
-                  (Path(recipe.data.path),) if recipe.data.path else ())
+                  provenance.user_folders(recipe))
     val = f", val mAP50 {fit.best_map50:.4f} (epoch {fit.best_epoch})" if fit.best_map50 is not None else ""
     return (f"train: {fit.epochs_run} epochs on {len(train_samples)} images, {fit.images_per_second:.1f} images/s, "
             f"{fit.train_seconds / 60:.1f} min{val}; {metrics['parameters']:,} parameters, "
@@ -230,12 +234,12 @@ def prune(recipe, out: Path) -> str:
                         f"or prune.rule")
     folder = out / "prune"
     checked_device(recipe.device)
-    inputs = STAGES.require(out, recipe, *_data_stage(recipe), "train")
+    inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe), "train")
     STAGES.writable(folder, *_MODEL_FILES, "thresholds.png", "channels.png")
     trained, names = load_model(recipe, out, "train")
     root = dataset_root(recipe, out)
-    train_samples, test_samples = _read_split(recipe, root, "train"), _read_split(recipe, root, "test")
-    val_samples = _read_split(recipe, root, "val", required=False) or train_samples
+    train_samples, test_samples = read_split(recipe, root, "train"), read_split(recipe, root, "test")
+    val_samples = read_split(recipe, root, "val", required=False) or train_samples
     p = recipe.prune
     table = head_contributions(trained, _images(recipe, val_samples, trained), names, recipe.eval.conf,
                                recipe.eval.nms_iou, recipe.eval.threshold, recipe.device)
@@ -255,24 +259,23 @@ def prune(recipe, out: Path) -> str:
         pruned, channels = bn_prune.prune(degraded, p.rule, min_channels=p.min_channels, multiple=p.multiple,
                                           **options)
     stages = {"trained": trained, "degraded": degraded, "pruned": pruned}
-    scores = {name: _scores(recipe, model, test_samples, names) for name, model in stages.items()}
+    scores = {name: map_scores(recipe, model, test_samples, names) for name, model in stages.items()}
     few = val_samples[:4]
     border = bn_prune.border_effect(degraded, pruned, _images(recipe, few, pruned).batch(range(len(few)))[0]) \
         if channels else None
 
     fit = None
     if p.epochs:
-        settings = recipe.train.to_dict() | {"epochs": p.epochs, "lr": recipe.train.lr * p.lr_scale,
-                                             "warmup_epochs": 0.0, "sparsity": 0.0}
         run_digest = checkpoint.digest({k: recipe.to_dict()[k] for k in ("seed", "model", "data", "train", "prune")},
                                        [str(s.image) for s in train_samples])
-        fit = train_detector(pruned, train_samples, val_samples, settings, recipe.seed, folder / "last.pt",
+        fit = train_detector(pruned, train_samples, val_samples, fine_tune_settings(recipe), recipe.seed,
+                             folder / "last.pt",
                              run_digest, recipe.device)
     if not run_lock.main_process():
         return "prune: done on this rank"
     pruned = pruned.cpu().eval()
     _write_model(pruned, folder)
-    scores["fine_tuned"] = _scores(recipe, pruned, test_samples, names) if fit else scores["pruned"]
+    scores["fine_tuned"] = map_scores(recipe, pruned, test_samples, names) if fit else scores["pruned"]
     if channels:
         plots.prune_thresholds(channels["layers"], p.rule, folder / "thresholds.png")
         plots.channels_per_layer(channels["layers"], folder / "channels.png")
@@ -302,11 +305,19 @@ def prune(recipe, out: Path) -> str:
     return line
 
 
+def fine_tune_settings(recipe) -> dict:
+    """The training settings of the pruned model: prune.epochs at prune.lr_scale x train.lr, no
+    warm-up, no sparsity penalty."""
+    p = recipe.prune
+    return recipe.train.to_dict() | {"epochs": p.epochs, "lr": recipe.train.lr * p.lr_scale, "warmup_epochs": 0.0,
+                                     "sparsity": 0.0}
+
+
 def _images(recipe, samples: list, model: darknet.DarknetModel) -> DetectionImages:
     return DetectionImages(samples, model.net_width, model.net_height, max_pixels=recipe.limits.image_pixels)
 
 
-def _scores(recipe, model: darknet.DarknetModel, samples: list, names: list[str]) -> dict:
+def map_scores(recipe, model: darknet.DarknetModel, samples: list, names: list[str]) -> dict:
     report = evaluate_images(model, _images(recipe, samples, model), names, recipe.eval.conf, recipe.eval.nms_iou,
                              recipe.eval.threshold, recipe.device).report
     return {"map50": report["map50"], "map50_95": report["map50_95"]}
@@ -314,11 +325,11 @@ def _scores(recipe, model: darknet.DarknetModel, samples: list, names: list[str]
 
 def anchors(recipe, out: Path) -> str:
     """K-means anchors for the training boxes at the network size, beside the cfg's own."""
-    inputs = STAGES.require(out, recipe, *_data_stage(recipe))
+    inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe))
     root = dataset_root(recipe, out)
-    samples = _read_split(recipe, root, "train")
+    samples = read_split(recipe, root, "train")
     size = recipe.model.size
-    sections = darknet_cfg.set_input_size(darknet_cfg.read_cfg(_relative_to_recipe(recipe, recipe.model.cfg)), size, size)
+    sections = darknet_cfg.set_input_size(_recipe_cfg(recipe), size, size)
     count = len(darknet_cfg.yolo_heads(sections)[0].all_anchors)
     shapes = anchor_fit.box_shapes(samples, size, size)
     fitted = anchor_fit.kmeans_anchors(shapes, count, recipe.seed)
@@ -350,7 +361,7 @@ def load_model(recipe, out: Path, stage: str | None = None) -> tuple[darknet.Dar
 
 
 def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
-    inputs = STAGES.require(out, recipe, *_data_stage(recipe, data_dir), _model_stage(recipe))
+    inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe, data_dir), _model_stage(recipe))
     model, names = load_model(recipe, out)
     if data_dir is not None:
         root = Path(data_dir)
@@ -362,7 +373,7 @@ def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
         root, split = dataset_root(recipe, out), "test"
         folder, what = out / "eval", "test split"
     skipped: list[str] = []
-    samples = _read_split(recipe, root, split, problems=skipped)
+    samples = read_split(recipe, root, split, problems=skipped)
     if not samples:
         raise UserError(f"{root}: the {split} split has no usable image to evaluate on"
                         + (f" ({len(skipped)} skipped, listed above)" if skipped else ""))

@@ -7,7 +7,8 @@ CPU-sized `recipes/yolov3-tiny-cpu.yaml` changes the few that make it train on 2
 """
 
 from toolchain.data.bin_scenes import STYLES
-from toolchain.data.image_folder import split_counts
+from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, split_counts
+from toolchain.models.darknet import MAX_FEATURE_MAP_ELEMENTS, MAX_PARAMETERS
 from toolchain.recipe import Key, Section
 from toolchain.train.detector import AMPS, OPTIMIZERS, SCHEDULES, WARMUPS, DetectorSettings
 from toolchain.train.yolo_loss import BOX_LOSSES
@@ -104,11 +105,11 @@ SCHEMA = Section(
     ),
     limits=Section(
         "sizes checked before anything is allocated, so a bad or hostile file fails with one line",
-        image_pixels=Key(int, 50_000_000, "largest image accepted (width x height, read from the file's header "
+        image_pixels=Key(int, DEFAULT_MAX_PIXELS, "largest image accepted (width x height, read from the file's header "
                          "before decoding); larger ones are reported and skipped", low=1),
-        model_parameters=Key(int, 200_000_000, "most parameters of the network the cfg describes, counted from "
+        model_parameters=Key(int, MAX_PARAMETERS, "most parameters of the network the cfg describes, counted from "
                              "the cfg before any layer is built", low=1),
-        feature_map_elements=Key(int, 500_000_000, "most feature-map values of one image through the network, "
+        feature_map_elements=Key(int, MAX_FEATURE_MAP_ELEMENTS, "most feature-map values of one image through the network, "
                                  "counted from the cfg before any layer is built", low=1),
     ),
     prune=Section(
