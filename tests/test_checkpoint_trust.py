@@ -280,7 +280,8 @@ def test_a_run_stopped_where_its_patience_ran_out_resumes_to_the_straight_run(tm
     splits = {"train": (codes[:60], labels[:60]), "val": (codes[60:75], labels[60:75]), "test": (codes[75:], labels[75:])}
     settings = SimpleNamespace(optimizer="adam", lr=0.05, momentum=0.9, weight_decay=0.0, loss="mse", epochs=400,
                                batch_size=0, patience=5, checkpoint_every=1000)
-    straight = fit(build(arch, "nguyen_widrow", 0), splits, settings, 0, tmp_path / "a.pt", "d")
+    first = build(arch, "nguyen_widrow", 0)
+    straight = fit(first, splits, settings, 0, tmp_path / "a.pt", "d")
     assert straight.epochs_run < settings.epochs, "the toy run stops early"
 
     def ctrl_c_at_the_last_epoch(epoch):
@@ -290,6 +291,8 @@ def test_a_run_stopped_where_its_patience_ran_out_resumes_to_the_straight_run(tm
     with pytest.raises(RunFailure, match=f"interrupted after epoch {straight.epochs_run};"):
         fit(build(arch, "nguyen_widrow", 0), splits, settings, 0, tmp_path / "b.pt", "d",
             on_epoch=ctrl_c_at_the_last_epoch)
-    resumed = fit(build(arch, "nguyen_widrow", 0), splits, settings, 0, tmp_path / "b.pt", "d")
+    second = build(arch, "nguyen_widrow", 0)
+    resumed = fit(second, splits, settings, 0, tmp_path / "b.pt", "d")
     assert resumed.resumed_from == straight.epochs_run
     assert resumed.history == straight.history and resumed.best_epoch == straight.best_epoch
+    assert all(torch.equal(first.state_dict()[k], v) for k, v in second.state_dict().items()), "the best weights"

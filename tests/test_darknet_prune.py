@@ -369,7 +369,7 @@ def test_report_counts_parameters_and_bflops_exactly():
                                     "after": k0 * 29 + k1 * (k0 + 2) + 18 * (k1 + 1)}
     pixels = 16 * 16
     assert report["bflops"]["after"] == pytest.approx(2 * pixels * (27 * k0 + k0 * k1 + k1 * 18) / 1e9, rel=1e-12)
-    assert report["bflops"]["before"] == darknet_bflops(model.sections)
+    assert report["bflops"]["before"] == pytest.approx(2 * pixels * (27 * 16 + 16 * 16 + 16 * 18) / 1e9, rel=1e-12)
 
 
 @pytest.mark.parametrize("options, words", [

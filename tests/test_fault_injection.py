@@ -125,7 +125,8 @@ def test_a_users_own_datasets_are_never_replaced(tmp_path, capsys):
     assert code == 2 and errors(err) == [f"error: {yolo}: exists and was not written by the toolchain; refusing "
                                          f"to replace it: choose an empty or new folder"]
     code, out, err = cli(capsys, "data", RECIPE, *SMALL, "--out", tmp_path / "b")
-    assert code == 2 and str(photos) in err
+    assert code == 2 and errors(err) == [f"error: {photos}: exists and was not written by the toolchain; refusing "
+                                         f"to replace it: choose an empty or new folder"]
     assert tree(tmp_path) == saved
 
 
@@ -212,7 +213,10 @@ def test_verify_data_counts_unreadable_images_apart(run, tmp_path, capsys):
     (photos / "circle" / "broken.jpg").write_bytes(b"\xff\xd8\xff garbage")
     (photos / "square" / "empty.png").write_bytes(b"")
     code, out, err = cli(capsys, "verify", RECIPE, *SMALL, "--out", run, "--data", photos)
+    assert code in (0, 1) and len(errors(err)) <= 1, err        # passed, or failed the gate on 8 photos
     report = json.loads((run / "verify-photos" / "metrics.json").read_text())
+    skipped = sorted(Path(line.split(":")[0]).name for line in report["preprocessing"]["skipped"])
+    assert skipped == ["broken.jpg", "empty.png"]
     assert report["count"] == 8 and report["preprocessing"]["skipped_unreadable"] == 2
     assert sum(map(sum, report["confusion"])) + sum(c["misses"] for c in report["per_class"].values()) == 8
     assert "2 unreadable skipped" in out + err
