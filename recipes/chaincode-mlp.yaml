@@ -101,9 +101,11 @@ export:                    # hardware files written into <out>/export/
   layout: blocked          # weight ROMs: blocked (one wide word per input, as the paper) or flat (one word per weight)
   formats: [coe, mem, mif, c, vhdl]   # Xilinx COE, Verilog $readmemh MEM, Intel MIF, C header, VHDL package
   test_vectors: 200        # test-split samples written as 8-bit bus words with the expected class code
+  coverage_vectors: 64     # then at most this many chosen so that each usual hardware mistake changes an answer
+  rtl: true                # also the reference Verilog core (<name>_core.v) and its self-checking test bench
 
 verify:                    # the bit-true check, from the exported files
-  source: coe              # which exported files to read the ROMs from: coe, mem, mif, c or vhdl
+  source: coe              # the engine on the ROMs from coe, mem, mif, c or vhdl files; rtl = the Verilog core in Icarus
 
 limits:                    # sizes checked before anything is allocated (a bad or hostile file fails with one line)
   image_pixels: 50000000   # largest image accepted, width x height from its header; larger ones are reported and skipped

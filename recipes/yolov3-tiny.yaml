@@ -70,6 +70,7 @@ prune:                     # TYDET compression (toolchain prune): off while drop
   area: kernel             # ab: the W x H of the threshold 1/(C x W x H) is the kernel's or the feature map's
   b_limit: 0.0001          # ab: the largest |b| of a channel that goes
   percentile: 50.0         # gamma, a: the percentile of all prunable channels that goes
+  scope: global            # gamma, a: global (one threshold over all prunable channels) or layer (each layer loses that share)
   min_channels: 8          # fewest channels a conv keeps
   multiple: 8              # kept channels rounded up to a multiple of this (FPGA tiles)
   epochs: 10               # fine-tuning epochs after pruning (resumable); 0 = none

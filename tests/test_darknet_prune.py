@@ -276,6 +276,25 @@ def test_gamma_and_a_rules_use_one_global_percentile():
     assert (report["layers"][0]["after"], report["layers"][1]["after"]) == (16, 8)
 
 
+def test_layer_scope_takes_the_percentile_in_each_layer():
+    model = build(*ONE_BY_ONE)
+    c = np.arange(16)
+    # |gamma| of conv0: 0.1 .. 1.6 in a shuffled order, conv1: 1.7 .. 3.2; a = gamma (var = 1 - eps).
+    order = np.array([5, 12, 0, 9, 14, 3, 7, 1, 10, 15, 2, 8, 13, 6, 11, 4])
+    set_bn(model, 0, gamma=(order + 1) / 10, var=1.0 - BN_EPS)
+    set_bn(model, 1, gamma=(c + 17) / 10, var=1.0 - BN_EPS)
+    guards = dict(min_channels=1, multiple=1)
+    # The 25th percentile of each layer's 16 values falls between its 4th and 5th smallest:
+    # conv0 loses the channels holding 0.1 .. 0.4 (orders 0..3), conv1 its first four.
+    for rule in ("gamma", "a"):
+        keep = select_channels(model, rule, percentile=25, scope="layer", **guards)
+        assert np.flatnonzero(~keep[0]).tolist() == [2, 5, 7, 10]
+        assert np.flatnonzero(~keep[1]).tolist() == [0, 1, 2, 3]
+    _, report = prune(model, "a", percentile=25, scope="layer", **guards)
+    assert report["layers"][0]["thresholds"]["a"] == pytest.approx(0.475)    # 0.4 + 0.75 * (0.5 - 0.4)
+    assert report["layers"][1]["thresholds"]["a"] == pytest.approx(2.075)
+
+
 # ---------------------------------------------------------------- guards
 
 def test_min_channels_keeps_the_largest_a():
@@ -379,6 +398,7 @@ def test_report_counts_parameters_and_bflops_exactly():
     (dict(rule="ab", percentile=10), "percentile is for the gamma and a rules"),
     (dict(rule="ab", threshold_area="image"), "threshold_area 'image' is not one of kernel, feature_map"),
     (dict(rule="ab", multiple=0), "min_channels and multiple must be at least 1"),
+    (dict(rule="a", percentile=10, scope="net"), "scope 'net' is not one of global, layer"),
 ])
 def test_bad_options_are_user_errors(options, words):
     with pytest.raises(UserError, match=words.replace("(", r"\(").replace(")", r"\)")):

@@ -23,6 +23,12 @@ a = gamma / sqrt(running_var + eps) and b = beta - running_mean * a (`bn_scale_s
   |gamma| of all prunable layers.
 - `a`: |a| below a global `percentile` of |a|: gamma corrected by the channel's variance.
 
+The percentile of `gamma` and `a` is global by default (`scope="global"`, as network
+slimming): one threshold over all prunable channels, so layers whose scales sparsity drove
+down lose the most. `scope="layer"` applies it to each layer on its own (every prunable
+layer loses its lowest `percentile` per cent), which also thins the wide early layers that
+hold most of the multiply-accumulates but whose few channels all carry large scales.
+
 Guards, applied after the rule: at least `min_channels` kept per layer and the kept count
 rounded up to a multiple of `multiple` (never above the original count); what is added back
 is the largest |a| (|gamma| for the `gamma` rule). Never pruned: convs without batch norm,
@@ -80,15 +86,17 @@ def bn_scale_shift(model: DarknetModel) -> dict[int, tuple[np.ndarray, np.ndarra
 
 # ---------------------------------------------------------------- selection
 
-DEFAULTS = {"threshold_area": "kernel", "percentile": None, "b_limit": 1e-4, "min_channels": 8, "multiple": 8,
-            "protect": ()}
+SCOPES = ("global", "layer")
+DEFAULTS = {"threshold_area": "kernel", "percentile": None, "scope": "global", "b_limit": 1e-4, "min_channels": 8,
+            "multiple": 8, "protect": ()}
 
 
 def select_channels(model: DarknetModel, rule: str, **options) -> dict[int, np.ndarray]:
     """Prunable layer index -> boolean keep-mask over its output channels (see the module text).
 
     Options and their `DEFAULTS`: threshold_area ("kernel"), percentile (0..100, required by the
-    `gamma` and `a` rules and refused by `ab`), b_limit (1e-4), min_channels and multiple (8,
+    `gamma` and `a` rules and refused by `ab`), scope ("global" or "layer": where the percentile
+    is taken), b_limit (1e-4), min_channels and multiple (8,
     the FPGA tile width, as `scaled_filters`), protect (layers never pruned).
     """
     return _select(model, rule, **_options(options))[0]
@@ -101,9 +109,9 @@ def _options(options: dict) -> dict:
     return {**DEFAULTS, **options}
 
 
-def _select(model, rule, threshold_area, percentile, b_limit, min_channels, multiple, protect):
+def _select(model, rule, threshold_area, percentile, scope, b_limit, min_channels, multiple, protect):
     """(keep mask per prunable layer, thresholds per batch-normalized layer)."""
-    _check_options(rule, threshold_area, percentile, b_limit, min_channels, multiple)
+    _check_options(rule, threshold_area, percentile, scope, b_limit, min_channels, multiple)
     folded = bn_scale_shift(model)
     ties = _prunable_layers(model, set(protect))
     gammas = {i: np.abs(_numpy(model.layers[i].bn.weight)) for i in folded}
@@ -116,6 +124,11 @@ def _select(model, rule, threshold_area, percentile, b_limit, min_channels, mult
             area = math.prod(conv.kernel_size) if threshold_area == "kernel" else shapes[i][1] * shapes[i][2]
             thresholds[i] = {"a": 1.0 / (conv.in_channels * area), "b": b_limit}
             drop[i] = (np.abs(a) < thresholds[i]["a"]) & (np.abs(b) < b_limit)
+    elif scope == "layer":
+        for i in folded:
+            limit = float(np.percentile(scores[i], percentile)) if i in ties else 0.0
+            thresholds[i] = {rule: limit}
+            drop[i] = scores[i] < limit
     else:
         pooled = np.concatenate([scores[i] for i in ties]) if ties else np.zeros(0)
         # Global, over the layers that may be pruned: a protected layer's values would shift it.
@@ -127,7 +140,7 @@ def _select(model, rule, threshold_area, percentile, b_limit, min_channels, mult
     return keep, thresholds
 
 
-def _check_options(rule, threshold_area, percentile, b_limit, min_channels, multiple) -> None:
+def _check_options(rule, threshold_area, percentile, scope, b_limit, min_channels, multiple) -> None:
     problems = []
     if rule not in RULES:
         problems.append(f"pruning rule {rule!r} is not one of {', '.join(RULES)}")
@@ -137,6 +150,8 @@ def _check_options(rule, threshold_area, percentile, b_limit, min_channels, mult
         problems.append(f"the {rule} rule needs a percentile between 0 and 100, got {percentile}")
     if rule == "ab" and percentile is not None:
         problems.append("percentile is for the gamma and a rules; the ab rule uses its own thresholds")
+    if scope not in SCOPES:
+        problems.append(f"scope {scope!r} is not one of {', '.join(SCOPES)}")
     if not b_limit >= 0:
         problems.append(f"b_limit must be at least 0, got {b_limit}")
     if min_channels < 1 or multiple < 1:

@@ -2,8 +2,10 @@
 
 `write` turns every parameter of the graph into a ROM image in each memory format, writes
 the C header and the VHDL package, and a `manifest.json` that lists every file with its
-sha256, each ROM's word length, exponent, depth, width, layout and rounding, the graph's
-ops and tensor formats, and the recipe and toolchain version. `read` rebuilds the graph
+sha256, each ROM's word length, exponent, depth, width, layout and rounding, the complete
+arithmetic (`contract`: every format in full, every op's shifts, roundings, bias alignment,
+addressing and tie rule, the bus words and the schedule), the graph's ops and tensor
+formats, and the recipe and toolchain version. `read` rebuilds the graph
 from those files alone (not from the quantize stage's Python objects), refusing a file
 whose bytes differ from its manifest entry.
 
@@ -16,13 +18,13 @@ from pathlib import Path
 
 from toolchain import __version__, artifacts
 from toolchain.errors import UserError
-from toolchain.export import memory_files, source_headers
+from toolchain.export import contract, memory_files, source_headers
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.hw import rom_layout
 
 SOURCES = (*memory_files.FORMATS, "c", "vhdl")
-MANIFEST_VERSION = 1
+MANIFEST_VERSION = 2
 
 
 def write(graph: IntegerGraph, folder: Path, name: str, layout: str, formats: list[str], recipe: dict,
@@ -67,6 +69,7 @@ def write(graph: IntegerGraph, folder: Path, name: str, layout: str, formats: li
         "name": name,
         "layout": layout,
         "roms": roms,
+        "arithmetic": contract.arithmetic(graph),
         "graph": graph.describe(),
         "files": [{"path": p, "sha256": artifacts.sha256(folder / p), "what": what} for p, what in sorted(files.items())],
         "recipe": recipe,

@@ -2,7 +2,9 @@
 
 Both hold every parameter of an integer graph as a constant array, one word per weight
 (whatever the ROM layout), as signed integers, with its depth, word length and exponent,
-and the format of every tensor, so software can run the same integer arithmetic. Both open
+and the same arithmetic constants (`contract.constants`: every tensor's bits, exponent,
+signedness, rounding, overflow and range, every op's shifts, offset, LUT depth and tie rule,
+the bus and the cycle count), so software can run the same integer arithmetic. Both open
 with the memory-image header comment, and both are read back by `read_c` / `read_vhdl`.
 """
 
@@ -14,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from toolchain.errors import UserError
+from toolchain.export.contract import constants, identifier as _identifier
 from toolchain.export.memory_files import MAGIC, read_tagged
 from toolchain.fixedpoint.graph import IntegerGraph
 
@@ -22,8 +25,9 @@ def _c_type(bits: int) -> str:
     return next(f"int{n}_t" for n in (8, 16, 32, 64) if bits <= n)
 
 
-def _identifier(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9]+", "_", text).strip("_").upper()
+def _comment(text: str) -> str:
+    """One line of text safe inside a C or VHDL comment."""
+    return " ".join(text.replace("*/", "* /").split())
 
 
 def file_stem(name: str) -> str:
@@ -47,11 +51,11 @@ def c_header(graph: IntegerGraph, name: str, version: str) -> str:
              "/* The integer graph, op by op (toolchain/fixedpoint/graph.py defines each op):"]
     lines += [f" *   {op.name}: {op.kind} {', '.join(op.inputs)} -> {op.output}"
               + (f" with {', '.join(f'{r}={p}' for r, p in op.params.items())}" if op.params else "") for op in graph.ops]
-    lines += [" */", "", "/* Tensor formats: a word w stands for w * 2^-EXP (two's complement unless _SIGNED is 0). */"]
-    for tname, tensor in graph.tensors.items():
-        t = _identifier(tname)
-        lines += [f"#define {t}_BITS {tensor.format.bits}", f"#define {t}_EXP {tensor.format.exp}",
-                  f"#define {t}_SIGNED {int(tensor.format.signed)}"]
+    lines += [" */", "", "/* The arithmetic (manifest.json's arithmetic section): formats of every tensor, a word w",
+              " * standing for w * 2^-EXP; shifts are right shifts, a negative one shifts left. */"]
+    # a negative value in parentheses, so that `a-X_MIN` cannot read as a decrement
+    lines += [f"#define {n} {v if v >= 0 else f'({v})'}" + (f"  /* {_comment(c)} */" if c else "")
+              for n, v, c in constants(graph)]
     for pname, param in graph.params.items():
         p = _identifier(pname)
         note = _notes(graph)[pname]
@@ -69,11 +73,9 @@ def vhdl_package(graph: IntegerGraph, name: str, version: str) -> str:
     package = _identifier(name).lower()
     lines = [f"-- {MAGIC}: {name} integer graph constants (toolchain {version}; generated, do not edit)",
              "library ieee;", "use ieee.numeric_std.all;", "", f"package {package} is",
-             "  -- Tensor formats: a word w stands for w * 2**(-EXP)."]
-    for tname, tensor in graph.tensors.items():
-        t = _identifier(tname)
-        lines += [f"  constant {t}_BITS : natural := {tensor.format.bits};",
-                  f"  constant {t}_EXP : integer := {tensor.format.exp};"]
+             "  -- The arithmetic (manifest.json's arithmetic section): formats of every tensor, a word w",
+             "  -- standing for w * 2**(-EXP); shifts are right shifts, a negative one shifts left."]
+    lines += [f"  constant {n} : integer := {v};" + (f"  -- {_comment(c)}" if c else "") for n, v, c in constants(graph)]
     for pname, param in graph.params.items():
         p, f = _identifier(pname), param.format
         note = _notes(graph)[pname]

@@ -13,8 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from toolchain.export import memory_files
-
-BUS_BITS = 8
+from toolchain.hw.mlp_core import BUS_BITS
 
 
 def write(folder: Path, codes: np.ndarray, expected: np.ndarray, class_bits: int) -> dict[str, str]:

@@ -150,7 +150,10 @@ def _lut(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
 
 def _argmax(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
     (x,) = args
-    # torch.argmax returns the first of equal maxima: the lowest index wins a tie.
+    # torch.argmax returns the first of equal maxima: the lowest index wins a tie ("first");
+    # for "last", the first maximum of the reversed outputs is the last one.
+    if op.attrs.get("ties", "first") == "last":
+        return (x.shape[-1] - 1 - torch.argmax(x.flip(-1), dim=-1)).to(torch.float32), 0
     return torch.argmax(x, dim=-1).to(torch.float32), 0
 
 

@@ -40,6 +40,28 @@ OVERRIDABLE = ("rom1", "bias1", "acc1", "address", "h", "rom2", "bias2", "acc2")
 DERIVED_EXPONENTS = ("acc1", "acc2")
 
 
+BUS_BITS = 8
+
+
+def bus(inputs: int, input_bits: int, class_bits: int) -> dict:
+    """The core's interface words: how a sample arrives and how its answer leaves."""
+    return {
+        "input": {"width": BUS_BITS, "code_bits": [input_bits - 1, 0],
+                  "unused_bits": f"{BUS_BITS - 1}..{input_bits} are 0" if input_bits < BUS_BITS else "none",
+                  "words_per_sample": inputs,
+                  "word_order": f"input 0 first, then 1, ... {inputs - 1}; the words of one sample back to back, "
+                                "samples one after another",
+                  "control": "the FSL control bit is 1 with word 0 of each sample and 0 with the others "
+                             "(a word with control 1 always starts a new sample)",
+                  "handshake": "a word is taken at a clock edge where valid and ready are both 1; ready is 1 "
+                               "while idle and while a sample's words arrive, 0 from its last word until the "
+                               "class is out",
+                  "reset": "synchronous, active high"},
+        "output": {"width": class_bits, "bits": [class_bits - 1, 0],
+                   "meaning": "the class index (meta.classes order), valid for one clock"},
+    }
+
+
 def cycles(inputs: int, hidden: int) -> dict:
     """Clock cycles of the schedule: each MAC layer takes one cycle per input plus one to fill
     the multiply-accumulate pipeline; ROM3 and the max circuit take one each."""
@@ -122,5 +144,6 @@ def build_graph(model: MLP, calibration_codes: np.ndarray, hardware, quantize, c
                 f"is the weight from hidden neuron j to output k",
         "bias2": f"output biases, pre-loaded into the {outputs} MACs",
     }
-    meta = {"network": model.arch(), "classes": list(classes), "cycles": cycles(n, hidden), "param_notes": notes}
+    meta = {"network": model.arch(), "classes": list(classes), "cycles": cycles(n, hidden),
+            "bus": bus(n, hardware.input_bits, class_fmt.bits), "param_notes": notes}
     return IntegerGraph(["codes"], ["class"], tensors, params, ops, meta)

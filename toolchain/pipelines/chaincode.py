@@ -16,6 +16,7 @@ a stage that reads an earlier stage's results first checks that they fit its rec
 from __future__ import annotations
 
 import functools
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -24,11 +25,11 @@ import torch
 from toolchain import artifacts, gate, plots, provenance
 from toolchain.data import image_folder, wooden_pieces
 from toolchain.errors import RunFailure, UserError
-from toolchain.export import hardware_files, onnx_mlp, test_vectors
+from toolchain.export import coverage_vectors, hardware_files, onnx_mlp, test_vectors, verilog_core
 from toolchain.features.dataset_codes import Encoded, encode
 from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.graph import IntegerGraph
-from toolchain.hw import mlp_core
+from toolchain.hw import mlp_core, rtl_simulation
 from toolchain.metrics.classification import MISS, classification_report
 from toolchain.models.mlp import MLP, build
 from toolchain.parallel import ordered_map
@@ -278,24 +279,50 @@ def export(recipe, out: Path) -> str:
     with artifacts.staged_folder(folder) as tmp:
         onnx_mlp.export_mlp(model, tmp / "mlp.onnx")
         extra = {"mlp.onnx": "the float network as ONNX (input codes, output class scores)"}
-        if recipe.export.test_vectors:
+        coverage = None
+        if recipe.export.test_vectors or recipe.export.coverage_vectors:
             encoded, _, _ = _evaluation_set(recipe, out, saved["classes"], None)
-            codes = encoded.codes[encoded.found][:recipe.export.test_vectors]
+            samples = encoded.codes[encoded.found][:recipe.export.test_vectors]
+            # Test-split samples first, then vectors that make each usual hardware mistake visible.
+            codes, coverage = coverage_vectors.choose(graph, samples, recipe.seed, recipe.export.coverage_vectors)
             expected = engine.run(graph, {"codes": codes}).words("class")
             extra |= test_vectors.write(tmp, codes, expected, graph.tensors["class"].format.bits)
+        if recipe.export.rtl:
+            extra |= verilog_core.write(graph, tmp, f"{recipe.name}_core", recipe.export.layout)
         manifest = hardware_files.write(graph, tmp, f"{recipe.name}_core", recipe.export.layout,
                                         recipe.export.formats, recipe.to_dict(), extra)
     metrics = {"files": manifest["files"], "layout": recipe.export.layout,
                "roms": {name: {k: rom[k] for k in ("depth", "width", "format", "layout")}
-                        for name, rom in manifest["roms"].items()}}
+                        for name, rom in manifest["roms"].items()},
+               "coverage": coverage}
     STAGES.record(folder, "export", recipe, metrics, inputs, ("manifest.json",))
-    return f"export: {len(manifest['files'])} files, {recipe.export.layout} layout -> {folder}"
+    line = f"export: {len(manifest['files'])} files, {recipe.export.layout} layout"
+    if coverage:
+        line += (f"; {coverage['vectors']} test vectors ({coverage['samples']} test-split), "
+                 f"{sum(isinstance(v, int) for v in coverage['mutants'].values())} of "
+                 f"{len(coverage['mutants']) - sum(isinstance(v, str) for v in coverage['mutants'].values())} "
+                 f"hardware mistakes caught, {coverage['exact_ties']} exact ties")
+    return line + f" -> {folder}"
+
+
+def _simulate_rtl(graph: IntegerGraph, export_folder: Path, codes: np.ndarray, expected: np.ndarray):
+    """The exported Verilog core in Icarus Verilog on these codes, checked against the engine's classes."""
+    if not len(codes):
+        return None
+    with tempfile.TemporaryDirectory(prefix="toolchain-rtl-") as work:
+        work = Path(work)
+        test_vectors.write(work, codes, expected, graph.tensors["class"].format.bits)
+        return rtl_simulation.simulate(export_folder, work / "vectors_in.mem", work / "vectors_out.mem", len(codes),
+                                       work / "sim")
 
 
 def verify(recipe, out: Path, data_dir: Path | None = None) -> str:
     """Run the exported files bit-true on the test split (or --data DIR) and apply the gate."""
     inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe, data_dir), "train", "export")
-    graph = hardware_files.read(out / "export", recipe.verify.source)
+    rtl = recipe.verify.source == "rtl"
+    if rtl and not rtl_simulation.available():
+        raise UserError(rtl_simulation.MISSING)
+    graph = hardware_files.read(out / "export", "mem" if rtl else recipe.verify.source)
     model, saved = load_model(out, recipe)
     classes = graph.meta["classes"]
     encoded, suffix, what = _evaluation_set(recipe, out, classes, data_dir)
@@ -306,6 +333,9 @@ def verify(recipe, out: Path, data_dir: Path | None = None) -> str:
     floating = np.full(len(encoded.paths), MISS, np.int64)
     run_ = engine.run(graph, {"codes": encoded.codes[found]})
     deployed[found] = run_.words("class")
+    simulated = _simulate_rtl(graph, out / "export", encoded.codes[found], deployed[found]) if rtl else None
+    if simulated:
+        deployed[found] = simulated.answers
     floating[found] = float_classes(model, encoded.codes[found])
     deployed_report = classification_report(encoded.labels[scored], deployed[scored], classes)
     float_report = classification_report(encoded.labels[scored], floating[scored], classes)
@@ -318,15 +348,23 @@ def verify(recipe, out: Path, data_dir: Path | None = None) -> str:
         "float_per_class": float_report["per_class"], "classes": classes,
         "saturated": run_.saturated, "count": deployed_report["count"], "preprocessing": _preprocessing(encoded),
     }
+    if simulated:
+        report["rtl"] = {"samples": int(found.sum()), "mismatches_with_engine": simulated.mismatches,
+                         "cycles": simulated.cycles, "cycles_promised": graph.meta["cycles"]["total"],
+                         "simulation_s": round(simulated.seconds, 2)}
     plots.confusion_matrix(report["confusion"], classes, f"deployed, {what}: accuracy "
                            f"{report['deployed_accuracy']:.3f}", folder / "confusion.png")
     failure = gate.check(report, recipe.gate)
+    if simulated and (simulated.mismatches or simulated.cycles != graph.meta["cycles"]["total"]):
+        failure = (f"the Verilog core answered {simulated.mismatches} samples unlike the engine, in "
+                   f"{simulated.cycles} clocks (promised {graph.meta['cycles']['total']})")
     report["gate"] = {"passed": failure is None, "reason": failure, **recipe.gate.to_dict()}
     STAGES.record(folder, "verify", recipe, report, inputs)
     line = (f"verify: {what} deployed accuracy {report['deployed_accuracy']:.4f} (float "
             f"{report['float_accuracy']:.4f}, difference {report['difference']:+.4f}), agreement "
-            f"{agreement:.4f}, {sum(run_.saturated.values())} saturations{_skipped(encoded)}, read from "
-            f"{recipe.verify.source} -> {folder}")
+            f"{agreement:.4f}, {sum(run_.saturated.values())} saturations{_skipped(encoded)}, "
+            + (f"simulated in Icarus Verilog ({simulated.mismatches} mismatches with the engine, {simulated.cycles} "
+               f"clocks per sample)" if simulated else f"read from {recipe.verify.source}") + f" -> {folder}")
     if failure:
         print(line)
         raise RunFailure(f"gate: {failure}")

@@ -39,7 +39,14 @@ def _rules(r) -> list[tuple[str, str]]:
     if r.features.levels > 2 ** r.hardware.input_bits:
         problems.append(("hardware.input_bits", f"{r.hardware.input_bits} bits carry {2 ** r.hardware.input_bits} "
                          f"codes, but features.levels is {r.features.levels}"))
-    if r.verify.source not in r.export.formats:
+    if r.export.rtl and "mem" not in r.export.formats:
+        problems.append(("export.rtl", "the Verilog core reads its ROMs from the .mem files: add mem to "
+                         "export.formats or set export.rtl: false"))
+    if r.verify.source == "rtl":
+        if not r.export.rtl or "mem" not in r.export.formats:
+            problems.append(("verify.source", "rtl simulates the exported Verilog core, which needs export.rtl: true "
+                             "and mem among export.formats"))
+    elif r.verify.source not in r.export.formats:
         problems.append(("verify.source", f"{r.verify.source} files are not among export.formats "
                          f"{list(r.export.formats)}"))
     return problems
@@ -146,11 +153,17 @@ SCHEMA = Section(
         formats=Key(list, list(SOURCES), "files to write: coe, mem, mif, c, vhdl", of=str, choices=SOURCES,
                     length=(1, 5)),
         test_vectors=Key(int, 200, "test-split samples written as bus words with their expected class code", low=0),
+        coverage_vectors=Key(int, 64, "most vectors added after the test-split ones, chosen for coverage: every "
+                             "class, the ROM3 address saturated at both ends, near and exact ties, and inputs that "
+                             "catch each usual hardware mistake; 0 = none", low=0),
+        rtl=Key(bool, True, "also write the reference Verilog core (ROMs read from the .mem files) and its "
+                "self-checking test bench"),
     ),
     verify=Section(
         "the bit-true check of the exported files",
-        source=Key(str, "coe", "which exported files to read the ROMs from: coe, mem, mif, c or vhdl",
-                   choices=SOURCES),
+        source=Key(str, "coe", "what runs the check: the engine on the ROMs read from coe, mem, mif, c or vhdl, or "
+                   "rtl (the exported Verilog core in Icarus Verilog, which must be installed)",
+                   choices=(*SOURCES, "rtl")),
     ),
     limits=Section(
         "sizes checked before anything is allocated, so a bad or hostile file fails with one line",

@@ -255,7 +255,8 @@ def prune(recipe, out: Path) -> str:
     degraded = degrade(trained, dropped, **_model_limits(recipe)) if dropped else trained
     pruned, channels = degraded, None
     if p.rule != "none":
-        options = {"threshold_area": p.area, "b_limit": p.b_limit} if p.rule == "ab" else {"percentile": p.percentile}
+        options = {"threshold_area": p.area, "b_limit": p.b_limit} if p.rule == "ab" else {"percentile": p.percentile,
+                                                                                              "scope": p.scope}
         pruned, channels = bn_prune.prune(degraded, p.rule, min_channels=p.min_channels, multiple=p.multiple,
                                           **options)
     stages = {"trained": trained, "degraded": degraded, "pruned": pruned}

@@ -127,6 +127,9 @@ SCHEMA = Section(
         b_limit=Key(float, 1e-4, "ab: the largest |b| of a channel that goes", low=0.0),
         percentile=Key(float, 50.0, "gamma, a: the percentile of all prunable channels that goes", low=0.0,
                        high=100.0),
+        scope=Key(str, "global", "gamma, a: where the percentile is taken: global (one threshold over all "
+                  "prunable channels, network slimming) or layer (each prunable layer loses that share)",
+                  choices=("global", "layer")),
         min_channels=Key(int, 8, "fewest channels a conv keeps", low=1),
         multiple=Key(int, 8, "kept channels are rounded up to a multiple of this (FPGA tiles)", low=1),
         epochs=Key(int, 10, "fine-tuning epochs after pruning (resumable, as training); 0 = none", low=0),

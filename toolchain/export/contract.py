@@ -1,0 +1,199 @@
+"""The arithmetic contract: everything a hardware engineer needs to build the core from the files.
+
+`arithmetic(graph)` turns an integer graph into the manifest's `arithmetic` section, where no
+rule is left to the reader: every tensor and parameter with its full format (bits, exponent,
+signedness, rounding, overflow, range), and every op with each attribute its arithmetic
+needs, resolved to integers: the right shift of a requantize and its rounding, the shift
+that aligns a bias to its accumulator and that shift's rounding, whether an accumulator can
+overflow at all (a bound over every input), the order of the MAC steps, the offset's
+semantics, the LUT's addressing and the max circuit's tie rule. `ROUNDING_RULES` and
+`OVERFLOW_RULES` spell out each mode as integer operations; the C header and the VHDL package
+carry the same constants (`source_headers`).
+
+The rules are the ones `fixedpoint.format` and `fixedpoint.engine` implement; a test rebuilds
+the datapath from this section and the ROM files alone and matches the engine word for word.
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+from toolchain.fixedpoint.format import Fixed
+from toolchain.fixedpoint.graph import IntegerGraph, Op
+
+ROUNDING_RULES = {
+    "floor": "y = x >> s (arithmetic shift right: toward minus infinity)",
+    "half_up": "y = (x + 2^(s-1)) >> s (add half a step, then shift: ties go up)",
+    "half_even": "y = x >> s, plus 1 when the dropped bits are above half, or exactly half and x >> s is odd",
+    "toward_zero": "y = sign(x) * (|x| >> s) (drop the bits of the magnitude)",
+}
+OVERFLOW_RULES = {
+    "saturate": "a value below the format's min becomes min, above its max becomes max",
+    "wrap": "keep the low `bits` bits (two's complement wrap-around)",
+}
+ROUNDING_CODES = {name: code for code, name in enumerate(ROUNDING_RULES)}   # C / VHDL constants
+OVERFLOW_CODES = {name: code for code, name in enumerate(OVERFLOW_RULES)}
+
+
+def full_format(fmt: Fixed) -> dict:
+    return {"bits": fmt.bits, "exp": fmt.exp, "signed": fmt.signed, "rounding": fmt.rounding,
+            "overflow": fmt.overflow, "min": fmt.min_int, "max": fmt.max_int, "step": f"2^{-fmt.exp}",
+            "text": str(fmt)}
+
+
+def largest(fmt: Fixed) -> int:
+    return max(-fmt.min_int, fmt.max_int)
+
+
+def bias_alignment(bias: Fixed, acc: Fixed) -> dict:
+    """How a bias word is pre-loaded into its accumulator: shifted to the accumulator's step."""
+    shift = bias.exp - acc.exp                     # > 0: the bias has more fraction bits, shift right
+    if shift > 0:
+        return {"direction": "right", "shift": shift, "rounding": acc.rounding, "overflow": acc.overflow,
+                "rule": f"preload = {acc.overflow}(round_{acc.rounding}(bias >> {shift}))"}
+    if shift < 0:
+        return {"direction": "left", "shift": -shift, "rounding": "exact", "overflow": acc.overflow,
+                "rule": f"preload = {acc.overflow}(bias << {-shift})"}
+    return {"direction": "none", "shift": 0, "rounding": "exact", "overflow": acc.overflow,
+            "rule": f"preload = {acc.overflow}(bias)"}
+
+
+def preload_words(bias_words: np.ndarray, bias: Fixed, acc: Fixed) -> np.ndarray:
+    return acc.requantize(bias_words, bias.exp)[0]
+
+
+def accumulator_bound(x: Fixed, weights: np.ndarray, preload: np.ndarray) -> int:
+    """The largest |partial sum| of any MAC of the layer over every input word (and any order)."""
+    return int(np.max(np.abs(preload) + largest(x) * np.abs(weights).sum(axis=0), initial=0))
+
+
+def _dense(graph: IntegerGraph, op: Op) -> dict:
+    x, acc = graph.tensors[op.inputs[0]].format, graph.tensors[op.output].format
+    weight, bias = graph.param(op, "weight"), graph.param(op, "bias")
+    n_in, n_out = weight.words.shape
+    bound = accumulator_bound(x, weight.words, preload_words(bias.words, bias.format, acc))
+    overflow_possible = bound > min(-acc.min_int, acc.max_int)
+    return {
+        "weight": op.params["weight"], "bias": op.params["bias"], "inputs": n_in, "outputs": n_out,
+        "weight_index": f"{op.params['weight']}[i][j] multiplies input i into output j",
+        "product": {"bits": x.bits + weight.format.bits, "exp": x.exp + weight.format.exp,
+                    "rule": "input word x signed integer product with the weight word, exact"},
+        "bias_alignment": bias_alignment(bias.format, acc),
+        "mac_order": (f"each of the {n_out} MACs is pre-loaded with its aligned bias, then adds input 0's product, "
+                      f"input 1's, ... input {n_in - 1}'s, one input per clock"),
+        "accumulator": {"exp_rule": f"exp = {op.inputs[0]}.exp + {op.params['weight']}.exp = {acc.exp}",
+                        "overflow": acc.overflow,
+                        "when": ("after every step (saturate: the running sum is clamped each clock)"
+                                 if acc.overflow == "saturate" else "modulo 2^bits at every step"),
+                        "largest_partial_sum": bound, "can_overflow": overflow_possible},
+    }
+
+
+def _requantize(graph: IntegerGraph, op: Op) -> dict:
+    source, target = graph.tensors[op.inputs[0]].format, graph.tensors[op.output].format
+    shift = source.exp - target.exp
+    return {"shift": abs(shift), "direction": "right" if shift > 0 else "left" if shift < 0 else "none",
+            "rounding": target.rounding if shift > 0 else "exact", "overflow": target.overflow,
+            "rule": (f"{op.output} = {target.overflow}_{target.bits}(round_{target.rounding}({op.inputs[0]} >> {shift}))"
+                     if shift > 0 else f"{op.output} = {target.overflow}_{target.bits}({op.inputs[0]} << {-shift})")}
+
+
+def _offset(graph: IntegerGraph, op: Op) -> dict:
+    source, target = graph.tensors[op.inputs[0]].format, graph.tensors[op.output].format
+    offset = op.attrs["offset"]
+    top_bit = (not source.signed and target.signed and source.bits == target.bits
+               and offset == 1 << (source.bits - 1))
+    return {"offset": offset, "overflow": target.overflow,
+            "rule": (f"{op.output} = {op.inputs[0]} - {offset}, an integer subtraction (the value changes, not "
+                     "only its label)" + (f"; for {source.bits}-bit words the same as inverting the top bit and "
+                                          "reading the pattern as two's complement" if top_bit else ""))}
+
+
+def _lut(graph: IntegerGraph, op: Op) -> dict:
+    address = graph.tensors[op.inputs[0]].format
+    table = op.params["table"]
+    depth = 1 << address.bits
+    rule = (f"{table}[pattern], pattern = the {address.bits}-bit two's complement pattern of the address word: "
+            f"words 0..{address.max_int} read entries 0..{address.max_int}, words {address.min_int}..-1 read "
+            f"entries {address.max_int + 1}..{depth - 1}") if address.signed else f"{table}[address]"
+    return {"table": table, "depth": depth, "addressing": rule, **({"function": op.attrs["function"]}
+                                                                   if "function" in op.attrs else {})}
+
+
+def _argmax(graph: IntegerGraph, op: Op) -> dict:
+    n = graph.tensors[op.inputs[0]].shape[-1]
+    ties = op.attrs.get("ties", "first")
+    return {"ties": ties, "order": f"outputs 0..{n - 1}",
+            "rule": ("the running maximum starts at output 0 and is replaced only by a strictly greater output, "
+                     "so of equal maxima the lowest index wins") if ties == "first" else
+                    "the running maximum is replaced by a greater or equal output: the highest index wins"}
+
+
+DESCRIBE = {"dense": _dense, "requantize": _requantize, "offset": _offset, "lut": _lut, "argmax": _argmax}
+
+
+def arithmetic(graph: IntegerGraph) -> dict:
+    """The manifest's `arithmetic` section for `graph` (see the module text)."""
+    ops = [{"name": op.name, "op": op.kind, "input": op.inputs[0], "output": op.output,
+            **DESCRIBE[op.kind](graph, op)} for op in graph.ops]
+    section = {
+        "words": "a word of a signed format is two's complement; it stands for integer * 2^-exp",
+        "roundings": ROUNDING_RULES, "overflows": OVERFLOW_RULES,
+        "tensors": {name: {**full_format(t.format), "shape": list(t.shape)} for name, t in graph.tensors.items()},
+        "params": {name: {**full_format(p.format), "shape": list(p.words.shape)} for name, p in graph.params.items()},
+        "ops": ops,
+    }
+    for key in ("bus", "cycles"):
+        if key in graph.meta:
+            section[key] = graph.meta[key]
+    return section
+
+
+def constants(graph: IntegerGraph) -> list[tuple[str, int, str]]:
+    """(name, value, comment) of every number the arithmetic needs, for the C header and the VHDL
+    package: the same names in both. Shifts are right shifts; a negative one is a left shift."""
+    rows = [(f"ROUNDING_{name.upper()}", code, ROUNDING_RULES[name]) for name, code in ROUNDING_CODES.items()]
+    rows += [(f"OVERFLOW_{name.upper()}", code, OVERFLOW_RULES[name]) for name, code in OVERFLOW_CODES.items()]
+
+    def formats(prefix: str, fmt: Fixed):
+        return [(f"{prefix}_BITS", fmt.bits, ""), (f"{prefix}_EXP", fmt.exp, "a word w stands for w * 2^-EXP"),
+                (f"{prefix}_SIGNED", int(fmt.signed), "1: two's complement"),
+                (f"{prefix}_ROUNDING", ROUNDING_CODES[fmt.rounding], fmt.rounding),
+                (f"{prefix}_OVERFLOW", OVERFLOW_CODES[fmt.overflow], fmt.overflow),
+                (f"{prefix}_MIN", fmt.min_int, ""), (f"{prefix}_MAX", fmt.max_int, "")]
+
+    for name, tensor in graph.tensors.items():
+        rows += formats(identifier(name), tensor.format)
+    for op, described in zip(graph.ops, arithmetic(graph)["ops"]):
+        prefix = f"OP_{identifier(op.name)}"
+        if op.kind == "offset":
+            rows.append((f"{prefix}_OFFSET", described["offset"], described["rule"]))
+        elif op.kind == "requantize":
+            signed_shift = described["shift"] * (-1 if described["direction"] == "left" else 1)
+            rows.append((f"{prefix}_SHIFT", signed_shift, described["rule"]))
+        elif op.kind == "dense":
+            alignment = described["bias_alignment"]
+            rows += [(f"{prefix}_INPUTS", described["inputs"], ""), (f"{prefix}_OUTPUTS", described["outputs"], ""),
+                     (f"{prefix}_BIAS_SHIFT", alignment["shift"] * (-1 if alignment["direction"] == "left" else 1),
+                      alignment["rule"]),
+                     (f"{prefix}_CAN_OVERFLOW", int(described["accumulator"]["can_overflow"]),
+                      f"largest partial sum {described['accumulator']['largest_partial_sum']}")]
+        elif op.kind == "lut":
+            rows.append((f"{prefix}_DEPTH", described["depth"], described["addressing"]))
+        elif op.kind == "argmax":
+            rows.append((f"{prefix}_TIES_FIRST", int(described["ties"] == "first"), described["rule"]))
+    bus = graph.meta.get("bus")
+    if bus:
+        rows += [("BUS_WIDTH", bus["input"]["width"], "bits of an input bus word"),
+                 ("BUS_CODE_BITS", bus["input"]["code_bits"][0] + 1, "the code sits in bits CODE_BITS-1..0"),
+                 ("BUS_WORDS_PER_SAMPLE", bus["input"]["words_per_sample"], bus["input"]["word_order"])]
+    if "cycles" in graph.meta:
+        rows.append(("CYCLES_TOTAL", graph.meta["cycles"]["total"], "clocks from word 0 taken to the class out"))
+    return rows
+
+
+def identifier(text: str) -> str:
+    """An upper-case C and VHDL identifier for a tensor, parameter or op name."""
+    return re.sub(r"[^A-Za-z0-9]+", "_", text).strip("_").upper()
