@@ -1,8 +1,10 @@
 """The command line: exit codes, messages without tracebacks, and the chain-code flow end to end."""
 
 import json
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import yaml
@@ -95,6 +97,26 @@ def test_smoke_recipe_passes_its_gate_and_a_narrow_rom_fails_it(tmp_path):
     assert report["gate"]["passed"] and report["deployed_accuracy"] >= 0.9
     manifest = json.loads((tmp_path / "export" / "manifest.json").read_text())
     assert manifest["roms"]["rom1"]["width"] == 384 and manifest["roms"]["rom3"]["depth"] == 256
+    listed = {entry["path"] for entry in manifest["files"]}
+    assert {"chaincode_mlp_smoke_core.v", "chaincode_mlp_smoke_tb.v", "vectors_in.mem"} <= listed
+    coverage = json.loads((tmp_path / "export" / "metrics.json").read_text())["coverage"]
+    assert coverage["samples"] == 20 and coverage["uncaught"] == [] and coverage["exact_ties"] >= 1
+    assert coverage["vectors"] == 20 + coverage["added"] and 0 < coverage["added"] <= 64
+
+    if shutil.which("iverilog") and shutil.which("vvp"):
+        code, out, err = toolchain("verify", smoke, "verify.source=rtl", "--out", tmp_path)
+        assert code == 0, err
+        simulated = json.loads((tmp_path / "verify" / "metrics.json").read_text())
+        assert simulated["rtl"] | {"simulation_s": 0} == {"samples": 40, "mismatches_with_engine": 0, "cycles": 52,
+                                                         "cycles_promised": 52, "simulation_s": 0}
+        assert simulated["deployed_accuracy"] == report["deployed_accuracy"]
+    # without Icarus Verilog on PATH: one line that says what to install, exit 2
+    bare = {"PATH": str(Path(sys.executable).parent), "HOME": str(tmp_path)}
+    done = subprocess.run([sys.executable, "-m", "toolchain", "verify", smoke, "verify.source=rtl", "--out",
+                           str(tmp_path)], capture_output=True, text=True, env=bare)
+    assert done.returncode == 2 and "verify.source: rtl needs Icarus Verilog" in done.stderr, done.stderr
+    code, out, err = toolchain("verify", smoke, "verify.source=rtl", "export.formats=[coe]", "--out", tmp_path)
+    assert code == 2 and "mem among export.formats" in err and "Traceback" not in err
 
     narrow = ["hardware.rom1_bits=2", "hardware.lut_bits=2", "hardware.rom2_bits=2"]
     for command in ("quantize", "export"):

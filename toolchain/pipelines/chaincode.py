@@ -288,7 +288,7 @@ def export(recipe, out: Path) -> str:
             expected = engine.run(graph, {"codes": codes}).words("class")
             extra |= test_vectors.write(tmp, codes, expected, graph.tensors["class"].format.bits)
         if recipe.export.rtl:
-            extra |= verilog_core.write(graph, tmp, f"{recipe.name}_core", recipe.export.layout)
+            extra |= verilog_core.write(graph, tmp, recipe.name, recipe.export.layout)   # <name>_core.v, <name>_tb.v
         manifest = hardware_files.write(graph, tmp, f"{recipe.name}_core", recipe.export.layout,
                                         recipe.export.formats, recipe.to_dict(), extra)
     metrics = {"files": manifest["files"], "layout": recipe.export.layout,
