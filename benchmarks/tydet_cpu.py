@@ -2,6 +2,7 @@
 
     python benchmarks/tydet_cpu.py             # both recipes end to end (about 45 minutes on 2 cores)
     python benchmarks/tydet_cpu.py --rules     # also the three channel rules at one parameter budget
+    python benchmarks/tydet_cpu.py --stock     # only Darknet's stock width at 256 (about 1.5 hours)
 
 It runs `toolchain run recipes/tydet-cpu.yaml` (data, train with sparsity, prune, eval) and
 `toolchain run recipes/yolov3-tiny-cpu.yaml` into run folders under --out (a folder whose
@@ -14,6 +15,10 @@ models, the shifted-scene mAP of both, and the head contribution table (the pape
 --rules prunes the TYDET run's degraded model by each rule at the parameter count that the
 recipe's rule reached (the percentile of `gamma` and `a` found by bisection; `ab` gives what
 its thresholds give), and reports test mAP@0.5 before and after `prune.epochs` of fine-tuning.
+
+--stock trains the TYDET recipe at Darknet's own width (model.width=1, 8.7 M parameters at 256,
+16 epochs with the recipe's sparsity: `STOCK`), finds by bisection the global percentile of
+|a| that leaves at most a quarter of the parameters, prunes by it with 8 epochs of fine-tuning, and prints the parameter share and test mAP@0.5 before and after.
 """
 
 from __future__ import annotations
@@ -38,6 +43,8 @@ from toolchain.train.detector import train_detector
 ROOT = Path(__file__).resolve().parents[1]
 TYDET, CPU = ROOT / "recipes" / "tydet-cpu.yaml", ROOT / "recipes" / "yolov3-tiny-cpu.yaml"
 SHIFTED_IMAGES = 300
+STOCK = ["model.width=1.0", "train.epochs=16", "prune.epochs=8", "prune.scope=global"]
+STOCK_SHARE = 0.25             # at least 75% fewer parameters
 
 
 def toolchain(*args) -> float:
@@ -77,12 +84,8 @@ def same_budget_rules(out: Path) -> list[dict]:
         if rule == "ab":
             pruned, _ = bn_prune.prune(degraded, "ab", threshold_area=p.area, b_limit=p.b_limit, **guards)
         else:
-            low, high = 0.0, 99.0
-            for _ in range(12):            # the percentile whose pruned model is closest to the budget
-                middle = (low + high) / 2
-                pruned, _ = bn_prune.prune(degraded, rule, percentile=middle, **guards)
-                low, high = (middle, high) if darknet.count_parameters(pruned) > budget else (low, middle)
-            pruned, _ = bn_prune.prune(degraded, rule, percentile=high, **guards)
+            percentile = percentile_for(degraded, rule, budget, scope=p.scope, **guards)
+            pruned, _ = bn_prune.prune(degraded, rule, percentile=percentile, scope=p.scope, **guards)
         before = map_scores(recipe, pruned, test, names)["map50"]
         train_detector(pruned, train, val, fine_tune_settings(recipe), recipe.seed, out / f"rules-{rule}.pt",
                        digest(rule, budget), recipe.device)
@@ -92,12 +95,46 @@ def same_budget_rules(out: Path) -> list[dict]:
     return rows
 
 
+def percentile_for(model, rule: str, budget: int, **options) -> float:
+    """The smallest percentile (of 12 bisection steps) whose pruned model has at most `budget` parameters."""
+    low, high = 0.0, 99.0
+    for _ in range(12):
+        middle = (low + high) / 2
+        pruned, _ = bn_prune.prune(model, rule, percentile=middle, **options)
+        low, high = (middle, high) if darknet.count_parameters(pruned) > budget else (low, middle)
+    return high
+
+
+def stock_width(out: Path) -> dict:
+    """Darknet's width at 256: trained with sparsity, pruned to a quarter of its parameters, fine-tuned."""
+    started = time.perf_counter()
+    if not (out / "train" / "stage.json").exists():
+        toolchain("data", TYDET, *STOCK, "--out", out)
+        toolchain("train", TYDET, *STOCK, "--out", out)
+    recipe = recipes.load(TYDET, STOCK, SCHEMAS)
+    trained, _ = load_model(recipe, out, "train")
+    budget = int(darknet.count_parameters(trained) * STOCK_SHARE)
+    p = recipe.prune
+    percentile = percentile_for(trained, p.rule, budget, scope="global", min_channels=p.min_channels,
+                                multiple=p.multiple)
+    if not (out / "prune" / "stage.json").exists():
+        toolchain("prune", TYDET, *STOCK, f"prune.percentile={percentile:.4f}", "--out", out)
+    made = json.loads((out / "prune" / "metrics.json").read_text())
+    return {"seconds": time.perf_counter() - started, "percentile": percentile, "parameters": made["parameters"],
+            "parameter_share": made["parameters"]["pruned"] / made["parameters"]["trained"],
+            "bflops": made["bflops"], "test": made["test"]}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=ROOT / "exports" / "bench-tydet")
     parser.add_argument("--data", type=Path, default=ROOT / "datasets" / "detector-bench")
     parser.add_argument("--rules", action="store_true", help="also the three rules at one parameter budget")
+    parser.add_argument("--stock", action="store_true", help="only the stock-width pruning benchmark")
     args = parser.parse_args()
+    if args.stock:
+        print(json.dumps(stock_width(args.out / "stock"), indent=1))
+        return
     tydet, cpu = args.out / "tydet", args.out / "cpu"
     seconds = run_once(TYDET, tydet)
     run_once(CPU, cpu)

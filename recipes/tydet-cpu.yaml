@@ -19,9 +19,10 @@ train:
   sparsity: 0.01           # L1 penalty on the BN scales: the channels that do not matter fall towards 0
 
 prune:
-  rule: a                  # channels go by a global percentile of |a| = |gamma| / sqrt(var + eps)
-  percentile: 35.0         # the lowest 35% of the prunable channels (rounded up to tiles of 8 per layer)
-  epochs: 6                # fine-tuning epochs of the pruned model
+  rule: a                  # channels go by their |a| = |gamma| / sqrt(var + eps)
+  scope: layer             # each prunable layer loses its own lowest share, so the wide early layers thin too
+  percentile: 47.0         # that share: 47% of each layer's channels (kept counts rounded up to tiles of 8)
+  epochs: 10               # fine-tuning epochs of the pruned model
   lr_scale: 0.5            # fine-tuning learning rate, fraction of train.lr
 
 gate:
