@@ -43,7 +43,7 @@ from toolchain.data.detection_formats import read_yolo  # noqa: E402
 from toolchain.data.image_folder import split_counts  # noqa: E402
 from toolchain.models.darknet import DarknetModel, count_parameters  # noqa: E402
 from toolchain.models.darknet_cfg import darknet_bflops  # noqa: E402
-from toolchain.models.yolo_postprocess import evaluate_images, predict_images  # noqa: E402
+from toolchain.evaluation.detector import evaluate_images, predict_images  # noqa: E402
 from toolchain.pipelines import SCHEMAS  # noqa: E402
 from toolchain.pipelines.detector import build_model  # noqa: E402
 from toolchain.train.detector import DetectorSettings, detector_settings, train_detector  # noqa: E402

@@ -60,7 +60,7 @@ from toolchain.data.detection_batches import DetectionImages  # noqa: E402
 from toolchain.data.detection_formats import read_yolo  # noqa: E402
 from toolchain.metrics.detection import evaluate  # noqa: E402
 from toolchain.models.darknet import count_parameters  # noqa: E402
-from toolchain.models.yolo_postprocess import truths_in_pixels  # noqa: E402
+from toolchain.evaluation.detector import truths_in_pixels  # noqa: E402
 from toolchain.train.detector import detector_settings, train_detector  # noqa: E402
 
 HERE = Path(__file__).resolve().parent

@@ -25,7 +25,7 @@ from toolchain.models.darknet_cfg import (
     darknet_bflops, drop_heads, head_branch, layer_shapes, parse_cfg, read_cfg, remove_layers, set_classes,
     set_input_size, write_cfg, yolo_heads,
 )
-from toolchain.models.yolo_postprocess import evaluate_images, head_contributions, predict_images
+from toolchain.evaluation.detector import evaluate_images, head_contributions, predict_images
 from conftest import randomised
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -16,7 +16,7 @@ from toolchain.data.detection_formats import read_yolo
 from toolchain.errors import RunFailure, UserError
 from toolchain.models.darknet import DarknetModel
 from toolchain.models.darknet_cfg import read_cfg, scale_width, set_classes, set_input_size
-from toolchain.models.yolo_postprocess import evaluate_images
+from toolchain.evaluation.detector import evaluate_images
 from toolchain.train import detector
 from toolchain.train.detector import DetectorSettings, init_head_priors, learning_rate, train_detector
 

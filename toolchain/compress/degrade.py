@@ -1,7 +1,7 @@
 """Layer degradation (seed 001, Table 1): the detector without the [yolo] heads that do not
 contribute, and without the branches that only fed them; every kept layer keeps its weights.
 
-Which heads contribute is measured by `yolo_postprocess.head_contributions`; the cfg edit is
+Which heads contribute is measured by `evaluation.detector.head_contributions`; the cfg edit is
 `darknet_cfg.drop_heads`.
 """
 

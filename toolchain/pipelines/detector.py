@@ -36,7 +36,7 @@ from toolchain.data.image_folder import split_order
 from toolchain.errors import RunFailure, UserError
 from toolchain.metrics.detection import without_curves
 from toolchain.models import darknet, darknet_cfg
-from toolchain.models.yolo_postprocess import evaluate_images, head_contributions
+from toolchain.evaluation.detector import evaluate_images, head_contributions
 from toolchain.pipelines.detector_schema import SCHEMA
 from toolchain.pipelines.timing import timed
 from toolchain.train import checkpoint

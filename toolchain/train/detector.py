@@ -63,7 +63,7 @@ from toolchain.data.detection_formats import LabelledImage
 from toolchain.errors import RunFailure, UserError
 from toolchain.models.darknet import DarknetModel
 from toolchain.models.darknet_cfg import layer_shapes
-from toolchain.models.yolo_postprocess import evaluate_images
+from toolchain.evaluation.detector import evaluate_images
 from toolchain.parallel import worker_count
 from toolchain.train import checkpoint
 from toolchain.train.device import checked_device

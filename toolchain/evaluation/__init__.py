@@ -1,0 +1,1 @@
+"""Scoring trained models on images (above the models and the data)."""
