@@ -107,9 +107,15 @@ def test_smoke_recipe_passes_its_gate_and_a_narrow_rom_fails_it(tmp_path):
         code, out, err = toolchain("verify", smoke, "verify.source=rtl", "--out", tmp_path)
         assert code == 0, err
         simulated = json.loads((tmp_path / "verify" / "metrics.json").read_text())
-        assert simulated["rtl"] | {"simulation_s": 0} == {"samples": 40, "mismatches_with_engine": 0, "cycles": 52,
-                                                         "cycles_promised": 52, "simulation_s": 0}
+        assert simulated["rtl"] == {"samples": 40, "mismatches_with_engine": 0, "cycles": 52, "cycles_promised": 52}
         assert simulated["deployed_accuracy"] == report["deployed_accuracy"]
+        # an edited Verilog core is refused before it is simulated
+        core = tmp_path / "export" / "chaincode_mlp_smoke_core.v"
+        original = core.read_bytes()
+        core.write_bytes(original.replace(b"endmodule", b"endmodule // edited", 1))
+        code, out, err = toolchain("verify", smoke, "verify.source=rtl", "--out", tmp_path)
+        assert code == 2 and "chaincode_mlp_smoke_core.v: its bytes differ from the sha256" in err, err
+        core.write_bytes(original)
     # without Icarus Verilog on PATH: one line that says what to install, exit 2
     bare = {"PATH": str(Path(sys.executable).parent), "HOME": str(tmp_path)}
     done = subprocess.run([sys.executable, "-m", "toolchain", "verify", smoke, "verify.source=rtl", "--out",

@@ -11,6 +11,7 @@ usual ways (word order, bus order, a shift, a rounding, wrap for saturate) must 
 """
 
 import json
+import re
 import shutil
 import subprocess
 
@@ -18,7 +19,7 @@ import numpy as np
 import pytest
 from conftest import paper_core
 
-from toolchain.export import contract, coverage_vectors, hardware_files, test_vectors
+from toolchain.export import coverage_vectors, hardware_files, test_vectors
 from toolchain.fixedpoint import engine
 from toolchain.hw import mlp_core
 from toolchain.models.mlp import build
@@ -173,7 +174,9 @@ def test_the_manifest_states_every_number_of_the_paper_core(tmp_path, graph):
     assert arithmetic["cycles"]["total"] == 52
     # The largest partial sum, counted here: |preload| + 16 * sum over inputs of |w|.
     w1, b1 = graph.params["rom1"].words, graph.params["bias1"].words * 2
-    assert ops["hidden"]["accumulator"]["largest_partial_sum"] == int(np.max(np.abs(b1) + 16 * np.abs(w1).sum(0)))
+    acc = ops["hidden"]["accumulator"]
+    bound = acc["partial_sum_bound"]
+    assert bound == int(np.max(np.abs(b1) + 16 * np.abs(w1).sum(0)))
     assert ops["hidden"]["accumulator"]["can_overflow"] is False
 
 
@@ -228,6 +231,76 @@ def test_a_c_program_runs_the_network_from_the_header_alone(tmp_path, graph):
     assert got[:, 1:].tolist() == run.words("acc2").tolist()
 
 
+C_DEFINE = re.compile(r"^#define (\w+) (-?\d+|\(-\d+\))(?:\s.*)?$")
+VHDL_CONSTANT = re.compile(r"^\s*constant (\w+) : (?:integer|natural) := (-?\d+);")
+INT32 = range(-2 ** 31, 2 ** 31)
+
+
+def c_defines(text):
+    """NAME -> value of every `#define NAME VALUE` of the C header (a negative value in parentheses);
+    every other #define is the include guard."""
+    found, others = {}, []
+    for line in text.splitlines():
+        if line.startswith("#define "):
+            match = C_DEFINE.match(line)
+            if match:
+                assert match.group(1) not in found, f"{match.group(1)} defined twice"
+                found[match.group(1)] = int(match.group(2).strip("()"))
+            else:
+                others.append(line)
+    assert others == ["#define CORE_H"], others
+    return found
+
+
+def vhdl_constants(text):
+    """NAME -> value of every integer (or natural) `constant NAME : integer := VALUE;` of the package."""
+    found = {}
+    for line in text.splitlines():
+        match = VHDL_CONSTANT.match(line)
+        if match:
+            assert match.group(1) not in found, f"{match.group(1)} declared twice"
+            found[match.group(1)] = int(match.group(2))
+    return found
+
+
+def manifest_constants(manifest, roundings, overflows):
+    """Every constant the header and the package should state, worked out from manifest.json's
+    `arithmetic` section alone (the codes of the roundings and overflows are the header's)."""
+    arithmetic = manifest["arithmetic"]
+    ident = lambda text: re.sub(r"[^A-Za-z0-9]+", "_", text).strip("_").upper()
+    signed_shift = lambda shift: shift["shift"] * (-1 if shift["direction"] == "left" else 1)
+    want = {f"ROUNDING_{name.upper()}": roundings[name] for name in arithmetic["roundings"]}
+    want.update({f"OVERFLOW_{name.upper()}": overflows[name] for name in arithmetic["overflows"]})
+    for name, t in arithmetic["tensors"].items():
+        p = ident(name)
+        want.update({f"{p}_BITS": t["bits"], f"{p}_EXP": t["exp"], f"{p}_SIGNED": int(t["signed"]),
+                     f"{p}_ROUNDING": roundings[t["rounding"]], f"{p}_OVERFLOW": overflows[t["overflow"]],
+                     f"{p}_MIN": t["min"], f"{p}_MAX": t["max"]})
+    for op in arithmetic["ops"]:
+        p = f"OP_{ident(op['name'])}"
+        if op["op"] == "offset":
+            want[f"{p}_OFFSET"] = op["offset"]
+        elif op["op"] == "requantize":
+            want[f"{p}_SHIFT"] = signed_shift(op)
+        elif op["op"] == "dense":
+            want.update({f"{p}_INPUTS": op["inputs"], f"{p}_OUTPUTS": op["outputs"],
+                         f"{p}_BIAS_SHIFT": signed_shift(op["bias_alignment"]),
+                         f"{p}_CAN_OVERFLOW": int(op["accumulator"]["can_overflow"])})
+        elif op["op"] == "lut":
+            want[f"{p}_DEPTH"] = op["depth"]
+        elif op["op"] == "argmax":
+            want[f"{p}_TIES_FIRST"] = int(op["ties"] == "first")
+    bus = arithmetic["bus"]["input"]
+    high, low = bus["code_bits"]
+    assert low == 0                                   # BUS_CODE_BITS: the code sits in bits CODE_BITS-1..0
+    want.update({"BUS_WIDTH": bus["width"], "BUS_CODE_BITS": high + 1, "BUS_WORDS_PER_SAMPLE": bus["words_per_sample"],
+                 "CYCLES_TOTAL": arithmetic["cycles"]["total"]})
+    for name, param in arithmetic["params"].items():
+        p = ident(name)
+        want.update({f"{p}_DEPTH": int(np.prod(param["shape"])), f"{p}_BITS": param["bits"], f"{p}_EXP": param["exp"]})
+    return want
+
+
 def test_c_and_vhdl_state_the_same_constants_as_the_manifest(tmp_path, graph):
     export(graph, tmp_path)
     c = (tmp_path / "core.h").read_text()
@@ -237,9 +310,26 @@ def test_c_and_vhdl_state_the_same_constants_as_the_manifest(tmp_path, graph):
     assert "#define OP_SHIFT_SHIFT 10" in c and "constant OP_SHIFT_SHIFT : integer := 10;" in vhdl
     assert "#define OP_HIDDEN_BIAS_SHIFT (-1)" in c and "constant OP_HIDDEN_BIAS_SHIFT : integer := -1;" in vhdl
     assert "#define X_MIN (-16)" in c and "constant ADDRESS_OVERFLOW : integer := 0;" in vhdl
-    names = [name for name, _, _ in contract.constants(graph)]
-    for name in names:
-        assert f"#define {name} " in c and f"constant {name} : integer :=" in vhdl, name
+    c_values, vhdl_values = c_defines(c), vhdl_constants(vhdl)
+    # the two files state the same (name, value) pairs; a value a VHDL integer cannot hold may
+    # stand in a comment line of the package instead
+    comments = [line for line in vhdl.splitlines() if line.lstrip().startswith("--")]
+    too_large = set(c_values) - set(vhdl_values)
+    for name in too_large:
+        assert c_values[name] not in INT32, f"{name} = {c_values[name]} is missing from the VHDL package"
+        assert any(re.search(rf"\b{name}\b", line) for line in comments), f"{name} is not even a VHDL comment"
+    assert set(vhdl_values.items()) == {(n, v) for n, v in c_values.items() if n not in too_large}
+    assert all(value in INT32 for value in vhdl_values.values())
+    # the codes of the roundings and overflows: the manifest's modes, numbered 0, 1, ...
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    roundings = {name[len("ROUNDING_"):].lower(): v for name, v in c_values.items() if name.startswith("ROUNDING_")}
+    overflows = {name[len("OVERFLOW_"):].lower(): v for name, v in c_values.items() if name.startswith("OVERFLOW_")}
+    for codes, modes in ((roundings, "roundings"), (overflows, "overflows")):
+        assert set(codes) == set(manifest["arithmetic"][modes]) and sorted(codes.values()) == list(range(len(codes)))
+    # every value worked out from the manifest's arithmetic section alone, and nothing else stated
+    want = manifest_constants(manifest, roundings, overflows)
+    assert {n: v for n, v in c_values.items() if want.get(n) != v} == {}
+    assert set(c_values) == set(want), (set(want) ^ set(c_values))
 
 
 @pytest.mark.skipif(shutil.which("ghdl") is None, reason="GHDL is not installed")

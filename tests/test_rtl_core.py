@@ -12,6 +12,9 @@ the edge where out_valid is 1 (52 for the paper), plus one per clock the bus sta
 counts and names a wrong expected class; and that `rtl_simulation` reports missing tools and
 a core that does not compile as one-line errors. Each case also checks, on the engine's own
 words, that the rule it is there for changes some result, so a core that ignored it would fail.
+And the vectors the export stage writes (samples plus coverage vectors) fail each of a dozen
+plausible hand edits of the generated Verilog (ties, signedness, ROM lanes and addresses, biases,
+the address shift, rounding and saturation, the offset).
 """
 
 import shutil
@@ -21,7 +24,7 @@ import pytest
 from conftest import paper_core
 
 from toolchain.errors import RunFailure, UserError
-from toolchain.export import hardware_files, memory_files, test_vectors, verilog_core
+from toolchain.export import coverage_vectors, hardware_files, memory_files, test_vectors, verilog_core
 from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.format import OVERFLOWS, ROUNDINGS, Fixed, shift_round
 from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
@@ -323,3 +326,60 @@ def test_a_graph_that_is_not_the_core_is_refused(paper):
                                   {**graph.meta, "cycles": {**graph.meta["cycles"], "total": 51}})
     with pytest.raises(UserError, match="meta.cycles"):
         verilog_core.render_core(other_schedule, "core", "flat")
+
+
+# -- the exported vectors against a mutated core -------------------------------------------------
+
+# Edits a hardware engineer could plausibly make to the generated core (blocked layout): the text
+# replaced, its replacement, and how many times the text occurs in the generated file.
+RTL_MUTATIONS = {
+    "max circuit >= (ties to the last index)": (
+        "if (value > best_value) begin", "if (value >= best_value) begin", 1),
+    "max circuit compares unsigned": (
+        "reg signed [ACC2_BITS:0]  best_value, value;", "reg [ACC2_BITS:0]  best_value, value;", 1),
+    "ROM3 read with the address's top bit inverted (offset binary)": (
+        "h <= rom3[address];", "h <= rom3[{~address[ADDRESS_BITS-1], address[ADDRESS_BITS-2:0]}];", 1),
+    "ROM1 lanes in reversed order": (
+        "rom1_row[j*ROM1_BITS +: ROM1_BITS]", "rom1_row[(HIDDEN-1-j)*ROM1_BITS +: ROM1_BITS]", 1),
+    "ROM2 lanes in reversed order": (
+        "rom2_row[k*ROM2_BITS +: ROM2_BITS]", "rom2_row[(OUTPUTS-1-k)*ROM2_BITS +: ROM2_BITS]", 1),
+    "no bias pre-load (the MACs start at 0)": ("acc <= preload;", "acc <= {ACC_BITS{1'b0}};", 1),
+    "bias1 pre-loaded without its left shift": ("BIAS1_SHIFT = -1;", "BIAS1_SHIFT = 0;", 1),
+    "bias2 pre-loaded without its right shift": ("BIAS2_SHIFT = 1;", "BIAS2_SHIFT = 0;", 1),
+    "address shift one less": ("localparam ADDRESS_SHIFT = 10;", "localparam ADDRESS_SHIFT = 9;", 1),
+    "address shift one more": ("localparam ADDRESS_SHIFT = 10;", "localparam ADDRESS_SHIFT = 11;", 1),
+    "address by floor instead of half_up": ("ADDRESS_ROUNDING = 1,", "ADDRESS_ROUNDING = 0,", 1),
+    "address wrapped (low bits) instead of saturated": ("ADDRESS_OVERFLOW = 0;", "ADDRESS_OVERFLOW = 1;", 1),
+    "no offset (codes taken as x)": ("centred = code_v - OFFSET;", "centred = code_v;", 1),
+}
+
+
+@icarus
+def test_the_exported_vectors_catch_a_mutated_verilog_core(paper, tmp_path):
+    """The vectors the export stage writes (100 samples, then the coverage vectors) pass the
+    generated core and fail each plausible hand edit of it."""
+    graph = paper[0]
+    rng = np.random.default_rng(21)
+    samples = rng.integers(0, 32, (100, 16))
+    codes, _ = coverage_vectors.choose(graph, samples, 0, 64)
+    assert len(codes) > len(samples)
+    folder = tmp_path / "export"
+    export(graph, folder, "blocked", codes)
+    original = (folder / "core_core.v").read_text()
+    result = run(folder, len(codes), tmp_path / "work")
+    assert result.mismatches == 0 and result.messages == []
+    escaped = []
+    for number, (mistake, (old, new, count)) in enumerate(RTL_MUTATIONS.items()):
+        assert original.count(old) == count, (mistake, old)
+        mutated = original.replace(old, new)
+        assert mutated != original
+        mutant = tmp_path / f"mutant-{number}"
+        shutil.copytree(folder, mutant)
+        (mutant / "core_core.v").write_text(mutated)
+        result = run(mutant, len(codes), tmp_path / f"work-{number}")
+        if result.mismatches == 0:
+            escaped.append(mistake)
+        if mistake == "max circuit >= (ties to the last index)":
+            # the 100 random samples alone hold no tie, so only the added vectors catch this one
+            assert run(mutant, len(samples), tmp_path / "work-samples").mismatches == 0
+    assert escaped == [], f"the exported vectors pass these mutated cores: {escaped}"

@@ -20,6 +20,7 @@ import re
 
 import numpy as np
 
+from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op
 
@@ -43,10 +44,6 @@ def full_format(fmt: Fixed) -> dict:
             "text": str(fmt)}
 
 
-def largest(fmt: Fixed) -> int:
-    return max(-fmt.min_int, fmt.max_int)
-
-
 def bias_alignment(bias: Fixed, acc: Fixed) -> dict:
     """How a bias word is pre-loaded into its accumulator: shifted to the accumulator's step."""
     shift = bias.exp - acc.exp                     # > 0: the bias has more fraction bits, shift right
@@ -60,20 +57,12 @@ def bias_alignment(bias: Fixed, acc: Fixed) -> dict:
             "rule": f"preload = {acc.overflow}(bias)"}
 
 
-def preload_words(bias_words: np.ndarray, bias: Fixed, acc: Fixed) -> np.ndarray:
-    return acc.requantize(bias_words, bias.exp)[0]
-
-
-def accumulator_bound(x: Fixed, weights: np.ndarray, preload: np.ndarray) -> int:
-    """The largest |partial sum| of any MAC of the layer over every input word (and any order)."""
-    return int(np.max(np.abs(preload) + largest(x) * np.abs(weights).sum(axis=0), initial=0))
-
-
 def _dense(graph: IntegerGraph, op: Op) -> dict:
     x, acc = graph.tensors[op.inputs[0]].format, graph.tensors[op.output].format
     weight, bias = graph.param(op, "weight"), graph.param(op, "bias")
     n_in, n_out = weight.words.shape
-    bound = accumulator_bound(x, weight.words, preload_words(bias.words, bias.format, acc))
+    preload = acc.requantize(bias.words, bias.format.exp)[0]
+    bound = engine.partial_sum_bound(engine.largest_word(x), weight.words, preload)
     overflow_possible = bound > min(-acc.min_int, acc.max_int)
     return {
         "weight": op.params["weight"], "bias": op.params["bias"], "inputs": n_in, "outputs": n_out,
@@ -87,7 +76,7 @@ def _dense(graph: IntegerGraph, op: Op) -> dict:
                         "overflow": acc.overflow,
                         "when": ("after every step (saturate: the running sum is clamped each clock)"
                                  if acc.overflow == "saturate" else "modulo 2^bits at every step"),
-                        "largest_partial_sum": bound, "can_overflow": overflow_possible},
+                        "partial_sum_bound": bound, "can_overflow": overflow_possible},
     }
 
 
@@ -179,7 +168,7 @@ def constants(graph: IntegerGraph) -> list[tuple[str, int, str]]:
                      (f"{prefix}_BIAS_SHIFT", alignment["shift"] * (-1 if alignment["direction"] == "left" else 1),
                       alignment["rule"]),
                      (f"{prefix}_CAN_OVERFLOW", int(described["accumulator"]["can_overflow"]),
-                      f"largest partial sum {described['accumulator']['largest_partial_sum']}")]
+                      f"no partial sum exceeds {described['accumulator']['partial_sum_bound']} in size")]
         elif op.kind == "lut":
             rows.append((f"{prefix}_DEPTH", described["depth"], described["addressing"]))
         elif op.kind == "argmax":

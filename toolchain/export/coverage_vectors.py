@@ -184,12 +184,11 @@ def _layer_input_bound(graph: IntegerGraph, core: _Core, dense: Op) -> int:
 
 
 def _sum_bound(graph: IntegerGraph, core: _Core, dense: Op) -> int:
-    """max |bias preload| + max|x| * sum|w|: no partial sum of any MAC, in any order, exceeds it."""
+    """`engine.partial_sum_bound` with the layer's real input bound (after the LUT: its table's words)."""
     acc = graph.tensors[dense.output].format
     bias, weight = graph.param(dense, "bias"), graph.param(dense, "weight")
-    preload = np.abs(shift_round(bias.words, bias.format.exp - acc.exp, acc.rounding))   # before any fit
-    products = _layer_input_bound(graph, core, dense) * np.abs(weight.words).sum(axis=0)
-    return int(np.max(preload + products, initial=0))
+    return engine.partial_sum_bound(_layer_input_bound(graph, core, dense), weight.words,
+                                    _preload(bias.words, bias.format, acc))
 
 
 def _fits(fmt: Fixed, low: int, high: int) -> bool:

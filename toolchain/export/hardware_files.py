@@ -52,9 +52,10 @@ def write(graph: IntegerGraph, folder: Path, name: str, layout: str, formats: li
                 entry["files"][kind] = path.name
                 files[path.name] = f"{pname} ROM image, {kind.upper()}"
         roms[pname] = entry
-    headers = {"c": (".h", source_headers.c_header, "C header: every ROM as a constant array, tensor formats as #defines"),
+    headers = {"c": (".h", source_headers.c_header,
+                     "C header: every ROM as a constant array, the arithmetic's constants as #defines"),
                "vhdl": ("_pkg.vhd", source_headers.vhdl_package,
-                        "VHDL package: every ROM as a constant array, tensor formats as constants")}
+                        "VHDL package: every ROM as a constant array, the arithmetic's constants")}
     for kind, (suffix, render, what) in headers.items():
         if kind in formats:
             path = folder / f"{source_headers.file_stem(name)}{suffix}"
@@ -78,6 +79,27 @@ def write(graph: IntegerGraph, folder: Path, name: str, layout: str, formats: li
     return manifest
 
 
+def _hashes(manifest: dict) -> dict[str, str]:
+    return {entry["path"]: entry["sha256"] for entry in manifest.get("files", [])}
+
+
+def _check_hash(path: Path, hashes: dict[str, str]) -> None:
+    if artifacts.sha256(path) != hashes.get(path.name):
+        raise UserError(f"{path}: its bytes differ from the sha256 in manifest.json (edited after export?)")
+
+
+def check_unchanged(folder: Path, suffixes: tuple[str, ...]) -> list[Path]:
+    """The export folder's manifest-listed files ending in `suffixes`, each checked against its sha256."""
+    folder = Path(folder)
+    hashes = _hashes(artifacts.read_json(folder / "manifest.json"))
+    paths = [folder / name for name in sorted(hashes) if name.endswith(suffixes)]
+    for path in paths:
+        if not path.exists():
+            raise UserError(f"{path}: listed in manifest.json but missing")
+        _check_hash(path, hashes)
+    return paths
+
+
 def read(folder: Path, source: str = "coe") -> IntegerGraph:
     """Rebuild the integer graph from an export folder, its parameters read from `source` files."""
     folder = Path(folder)
@@ -86,15 +108,15 @@ def read(folder: Path, source: str = "coe") -> IntegerGraph:
     if manifest.get("manifest_version") != MANIFEST_VERSION:
         raise UserError(f"{where}: manifest version {manifest.get('manifest_version')!r}, "
                         f"this toolchain reads {MANIFEST_VERSION}")
-    hashes = {entry["path"]: entry["sha256"] for entry in manifest.get("files", [])}
+    hashes = _hashes(manifest)
     words = {}
     for pname, rom in manifest.get("roms", {}).items():
         file = rom["files"].get(source)
         if file is None:
             raise UserError(f"{where}: ROM {pname} was not exported as {source} (export.formats)")
         path = folder / file
-        if path.exists() and artifacts.sha256(path) != hashes.get(file):
-            raise UserError(f"{path}: its bytes differ from the sha256 in manifest.json (edited after export?)")
+        if path.exists():
+            _check_hash(path, hashes)
         try:
             fmt = Fixed.parse(manifest["graph"]["params"][pname]["format"])
         except (KeyError, TypeError, ValueError) as exc:

@@ -30,6 +30,16 @@ def _comment(text: str) -> str:
     return " ".join(text.replace("*/", "* /").split())
 
 
+VHDL_INTEGER = (-(1 << 31), (1 << 31) - 1)     # the range every VHDL tool's integer holds
+
+
+def _vhdl_constant(name: str, value: int, comment: str) -> str:
+    if not VHDL_INTEGER[0] <= value <= VHDL_INTEGER[1]:
+        # e.g. the MIN / MAX of an accumulator wider than 32 bits: stated, but not as an integer
+        return f"  -- constant {name} : integer := {value};  -- outside VHDL's 32-bit integer, so a comment"
+    return f"  constant {name} : integer := {value};" + (f"  -- {_comment(comment)}" if comment else "")
+
+
 def file_stem(name: str) -> str:
     """A name that is a valid C and VHDL identifier, for the files and the package."""
     return _identifier(name).lower()
@@ -75,7 +85,7 @@ def vhdl_package(graph: IntegerGraph, name: str, version: str) -> str:
              "library ieee;", "use ieee.numeric_std.all;", "", f"package {package} is",
              "  -- The arithmetic (manifest.json's arithmetic section): formats of every tensor, a word w",
              "  -- standing for w * 2**(-EXP); shifts are right shifts, a negative one shifts left."]
-    lines += [f"  constant {n} : integer := {v};" + (f"  -- {_comment(c)}" if c else "") for n, v, c in constants(graph)]
+    lines += [_vhdl_constant(n, v, c) for n, v, c in constants(graph)]
     for pname, param in graph.params.items():
         p, f = _identifier(pname), param.format
         note = _notes(graph)[pname]

@@ -157,6 +157,12 @@ def _argmax(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
     return torch.argmax(x, dim=-1).to(torch.float32), 0
 
 
+def partial_sum_bound(input_bound: int, weights: np.ndarray, preload: np.ndarray) -> int:
+    """max over a dense layer's MACs of |preload| + input_bound * sum_i |w_i|: no partial sum, in any
+    order, of inputs with |x| <= input_bound passes it (the contract states it, coverage proofs use it)."""
+    return int(np.max(np.abs(preload) + input_bound * np.abs(weights).sum(axis=0), initial=0))
+
+
 def _dense(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
     (x,) = args
     x_fmt = graph.tensors[op.inputs[0]].format
@@ -166,8 +172,7 @@ def _dense(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
         raise ValueError(f"op {op.name}: accumulator exponent {fmt.exp} is not input + weight = {acc_exp}")
     # Pre-loading the bias aligns it to the accumulator's step (rounding if it has more fraction bits).
     preload, preload_saturated = fmt.requantize(bias.words, bias.format.exp)
-    products = largest_word(x_fmt) * np.abs(weight.words).sum(axis=0)
-    bound = float(np.max(np.abs(preload) + products, initial=0))
+    bound = float(partial_sum_bound(largest_word(x_fmt), weight.words, preload))
     dtype = exact_dtype(bound + 1)
     w = torch.as_tensor(weight.words).to(dtype)
     b = torch.as_tensor(preload).to(dtype)

@@ -308,7 +308,8 @@ def export(recipe, out: Path) -> str:
 def _simulate_rtl(graph: IntegerGraph, export_folder: Path, codes: np.ndarray, expected: np.ndarray):
     """The exported Verilog core in Icarus Verilog on these codes, checked against the engine's classes."""
     if not len(codes):
-        return None
+        raise UserError("verify.source: rtl: no image gave a code vector, so there is nothing to simulate")
+    hardware_files.check_unchanged(export_folder, (".v",))     # simulate only what export wrote
     with tempfile.TemporaryDirectory(prefix="toolchain-rtl-") as work:
         work = Path(work)
         test_vectors.write(work, codes, expected, graph.tensors["class"].format.bits)
@@ -350,8 +351,7 @@ def verify(recipe, out: Path, data_dir: Path | None = None) -> str:
     }
     if simulated:
         report["rtl"] = {"samples": int(found.sum()), "mismatches_with_engine": simulated.mismatches,
-                         "cycles": simulated.cycles, "cycles_promised": graph.meta["cycles"]["total"],
-                         "simulation_s": round(simulated.seconds, 2)}
+                         "cycles": simulated.cycles, "cycles_promised": graph.meta["cycles"]["total"]}
     plots.confusion_matrix(report["confusion"], classes, f"deployed, {what}: accuracy "
                            f"{report['deployed_accuracy']:.3f}", folder / "confusion.png")
     failure = gate.check(report, recipe.gate)
@@ -363,8 +363,8 @@ def verify(recipe, out: Path, data_dir: Path | None = None) -> str:
     line = (f"verify: {what} deployed accuracy {report['deployed_accuracy']:.4f} (float "
             f"{report['float_accuracy']:.4f}, difference {report['difference']:+.4f}), agreement "
             f"{agreement:.4f}, {sum(run_.saturated.values())} saturations{_skipped(encoded)}, "
-            + (f"simulated in Icarus Verilog ({simulated.mismatches} mismatches with the engine, {simulated.cycles} "
-               f"clocks per sample)" if simulated else f"read from {recipe.verify.source}") + f" -> {folder}")
+            + (f"simulated in Icarus Verilog in {simulated.seconds:.1f} s ({simulated.mismatches} mismatches with "
+               f"the engine, {simulated.cycles} clocks per sample)" if simulated else f"read from {recipe.verify.source}") + f" -> {folder}")
     if failure:
         print(line)
         raise RunFailure(f"gate: {failure}")
