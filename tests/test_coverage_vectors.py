@@ -1,5 +1,5 @@
 """Coverage test vectors for the MLP core's test bench: every plausible hardware mistake
-(`coverage_vectors.mutants`) that some input can expose is exposed by the chosen vectors.
+(`hardware_mutants.mutants`) that some input can expose is exposed by the chosen vectors.
 
 On the paper-sized core (16-32-4, the export tests' graph) and on a briefly trained one,
 the chosen vectors catch every non-equivalent mutant, hold an exact tie and saturate the
@@ -16,7 +16,7 @@ import pytest
 import torch
 from conftest import paper_core
 
-from toolchain.export import coverage_vectors
+from toolchain.export import coverage_vectors, hardware_mutants
 from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
@@ -117,7 +117,7 @@ def same_graph(graph, shot):
 
 def test_mutants_are_named_described_and_pure(paper_graph):
     before = snapshot(paper_graph)
-    found = coverage_vectors.mutants(paper_graph)
+    found = hardware_mutants.mutants(paper_graph)
     names = [m.name for m in found]
     assert len(names) == len(set(names))
     assert REQUIRED <= set(names)
@@ -145,7 +145,7 @@ def test_mutants_are_named_described_and_pure(paper_graph):
 def test_equivalent_mutants_of_the_paper_core(paper_graph):
     """bias1 (fixed<16,15>) joins acc1 (fixed<24,16>) by a left shift: nothing to round; both
     accumulators' largest partial sums fit 24 bits. Every other mutant can be told apart."""
-    found = {m.name: m.equivalent for m in coverage_vectors.mutants(paper_graph) if m.equivalent}
+    found = {m.name: m.equivalent for m in hardware_mutants.mutants(paper_graph) if m.equivalent}
     assert set(found) == {"bias1_rounding_floor", "bias1_rounding_half_even", "bias1_rounding_toward_zero",
                           "acc1_wrap", "acc2_wrap"}
     assert "left shift of 1" in found["bias1_rounding_floor"]
@@ -169,7 +169,7 @@ def test_chosen_vectors_catch_every_mutant(request, which):
     assert report["vectors"] == len(vectors) and report["samples"] == 200
     run = engine.run(graph, {"codes": vectors})
     truth = run.words("class")
-    for m in coverage_vectors.mutants(graph):
+    for m in hardware_mutants.mutants(graph):
         if m.equivalent is not None:
             assert report["mutants"][m.name] == f"equivalent: {m.equivalent}"
             continue
@@ -248,7 +248,7 @@ def hand_graph(rom2, bias2, bias2_fmt=Fixed(6, 5), acc2=Fixed(10, 5)) -> Integer
 
 
 def mutant(graph, name):
-    return next(m for m in coverage_vectors.mutants(graph) if m.name == name)
+    return next(m for m in hardware_mutants.mutants(graph) if m.name == name)
 
 
 def separating(graph, name):
@@ -277,7 +277,7 @@ def test_floor_against_half_up_by_hand():
     # (3, 0): address (1, -4), h (3, rom3[4] = -8), acc2 = (4 - 6, -8) = (-2, -8) both ways
     assert engine.run(graph, {"codes": codes}).words("acc2").tolist() == [[4, 5], [-2, -8]]
     assert engine.run(mutated, {"codes": codes[:1]}).words("acc2").tolist() == [[10, 3]]
-    assert coverage_vectors.caught(graph, floor, codes).tolist() == [True, False]
+    assert hardware_mutants.caught(graph, floor, codes).tolist() == [True, False]
     assert separating(graph, "address_rounding_floor") == {(0, 3), (1, 3), (3, 1), (3, 2)}
     # choose() starts from the sample (3, 0), which misses it, and adds a separating vector
     vectors, report = coverage_vectors.choose(graph, np.array([[3, 0]]), 0, 16)
@@ -343,6 +343,6 @@ def test_tie_rule_by_hand():
     vectors, report = coverage_vectors.choose(tied, np.array([[3, 0]]), 0, 4)
     assert report["mutants"]["ties_last"] == 0 and report["exact_ties"] == len(vectors)
     m = mutant(tied, "ties_last")
-    assert coverage_vectors.classes(*m.apply(tied)[:1], np.array([[3, 0]])).tolist() == [1]
+    assert hardware_mutants.classes(*m.apply(tied)[:1], np.array([[3, 0]])).tolist() == [1]
     apart = mutant(hand_graph([[0, 0], [0, 0]], [5, -6]), "ties_last").equivalent
     assert apart == "all 16 input vectors tried: none tells it from the true core"
