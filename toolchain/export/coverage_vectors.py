@@ -202,6 +202,9 @@ def choose(graph: IntegerGraph, samples: np.ndarray, rng_seed: int, budget: int)
     """The code vectors to export (the samples first, then at most `budget` added ones) and the
     coverage report (see the module text)."""
     with one_thread():
+        if budget == 0:                          # nothing to add: only say what the samples cover
+            vectors = np.asarray(samples, np.int64).reshape(-1, graph.tensors[graph.inputs[0]].shape[0])
+            return vectors, _report(graph, vectors, len(vectors), None)
         return _choose(graph, samples, rng_seed, budget)
 
 
