@@ -65,8 +65,11 @@ def one_line_error(call, *words):
 def test_first_15_layers_load_and_the_rest_stay(tmp_path):
     source, fresh = randomised(small(), 0), randomised(small(), 1)
     write_darknet_weights(source, tmp_path / "tiny.conv.15", seen=7, layers=15)
-    expected = 20 + 4 * sum(t.numel() for i, layer in source.conv_layers() if i < 15 for t in layer.darknet_tensors())
-    assert (tmp_path / "tiny.conv.15").stat().st_size == expected
+    # Counted by hand from the cfg: the 9 batch-normalized convs before layer 15, each
+    # filters x (4 BN/bias words + c_in x k x k weights): 16x(4+27), 32x(4+144), 64x(4+288),
+    # 128x(4+576), 256x(4+1152), 512x(4+2304), 1024x(4+4608), 256x(4+1024), 512x(4+2304)
+    # = 7,743,344 floats after the 20-byte header (Darknet's yolov3-tiny.conv.15).
+    assert (tmp_path / "tiny.conv.15").stat().st_size == 20 + 4 * 7_743_344
     before, wanted = layer_states(fresh), layer_states(source)
     loaded = read_darknet_weights(fresh, tmp_path / "tiny.conv.15", partial=True)
     assert loaded == (0, 2, 0, 7, 15) and loaded.layers == 15
