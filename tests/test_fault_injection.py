@@ -284,11 +284,21 @@ def test_a_failing_write_is_one_line_and_leaves_the_old_file(run, capsys, monkey
         return real_open(path, mode, *args, **kwargs)
 
     monkeypatch.setattr(artifacts, "open", full_disk, raising=False)
-    code, out, err = cli(capsys, "quantize", RECIPE, *SMALL, "--out", run)
+    # Another ROM1 word length: the graph files are new by the time metrics.json fails.
+    code, out, err = cli(capsys, "quantize", RECIPE, *SMALL, "hardware.rom1_bits=10", "--out", run)
     assert code == 1 and len(errors(err)) == 1 and "No space left on device" in errors(err)[0]
     after = tree(run)
     assert after["quantize/metrics.json"] == before["quantize/metrics.json"]
+    assert after["quantize/stage.json"] == before["quantize/stage.json"]
     assert not [name for name in after if ".tmp" in name]
+    monkeypatch.setattr(artifacts, "open", real_open, raising=False)
+    # The half-updated stage is not used under either setting: its record no longer fits its files.
+    for settings, says in (([], "quantize/graph.json: not the file `quantize` recorded"),
+                           (["hardware.rom1_bits=10"], "quantize was made with hardware.rom1_bits=1")):
+        code, out, err = cli(capsys, "export", RECIPE, *SMALL, *settings, "--out", run)
+        lines = errors(err)              # one line per problem
+        assert code == 2 and any(says in line for line in lines), err
+        assert all("quantize" in line for line in lines) and any("re-run `toolchain quantize`" in line for line in lines)
 
 
 # ---- 5. settings that cannot work fail at validate ------------------------------------------------
