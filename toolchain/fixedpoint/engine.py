@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from toolchain.fixedpoint import format
+from toolchain.fixedpoint import cnn_ops, format
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op
 
@@ -193,4 +193,5 @@ def _dense(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
     return acc, int(hit.sum()) + preload_saturated * len(x)
 
 
-KERNELS = {"offset": _offset, "dense": _dense, "requantize": _requantize, "lut": _lut, "argmax": _argmax}
+KERNELS = {"offset": _offset, "dense": _dense, "requantize": _requantize, "lut": _lut, "argmax": _argmax,
+           **cnn_ops.KERNELS}       # conv2d, leaky, maxpool, upsample, concat: see cnn_ops

@@ -12,6 +12,17 @@ its own `Fixed` format (word length, exponent, rounding, overflow):
     lut         y = table[x & (2^bits - 1)]          (the word's bit pattern is the address)
     argmax      y = index of the largest x (attrs.ties: first = the lowest index wins)
 
+and the CNN's ops on (C, H, W) tensors, whose exact integer semantics `cnn_ops` states:
+
+    conv2d      y = fit(preload(bias) + sum_{ci,ky,kx} x * w)   (attrs stride, pad [t, l, b, r];
+                weight (Cout, Cin, K, K); a wide accumulator, saturated/wrapped once at the end)
+    leaky       y = requantize(x * 2^shift if x >= 0 else x * multiplier)   (slope m / 2^s)
+    maxpool     y = max over the window's in-image positions (attrs size, stride, pad)
+    upsample    y = each word repeated stride x stride (nearest neighbour)
+    concat      y = the inputs on the channel axis (a route; one format for all of them)
+
+`check` verifies for these the attributes, the output tensor's shape and the format rules.
+
 On disk: `graph.json` (tensors, ops, parameter formats, where it came from) beside
 `graph.npz` (the parameter words).
 """
@@ -27,7 +38,7 @@ from toolchain import artifacts
 from toolchain.errors import UserError
 from toolchain.fixedpoint.format import Fixed
 
-OPS = ("offset", "dense", "requantize", "lut", "argmax")
+OPS = ("offset", "dense", "requantize", "lut", "argmax", "conv2d", "leaky", "maxpool", "upsample", "concat")
 VERSION = 1
 
 
@@ -122,7 +133,9 @@ class IntegerGraph:
         return cls.from_description(data, words, str(folder / "graph.json"))
 
     def check(self) -> str | None:
-        """The first inconsistency (unknown op, missing tensor, word out of range), or None."""
+        """The first inconsistency (unknown op, missing tensor, word out of range; for a CNN op
+        bad attributes, an output shape its inputs do not give, a format rule broken), or None."""
+        from toolchain.fixedpoint import cnn_ops       # here: it imports torch, the graph alone does not
         known = set(self.inputs)
         for name in self.inputs:
             if name not in self.tensors:
@@ -138,6 +151,10 @@ class IntegerGraph:
             for role, pname in op.params.items():
                 if pname not in self.params:
                     return f"op {op.name}: parameter {pname} ({role}) is missing"
+            if op.kind in cnn_ops.KINDS:
+                problem = cnn_ops.check_op(op, self.tensors, self.params)
+                if problem:
+                    return problem
             known.add(op.output)
         for name, p in self.params.items():
             if p.words.size and (p.words.min() < p.format.min_int or p.words.max() > p.format.max_int):
