@@ -19,7 +19,7 @@ import pytest
 import torch
 
 from toolchain.errors import UserError
-from toolchain.fixedpoint import engine
+from toolchain.fixedpoint import engine, exact
 from toolchain.fixedpoint.cnn_ops import leaky_slope
 from toolchain.fixedpoint.format import OVERFLOWS, ROUNDINGS, Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
@@ -227,8 +227,8 @@ def test_conv2d_in_each_exact_type(path, x_bits, w_bits, acc_bits, seed):
 
 @pytest.mark.parametrize("seed", range(0, 40, 4))
 def test_conv2d_forced_to_int64_equals_the_reference(seed, monkeypatch):
-    monkeypatch.setattr(engine, "EXACT_FLOAT32", 2 ** 4)
-    monkeypatch.setattr(engine, "EXACT_FLOAT64", 2 ** 5)
+    monkeypatch.setattr(exact, "EXACT_FLOAT32", 2 ** 4)
+    monkeypatch.setattr(exact, "EXACT_FLOAT64", 2 ** 5)
     result, _ = run_conv_against_reference(random_conv(np.random.default_rng(seed)), np.random.default_rng(seed + 9))
     assert result.values["acc"].dtype == torch.int64
 
@@ -331,8 +331,8 @@ def test_leaky_equals_the_literal_reference(seed):
 def test_leaky_forced_to_int64_and_wide_words(seed, monkeypatch):
     rng = np.random.default_rng(seed)
     if seed % 2:
-        monkeypatch.setattr(engine, "EXACT_FLOAT32", 2 ** 4)
-        monkeypatch.setattr(engine, "EXACT_FLOAT64", 2 ** 5)
+        monkeypatch.setattr(exact, "EXACT_FLOAT32", 2 ** 4)
+        monkeypatch.setattr(exact, "EXACT_FLOAT64", 2 ** 5)
         x_fmt = Fixed(10, 3)
     else:
         x_fmt = Fixed(46, 12)                  # a true bound past 2^53: 2^45 * 2^11
@@ -378,8 +378,8 @@ def test_darknet_maxpools_by_hand():
 @pytest.mark.parametrize("seed", range(16))
 def test_maxpool_equals_the_literal_reference(seed, forced, monkeypatch):
     if forced:
-        monkeypatch.setattr(engine, "EXACT_FLOAT32", 2 ** 2)
-        monkeypatch.setattr(engine, "EXACT_FLOAT64", 2 ** 3)
+        monkeypatch.setattr(exact, "EXACT_FLOAT32", 2 ** 2)
+        monkeypatch.setattr(exact, "EXACT_FLOAT64", 2 ** 3)
     rng = np.random.default_rng(seed)
     size, stride = int(rng.integers(1, 4)), int(rng.integers(1, 4))
     pad = [int(p) for p in rng.integers(0, size, 4)]

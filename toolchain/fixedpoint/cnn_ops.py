@@ -40,7 +40,7 @@ concat      inputs [a, b, ...] (Darknet's route): y = the inputs stacked on the 
 
 The existing elementwise ops (`requantize` above all) work unchanged on (C, H, W) tensors.
 
-Kernels carry words as the engine does (`engine.exact_dtype`): conv2d runs
+Kernels carry words as the engine does (`exact.exact_dtype`): conv2d runs
 `torch.nn.functional.conv2d` in float32 when max over co of |preload[co]| + max|x| *
 sum|w[co]| is below 2^24, in float64 below 2^53 (every partial sum, in any order, is then an
 integer the type holds exactly), and beyond that in int64 (one shifted slice of the padded
@@ -54,6 +54,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from toolchain.fixedpoint import exact
 from toolchain.fixedpoint.format import Fixed
 
 KINDS = ("conv2d", "leaky", "maxpool", "upsample", "concat")
@@ -205,7 +206,6 @@ def _formats(graph, op, fmt):
 # -- kernels ---------------------------------------------------------------------------------
 
 def _conv2d(graph, op, args, fmt):
-    from toolchain.fixedpoint import engine
     (x,) = args
     roles = _formats(graph, op, fmt)
     if op.attrs.get("groups", 1) != 1:
@@ -215,8 +215,8 @@ def _conv2d(graph, op, args, fmt):
     stride, (top, left, bottom, right) = int(op.attrs["stride"]), _pad(op)
     preload, preload_saturated = fmt.requantize(bias.words, bias.format.exp)
     cout = weight.words.shape[0]
-    bound = float(engine.partial_sum_bound(engine.largest_word(x_fmt), weight.words.reshape(cout, -1).T, preload))
-    dtype = engine.exact_dtype(bound + 1)
+    bound = float(exact.partial_sum_bound(exact.largest_word(x_fmt), weight.words.reshape(cout, -1).T, preload))
+    dtype = exact.exact_dtype(bound + 1)
     n, k = x.shape[0], weight.words.shape[2]
     if dtype.is_floating_point:
         with torch.backends.nnpack.flags(enabled=False):
@@ -234,19 +234,18 @@ def _conv2d(graph, op, args, fmt):
             for kx in range(k):
                 tap = xp[:, :, ky:ky + stride * (hout - 1) + 1:stride, kx:kx + stride * (wout - 1) + 1:stride]
                 acc += torch.einsum("nchw,oc->nohw", tap, w[:, :, ky, kx])
-    acc, count = engine.fit(acc, fmt)
+    acc, count = exact.fit(acc, fmt)
     return acc, count + preload_saturated * n * acc.shape[2] * acc.shape[3]
 
 
 def _leaky(graph, op, args, fmt):
-    from toolchain.fixedpoint import engine
     (x,) = args
     x_fmt = graph.tensors[op.inputs[0]].format
     m, s = int(op.attrs["multiplier"]), int(op.attrs["shift"])
-    dtype = engine.exact_dtype(engine.largest_word(x_fmt) * max(1 << s, abs(m)) + 1)
+    dtype = exact.exact_dtype(exact.largest_word(x_fmt) * max(1 << s, abs(m)) + 1)
     x = x.to(dtype)
     t = torch.where(x >= 0, x * (1 << s), x * m)
-    return engine.requantize(t, x_fmt.exp + s, fmt)
+    return exact.requantize(t, x_fmt.exp + s, fmt)
 
 
 def _maxpool(graph, op, args, fmt):
@@ -276,9 +275,8 @@ def _upsample(graph, op, args, fmt):
 
 
 def _concat(graph, op, args, fmt):
-    from toolchain.fixedpoint import engine
     _formats(graph, op, fmt)
-    dtype = engine.exact_dtype(engine.largest_word(fmt) + 1)
+    dtype = exact.exact_dtype(exact.largest_word(fmt) + 1)
     return torch.cat([a.to(dtype) for a in args], dim=1), 0
 
 

@@ -21,13 +21,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from toolchain.fixedpoint import cnn_ops, format
-from toolchain.fixedpoint.format import Fixed
+from toolchain.fixedpoint import cnn_ops
+# the exact-integer primitives, also this module's public names (`engine.partial_sum_bound`, ...)
+from toolchain.fixedpoint.exact import (exact_dtype, fit, largest_word, partial_sum_bound, requantize,  # noqa: F401
+                                        shift_round)
 from toolchain.fixedpoint.graph import IntegerGraph, Op
-
-EXACT_FLOAT32 = 2 ** 24
-EXACT_FLOAT64 = 2 ** 53
-
 
 @dataclass
 class Run:
@@ -36,19 +34,6 @@ class Run:
 
     def words(self, name: str) -> np.ndarray:
         return self.values[name].to(torch.int64).numpy()
-
-
-def exact_dtype(bound: float) -> torch.dtype:
-    """The narrowest tensor type that holds every integer up to `bound` exactly."""
-    if bound < EXACT_FLOAT32:
-        return torch.float32
-    if bound < EXACT_FLOAT64:
-        return torch.float64
-    return torch.int64
-
-
-def largest_word(fmt: Fixed) -> int:
-    return max(-fmt.min_int, fmt.max_int)
 
 
 def run(graph: IntegerGraph, inputs: dict[str, np.ndarray | torch.Tensor], keep: list[str] | None = None,
@@ -78,51 +63,6 @@ def _run_chunk(graph: IntegerGraph, inputs: dict[str, torch.Tensor]) -> Run:
         out_fmt = graph.tensors[op.output].format
         values[op.output], saturated[op.output] = KERNELS[op.kind](graph, op, [values[n] for n in op.inputs], out_fmt)
     return Run(values, saturated)
-
-
-def fit(words: torch.Tensor, fmt: Fixed) -> tuple[torch.Tensor, int]:
-    """Saturate or wrap words to the format; count the ones that did not fit."""
-    if not words.numel():
-        return words, 0
-    low, high = words.aminmax()
-    if low >= fmt.min_int and high <= fmt.max_int:      # the common case: one pass, nothing to do
-        return words, 0
-    count = int(((words < fmt.min_int) | (words > fmt.max_int)).sum())
-    if fmt.overflow == "saturate":
-        return words.clamp(fmt.min_int, fmt.max_int), count
-    return wrap(words, fmt), count
-
-
-def wrap(words: torch.Tensor, fmt: Fixed) -> torch.Tensor:
-    span = 1 << fmt.bits
-    low = torch.remainder(words, span)
-    if fmt.signed:
-        low = torch.where(low >= span // 2, low - span, low)
-    return low
-
-
-def shift_round(words: torch.Tensor, shift: int, rounding: str) -> torch.Tensor:
-    """words * 2^-shift, rounded; exact for integers held in any of the exact types."""
-    if not words.is_floating_point():           # int64: the format's own integer shifts
-        return torch.from_numpy(format.shift_round(words.numpy(), shift, rounding))
-    if shift <= 0:
-        return words * float(2 ** -shift)
-    # Scaling by a power of two is exact, and so is adding 1/2 to a value below 2^23
-    # (float32) or 2^52 (float64), which the exact types guarantee.
-    scaled = words * float(2.0 ** -shift)
-    if rounding == "floor":
-        return torch.floor(scaled)
-    if rounding == "half_up":
-        return torch.floor(scaled + 0.5)
-    if rounding == "toward_zero":
-        return torch.trunc(scaled)
-    if rounding == "half_even":
-        return torch.round(scaled)
-    raise ValueError(f"unknown rounding {rounding!r}")
-
-
-def requantize(words: torch.Tensor, from_exp: int, fmt: Fixed) -> tuple[torch.Tensor, int]:
-    return fit(shift_round(words, from_exp - fmt.exp, fmt.rounding), fmt)
 
 
 def _offset(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
@@ -155,12 +95,6 @@ def _argmax(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
     if op.attrs.get("ties", "first") == "last":
         return (x.shape[-1] - 1 - torch.argmax(x.flip(-1), dim=-1)).to(torch.float32), 0
     return torch.argmax(x, dim=-1).to(torch.float32), 0
-
-
-def partial_sum_bound(input_bound: int, weights: np.ndarray, preload: np.ndarray) -> int:
-    """max over a dense layer's MACs of |preload| + input_bound * sum_i |w_i|: no partial sum, in any
-    order, of inputs with |x| <= input_bound passes it (the contract states it, coverage proofs use it)."""
-    return int(np.max(np.abs(preload) + input_bound * np.abs(weights).sum(axis=0), initial=0))
 
 
 def _dense(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:

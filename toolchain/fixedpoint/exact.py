@@ -1,0 +1,84 @@
+"""Exact integers in floating-point tensors: the primitives every kernel of the engine shares.
+
+Words are carried in float32 or float64 tensors, which hold integers exactly below 2^24 and
+2^53 (`exact_dtype` picks the narrowest type for a bound, int64 beyond); `fit` saturates or
+wraps words into a format and counts the ones that did not fit; `shift_round` and
+`requantize` move words between exponents with each rounding, exactly in every one of those
+types; `partial_sum_bound` bounds a multiply-accumulate so a kernel can pick its type.
+`engine` (the MLP ops) and `cnn_ops` (the CNN ops) both build on these.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from toolchain.fixedpoint import format
+from toolchain.fixedpoint.format import Fixed
+
+EXACT_FLOAT32 = 2 ** 24
+EXACT_FLOAT64 = 2 ** 53
+
+
+def exact_dtype(bound: float) -> torch.dtype:
+    """The narrowest tensor type that holds every integer up to `bound` exactly."""
+    if bound < EXACT_FLOAT32:
+        return torch.float32
+    if bound < EXACT_FLOAT64:
+        return torch.float64
+    return torch.int64
+
+
+def largest_word(fmt: Fixed) -> int:
+    return max(-fmt.min_int, fmt.max_int)
+
+
+def fit(words: torch.Tensor, fmt: Fixed) -> tuple[torch.Tensor, int]:
+    """Saturate or wrap words to the format; count the ones that did not fit."""
+    if not words.numel():
+        return words, 0
+    low, high = words.aminmax()
+    if low >= fmt.min_int and high <= fmt.max_int:      # the common case: one pass, nothing to do
+        return words, 0
+    count = int(((words < fmt.min_int) | (words > fmt.max_int)).sum())
+    if fmt.overflow == "saturate":
+        return words.clamp(fmt.min_int, fmt.max_int), count
+    return wrap(words, fmt), count
+
+
+def wrap(words: torch.Tensor, fmt: Fixed) -> torch.Tensor:
+    span = 1 << fmt.bits
+    low = torch.remainder(words, span)
+    if fmt.signed:
+        low = torch.where(low >= span // 2, low - span, low)
+    return low
+
+
+def shift_round(words: torch.Tensor, shift: int, rounding: str) -> torch.Tensor:
+    """words * 2^-shift, rounded; exact for integers held in any of the exact types."""
+    if not words.is_floating_point():           # int64: the format's own integer shifts
+        return torch.from_numpy(format.shift_round(words.numpy(), shift, rounding))
+    if shift <= 0:
+        return words * float(2 ** -shift)
+    # Scaling by a power of two is exact, and so is adding 1/2 to a value below 2^23
+    # (float32) or 2^52 (float64), which the exact types guarantee.
+    scaled = words * float(2.0 ** -shift)
+    if rounding == "floor":
+        return torch.floor(scaled)
+    if rounding == "half_up":
+        return torch.floor(scaled + 0.5)
+    if rounding == "toward_zero":
+        return torch.trunc(scaled)
+    if rounding == "half_even":
+        return torch.round(scaled)
+    raise ValueError(f"unknown rounding {rounding!r}")
+
+
+def requantize(words: torch.Tensor, from_exp: int, fmt: Fixed) -> tuple[torch.Tensor, int]:
+    return fit(shift_round(words, from_exp - fmt.exp, fmt.rounding), fmt)
+
+
+def partial_sum_bound(input_bound: int, weights: np.ndarray, preload: np.ndarray) -> int:
+    """max over a dense layer's MACs of |preload| + input_bound * sum_i |w_i|: no partial sum, in any
+    order, of inputs with |x| <= input_bound passes it (the contract states it, coverage proofs use it)."""
+    return int(np.max(np.abs(preload) + input_bound * np.abs(weights).sum(axis=0), initial=0))
