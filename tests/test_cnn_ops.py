@@ -12,11 +12,12 @@ ConvInteger agree with a quantized conv word for word, a chained graph equals th
 references, and `IntegerGraph.check` refuses shapes and formats that do not fit.
 """
 
-from fractions import Fraction
 
 import numpy as np
 import pytest
 import torch
+
+from conftest import ref_shift
 
 from toolchain.errors import UserError
 from toolchain.fixedpoint import engine, exact
@@ -35,21 +36,6 @@ def ref_fit(value: int, fmt: Fixed) -> tuple[int, int]:
     span = 1 << fmt.bits
     value %= span
     return (value - span if fmt.signed and value > fmt.max_int else value), 1
-
-
-def ref_shift(value: int, shift: int, rounding: str) -> int:
-    """value * 2^-shift rounded, with exact fractions."""
-    if shift <= 0:
-        return value * 2 ** -shift
-    exact = Fraction(value, 2 ** shift)
-    if rounding == "floor":
-        return exact.numerator // exact.denominator
-    if rounding == "half_up":
-        up = exact + Fraction(1, 2)
-        return up.numerator // up.denominator
-    if rounding == "half_even":
-        return round(exact)                     # Fraction rounds half to even
-    return int(exact)                           # toward zero
 
 
 def ref_requantize(value: int, from_exp: int, fmt: Fixed) -> tuple[int, int]:

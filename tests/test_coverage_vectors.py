@@ -8,7 +8,6 @@ miss mutants. The equivalence proofs are checked on hand-made 2-2-2 graphs again
 16 inputs, and a hand-computed example says which vector separates floor from half-up.
 """
 
-import contextlib
 import itertools
 
 import numpy as np
@@ -37,20 +36,10 @@ REQUIRED = {
 ALL_HAND_INPUTS = np.array(list(itertools.product(range(4), repeat=2)))
 
 
-@contextlib.contextmanager
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(threads)
-
-
 @pytest.fixture(autouse=True)
 def single_thread():
     """Small engine batches: a second thread only adds hand-off time (a lot on a busy machine)."""
-    with one_thread():
+    with hardware_mutants.one_thread():
         yield
 
 
@@ -67,7 +56,7 @@ def paper_graph():
 def trained_graph():
     """The core of an MLP trained 200 Adam steps on random codes labelled by which quarter of
     the inputs sums highest: larger weights than at initialisation, saturating hidden sums."""
-    with one_thread():                   # a module fixture: set up before the per-test fixture
+    with hardware_mutants.one_thread():                   # a module fixture: set up before the per-test fixture
         torch.manual_seed(0)
         model = build(ARCH, "nguyen_widrow", 1)
         codes = np.random.default_rng(1).integers(0, 32, (1000, 16))

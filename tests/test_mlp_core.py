@@ -1,38 +1,17 @@
 """The MLP core's integer graph and the bit-true engine, against hand-computed words and a
 slow reference written literally from seed 000's description of the hardware."""
 
-from fractions import Fraction
-
 import numpy as np
 import pytest
 import torch
-from conftest import paper_core
+from conftest import core_graph, paper_core, random_core, ref_shift
 
 from toolchain.errors import UserError
 from toolchain.fixedpoint import engine
-from toolchain.fixedpoint.format import OVERFLOWS, ROUNDINGS, Fixed
-from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
+from toolchain.fixedpoint.format import Fixed
+from toolchain.fixedpoint.graph import IntegerGraph, Param
 from toolchain.hw import mlp_core
 from toolchain.models.mlp import build
-
-
-def core_graph(codes_bits, x, rom1, bias1, acc1, address, rom3, rom2, bias2, acc2, outputs):
-    """An MLP-core graph from formats and words (x, acc*, address: Fixed; rom*/bias*: Param)."""
-    inputs, hidden = rom1.words.shape
-    tensors = {"codes": Tensor(Fixed(codes_bits, 0, signed=False), (inputs,)), "x": Tensor(x, (inputs,)),
-               "acc1": Tensor(acc1, (hidden,)), "address": Tensor(address, (hidden,)),
-               "h": Tensor(rom3.format, (hidden,)), "acc2": Tensor(acc2, (outputs,)),
-               "class": Tensor(Fixed(max(1, int(np.ceil(np.log2(outputs)))), 0, signed=False), ())}
-    params = {"rom1": rom1, "bias1": bias1, "rom3": rom3, "rom2": rom2, "bias2": bias2}
-    ops = [Op("centre", "offset", ["codes"], "x", attrs={"offset": 1 << (codes_bits - 1)}),
-           Op("hidden", "dense", ["x"], "acc1", {"weight": "rom1", "bias": "bias1"}),
-           Op("shift", "requantize", ["acc1"], "address"),
-           Op("sigmoid", "lut", ["address"], "h", {"table": "rom3"}),
-           Op("output", "dense", ["h"], "acc2", {"weight": "rom2", "bias": "bias2"}),
-           Op("max", "argmax", ["acc2"], "class", attrs={"ties": "first"})]
-    graph = IntegerGraph(["codes"], ["class"], tensors, params, ops)
-    assert graph.check() is None
-    return graph
 
 
 def hand_network(rom2, bias2):
@@ -74,19 +53,6 @@ def ref_fit(value: int, fmt: Fixed) -> tuple[int, bool]:
     span = 1 << fmt.bits
     value %= span
     return (value - span if fmt.signed and value > high else value), True
-
-
-def ref_shift(value: int, shift: int, rounding: str) -> int:
-    if shift <= 0:
-        return value * 2 ** -shift
-    exact = Fraction(value, 2 ** shift)
-    if rounding == "floor":
-        return exact.numerator // exact.denominator
-    if rounding == "half_up":
-        return (exact + Fraction(1, 2)).numerator // (exact + Fraction(1, 2)).denominator
-    if rounding == "half_even":
-        return round(exact)
-    return int(exact)                      # toward zero
 
 
 def reference_core(graph: IntegerGraph, codes: list[int]) -> tuple[dict, dict]:
@@ -134,27 +100,6 @@ def reference_core(graph: IntegerGraph, codes: list[int]) -> tuple[dict, dict]:
         if acc2[k] > acc2[best]:
             best = k
     return {"x": x, "acc1": acc1, "address": address, "h": h, "acc2": acc2, "class": best}, events
-
-
-def random_core(rng) -> IntegerGraph:
-    inputs, hidden, outputs = int(rng.integers(1, 9)), int(rng.integers(1, 12)), int(rng.integers(2, 6))
-    codes_bits = int(rng.integers(2, 7))
-    mode = lambda: dict(rounding=str(rng.choice(ROUNDINGS)), overflow=str(rng.choice(OVERFLOWS)))
-
-    def param(shape, bits):
-        fmt = Fixed(bits, int(rng.integers(-2, bits + 2)), **mode())
-        return Param(fmt, rng.integers(fmt.min_int, fmt.max_int + 1, shape).astype(np.int64))
-
-    x = Fixed(codes_bits, codes_bits - 1, rounding="floor")
-    rom1, bias1 = param((inputs, hidden), int(rng.integers(2, 14))), param((hidden,), int(rng.integers(2, 18)))
-    # narrow accumulators now and then, so saturating and wrapping MACs overflow mid-sum
-    signed = lambda: bool(rng.random() < 0.75)      # unsigned now and then: sums clamp at 0 mid-way
-    acc1 = Fixed(int(rng.integers(4, 26)), x.exp + rom1.format.exp, signed(), **mode())
-    address = Fixed(int(rng.integers(2, 9)), int(rng.integers(-4, 12)), signed(), **mode())
-    rom3 = param((1 << address.bits,), int(rng.integers(2, 10)))
-    rom2, bias2 = param((hidden, outputs), int(rng.integers(2, 10))), param((outputs,), int(rng.integers(2, 18)))
-    acc2 = Fixed(int(rng.integers(4, 26)), rom3.format.exp + rom2.format.exp, signed(), **mode())
-    return core_graph(codes_bits, x, rom1, bias1, acc1, address, rom3, rom2, bias2, acc2, outputs)
 
 
 @pytest.mark.parametrize("seed", range(40))

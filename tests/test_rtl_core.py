@@ -21,13 +21,13 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import paper_core
+from conftest import core_graph, paper_core, random_core
 
 from toolchain.errors import RunFailure, UserError
 from toolchain.export import coverage_vectors, hardware_files, memory_files, test_vectors, verilog_core
 from toolchain.fixedpoint import engine
-from toolchain.fixedpoint.format import OVERFLOWS, ROUNDINGS, Fixed, shift_round
-from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
+from toolchain.fixedpoint.format import ROUNDINGS, Fixed, shift_round
+from toolchain.fixedpoint.graph import IntegerGraph, Param, Tensor
 from toolchain.hw import mlp_core, rtl_simulation
 from toolchain.models.mlp import build
 
@@ -37,46 +37,6 @@ icarus = pytest.mark.skipif(not rtl_simulation.available(),
 
 
 # -- graphs ------------------------------------------------------------------------------------
-
-def core_graph(codes_bits, x, rom1, bias1, acc1, address, rom3, rom2, bias2, acc2, outputs):
-    """An MLP-core graph from formats and words (as tests/test_mlp_core.py builds them)."""
-    inputs, hidden = rom1.words.shape
-    tensors = {"codes": Tensor(Fixed(codes_bits, 0, signed=False), (inputs,)), "x": Tensor(x, (inputs,)),
-               "acc1": Tensor(acc1, (hidden,)), "address": Tensor(address, (hidden,)),
-               "h": Tensor(rom3.format, (hidden,)), "acc2": Tensor(acc2, (outputs,)),
-               "class": Tensor(Fixed(max(1, int(np.ceil(np.log2(outputs)))), 0, signed=False), ())}
-    params = {"rom1": rom1, "bias1": bias1, "rom3": rom3, "rom2": rom2, "bias2": bias2}
-    ops = [Op("centre", "offset", ["codes"], "x", attrs={"offset": 1 << (codes_bits - 1)}),
-           Op("hidden", "dense", ["x"], "acc1", {"weight": "rom1", "bias": "bias1"}),
-           Op("shift", "requantize", ["acc1"], "address"),
-           Op("sigmoid", "lut", ["address"], "h", {"table": "rom3"}),
-           Op("output", "dense", ["h"], "acc2", {"weight": "rom2", "bias": "bias2"}),
-           Op("max", "argmax", ["acc2"], "class", attrs={"ties": "first"})]
-    graph = IntegerGraph(["codes"], ["class"], tensors, params, ops)
-    assert graph.check() is None
-    return graph
-
-
-def random_core(rng) -> IntegerGraph:
-    """tests/test_mlp_core.py's random cores: random sizes, word lengths, signedness, modes."""
-    inputs, hidden, outputs = int(rng.integers(1, 9)), int(rng.integers(1, 12)), int(rng.integers(2, 6))
-    codes_bits = int(rng.integers(2, 7))
-    mode = lambda: dict(rounding=str(rng.choice(ROUNDINGS)), overflow=str(rng.choice(OVERFLOWS)))
-
-    def param(shape, bits):
-        fmt = Fixed(bits, int(rng.integers(-2, bits + 2)), **mode())
-        return Param(fmt, rng.integers(fmt.min_int, fmt.max_int + 1, shape).astype(np.int64))
-
-    x = Fixed(codes_bits, codes_bits - 1, rounding="floor")
-    rom1, bias1 = param((inputs, hidden), int(rng.integers(2, 14))), param((hidden,), int(rng.integers(2, 18)))
-    signed = lambda: bool(rng.random() < 0.75)
-    acc1 = Fixed(int(rng.integers(4, 26)), x.exp + rom1.format.exp, signed(), **mode())
-    address = Fixed(int(rng.integers(2, 9)), int(rng.integers(-4, 12)), signed(), **mode())
-    rom3 = param((1 << address.bits,), int(rng.integers(2, 10)))
-    rom2, bias2 = param((hidden, outputs), int(rng.integers(2, 10))), param((outputs,), int(rng.integers(2, 18)))
-    acc2 = Fixed(int(rng.integers(4, 26)), rom3.format.exp + rom2.format.exp, signed(), **mode())
-    return core_graph(codes_bits, x, rom1, bias1, acc1, address, rom3, rom2, bias2, acc2, outputs)
-
 
 def designed_core(seed, inputs, hidden, outputs, codes_bits, rom1, bias1, acc1, address, rom3, rom2, bias2, acc2):
     """A core of the given formats (accumulators as (bits, signed, rounding, overflow), their
