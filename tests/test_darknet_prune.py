@@ -16,7 +16,7 @@ from toolchain.models.darknet import (
     BN_EPS, DarknetModel, count_parameters, read_darknet_weights, write_darknet_weights,
 )
 from toolchain.models.darknet_cfg import (
-    darknet_bflops, model_size, parse_cfg, read_cfg, set_classes, set_input_size, yolo_heads,
+    model_size, parse_cfg, read_cfg, set_classes, set_input_size, yolo_heads,
 )
 from toolchain.compress.bn_prune import border_effect, bn_scale_shift, prune, prune_channels, select_channels
 from conftest import randomised
