@@ -2,7 +2,7 @@
 
     python benchmarks/tydet_cpu.py             # both recipes end to end (about 45 minutes on 2 cores)
     python benchmarks/tydet_cpu.py --rules     # also the three channel rules at one parameter budget
-    python benchmarks/tydet_cpu.py --stock     # only Darknet's stock width at 256 (about 1.5 hours)
+    python benchmarks/tydet_cpu.py --stock     # only Darknet's stock width at 256 (about an hour)
 
 It runs `toolchain run recipes/tydet-cpu.yaml` (data, train with sparsity, prune, eval) and
 `toolchain run recipes/yolov3-tiny-cpu.yaml` into run folders under --out (a folder whose
@@ -18,7 +18,7 @@ its thresholds give), and reports test mAP@0.5 before and after `prune.epochs` o
 
 --stock trains the TYDET recipe at Darknet's own width (model.width=1, 8.7 M parameters at 256,
 16 epochs with the recipe's sparsity: `STOCK`), finds by bisection the global percentile of
-|a| that leaves at most a quarter of the parameters, prunes by it with 8 epochs of fine-tuning, and prints the parameter share and test mAP@0.5 before and after.
+|a| that leaves at most a quarter of the parameters, prunes by it with 16 epochs of fine-tuning, and prints the parameter share and test mAP@0.5 before and after.
 """
 
 from __future__ import annotations
@@ -43,14 +43,14 @@ from toolchain.train.detector import train_detector
 ROOT = Path(__file__).resolve().parents[1]
 TYDET, CPU = ROOT / "recipes" / "tydet-cpu.yaml", ROOT / "recipes" / "yolov3-tiny-cpu.yaml"
 SHIFTED_IMAGES = 300
-STOCK = ["model.width=1.0", "train.epochs=16", "prune.epochs=8", "prune.scope=global"]
+STOCK = ["model.width=1.0", "train.epochs=16", "prune.epochs=16", "prune.scope=global"]
 STOCK_SHARE = 0.25             # at least 75% fewer parameters
 
 
-def toolchain(*args) -> float:
+def toolchain(*args, check: bool = True) -> float:
     """Run one toolchain command as a user would; its wall time in seconds."""
     started = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "toolchain", *map(str, args)], check=True)
+    subprocess.run([sys.executable, "-m", "toolchain", *map(str, args)], check=check)
     return time.perf_counter() - started
 
 
@@ -117,12 +117,14 @@ def stock_width(out: Path) -> dict:
     p = recipe.prune
     percentile = percentile_for(trained, p.rule, budget, scope="global", min_channels=p.min_channels,
                                 multiple=p.multiple)
-    if not (out / "prune" / "stage.json").exists():
-        toolchain("prune", TYDET, *STOCK, f"prune.percentile={percentile:.4f}", "--out", out)
-    made = json.loads((out / "prune" / "metrics.json").read_text())
+    made = out / "prune" / "metrics.json"
+    if not made.exists() or json.loads(made.read_text())["fine_tune"]["epochs"] != recipe.prune.epochs:
+        # the recipe's gate (at most 0.03 below the trained model) may fail: that is a figure too
+        toolchain("prune", TYDET, *STOCK, f"prune.percentile={percentile:.4f}", "--out", out, check=False)
+    made = json.loads(made.read_text())
     return {"seconds": time.perf_counter() - started, "percentile": percentile, "parameters": made["parameters"],
             "parameter_share": made["parameters"]["pruned"] / made["parameters"]["trained"],
-            "bflops": made["bflops"], "test": made["test"]}
+            "bflops": made["bflops"], "test": made["test"], "gate": made["gate"]}
 
 
 def main() -> None:
