@@ -11,9 +11,9 @@ changed. A mutant that no input can tell from the true core (for example wrap in
 saturate on an accumulator whose partial sums all fit it) carries the proof as `equivalent`;
 the proofs are exact integer bounds (`engine.partial_sum_bound`, the reachable address
 range, the pre-loads under each rounding), and a core with at most EXHAUSTIVE inputs is
-simply run on all of them. Two mutants change the max circuit in ways the engine's argmax
-does not model (attrs `ties: last` with `compare: unsigned`): `classes()` runs the engine up
-to the output sums and applies the mutant's own rule to them.
+simply run on all of them. The engine's argmax runs the tie-rule mutant (`ties: last`); the
+one it does not model, a max circuit that compares unsigned (`compare: unsigned`), has
+`classes()` run the engine up to the output sums and apply the mutant's own rule to them.
 
 `coverage_vectors` searches for the vectors that catch them.
 """
@@ -31,8 +31,8 @@ import torch
 from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.format import ROUNDINGS, Fixed, shift_round
 from toolchain.fixedpoint.graph import IntegerGraph, Op
+from toolchain.hw.mlp_core import OPS as CORE_OPS
 
-CORE_OPS = ("offset", "dense", "requantize", "lut", "dense", "argmax")
 EXHAUSTIVE = 4096       # a core with at most this many input vectors is checked on all of them
 
 Edit = Callable[[IntegerGraph], "tuple[IntegerGraph, np.ndarray | None]"]
@@ -421,8 +421,8 @@ class Runner:
         result = engine.run(self.graph, {self.input: codes}, keep=keep)
         scores = result.words(self.scores)
         keys = self.fmt.to_unsigned(scores) if self.compare == "unsigned" else scores
-        if self.ties == "first" and self.compare == "signed":
-            classes = result.words(self.classes)                 # the engine's own max circuit
+        if self.compare == "signed":
+            classes = result.words(self.classes)                 # the engine's own max circuit, either tie rule
         else:
             classes = argmax_keys(keys, self.ties)
         return (keys, classes) + ((result.words(self.address),) if address else ())

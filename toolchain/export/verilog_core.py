@@ -48,11 +48,9 @@ from toolchain.export.memory_files import MAGIC
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.hw import mlp_core, rom_layout
+from toolchain.hw.mlp_core import OPS as OP_CHAIN
+from toolchain.hw.rtl_simulation import ANSWERS_NAME, BENCH_SUFFIX, CORE_SUFFIX
 
-CORE_SUFFIX = "_core.v"
-BENCH_SUFFIX = "_tb.v"
-ANSWERS_NAME = "rtl_answers"            # the memory-image name in the answers file's header
-OP_CHAIN = ("offset", "dense", "requantize", "lut", "dense", "argmax")
 ROUNDING_CODES = contract.ROUNDING_CODES  # floor 0, half_up 1, half_even 2, toward_zero 3
 OVERFLOW_CODES = contract.OVERFLOW_CODES  # saturate 0, wrap 1
 

@@ -32,6 +32,7 @@ from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
 from toolchain.models.mlp import ACTIVATIONS, MLP
 
+OPS = ("offset", "dense", "requantize", "lut", "dense", "argmax")   # the core's op kinds, in order
 TENSORS = ("codes", "x", "acc1", "address", "h", "acc2", "class")
 PARAMS = ("rom1", "bias1", "rom3", "rom2", "bias2")
 # What `quantize.tensors.<name>` may override. The input formats follow from input_bits,

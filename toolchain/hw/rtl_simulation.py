@@ -25,9 +25,10 @@ import numpy as np
 from toolchain.errors import RunFailure, UserError
 
 MISSING = "verify.source: rtl needs Icarus Verilog (iverilog and vvp on PATH): apt-get install iverilog"
-CORE_SUFFIX = "_core.v"
+CORE_SUFFIX = "_core.v"                 # the exported core and test bench: <stem>_core.v, <stem>_tb.v
 BENCH_SUFFIX = "_tb.v"
-ANSWERS = "rtl_answers.mem"
+ANSWERS_NAME = "rtl_answers"            # the memory-image name in the answers file's header
+ANSWERS = f"{ANSWERS_NAME}.mem"
 COMPILE_TIMEOUT_S = 120.0
 _RESULT = re.compile(r"^RESULT samples=(\d+) mismatches=(\d+) cycles=(-?\d+) cycles_min=(-?\d+)\s*$", re.M)
 
