@@ -158,9 +158,13 @@ def test_chosen_vectors_catch_every_mutant(request, which):
     assert report["vectors"] == len(vectors) and report["samples"] == 200
     run = engine.run(graph, {"codes": vectors})
     truth = run.words("class")
+    wide = np.vstack([vectors, np.random.default_rng(9).integers(0, 32, (4000, 16))])
+    wide_truth = engine.run(graph, {"codes": wide}).words("class")
     for m in hardware_mutants.mutants(graph):
         if m.equivalent is not None:
             assert report["mutants"][m.name] == f"equivalent: {m.equivalent}"
+            # the proof checked apart from the module: no vector, chosen or random, tells it apart
+            assert not (independent_classes(*m.apply(graph), wide) != wide_truth).any(), m.name
             continue
         differs = independent_classes(*m.apply(graph), vectors) != truth
         assert differs.any(), m.name
