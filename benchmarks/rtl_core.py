@@ -43,6 +43,8 @@ def c_program(folder: Path, manifest: dict, codes: np.ndarray, work: Path) -> tu
 def main() -> None:
     run = Path(sys.argv[1]) if len(sys.argv) > 1 else ROOT / "exports" / "chaincode-mlp"
     folder = run / "export"
+    if not (folder / "manifest.json").is_file() or not (folder / "metrics.json").is_file():
+        sys.exit(f"{folder}: no export here; run `toolchain run recipes/chaincode-mlp.yaml` first")
     manifest = json.loads((folder / "manifest.json").read_text())
     inputs = manifest["arithmetic"]["bus"]["input"]["words_per_sample"]
     promised = manifest["arithmetic"]["cycles"]["total"]

@@ -76,57 +76,52 @@ def _op(graph: IntegerGraph, name: str) -> Op:
 
 # -- edits (each on a deep copy) -----------------------------------------------------------
 
-def _words(param: str, change: Callable[[np.ndarray], np.ndarray]) -> Edit:
+def _on_copy(change: Callable[[IntegerGraph], None]) -> Edit:
+    """An edit that applies `change` to a deep copy of the graph (inputs in their order)."""
     def edit(graph):
         g = copy.deepcopy(graph)
-        g.params[param].words = np.ascontiguousarray(change(g.params[param].words)).astype(np.int64)
+        change(g)
         return g, None
     return edit
+
+
+def _words(param: str, change: Callable[[np.ndarray], np.ndarray]) -> Edit:
+    def apply(g):
+        g.params[param].words = np.ascontiguousarray(change(g.params[param].words)).astype(np.int64)
+    return _on_copy(apply)
 
 
 def _tensor_format(tensor: str, **changes) -> Edit:
-    def edit(graph):
-        g = copy.deepcopy(graph)
+    def apply(g):
         g.tensors[tensor].format = g.tensors[tensor].format.with_(**changes)
-        return g, None
-    return edit
+    return _on_copy(apply)
 
 
 def _param_format(param: str, **changes) -> Edit:
-    def edit(graph):
-        g = copy.deepcopy(graph)
+    def apply(g):
         g.params[param].format = g.params[param].format.with_(**changes)
-        return g, None
-    return edit
+    return _on_copy(apply)
 
 
 def _unsigned_param(param: str, tensor: str | None = None) -> Edit:
     """The words of `param` read as unsigned bit patterns (and `tensor`, which carries them)."""
-    def edit(graph):
-        g = copy.deepcopy(graph)
+    def apply(g):
         p = g.params[param]
         p.words, p.format = p.format.to_unsigned(p.words), p.format.with_(signed=False)
         if tensor is not None:
             g.tensors[tensor].format = g.tensors[tensor].format.with_(signed=False)
-        return g, None
-    return edit
+    return _on_copy(apply)
 
 
 def _no_offset(x: str, op: str, **x_changes) -> Edit:
-    def edit(graph):
-        g = copy.deepcopy(graph)
+    def apply(g):
         _op(g, op).attrs["offset"] = 0
         g.tensors[x].format = g.tensors[x].format.with_(**x_changes)
-        return g, None
-    return edit
+    return _on_copy(apply)
 
 
 def _attrs(op: str, **attrs) -> Edit:
-    def edit(graph):
-        g = copy.deepcopy(graph)
-        _op(g, op).attrs.update(attrs)
-        return g, None
-    return edit
+    return _on_copy(lambda g: _op(g, op).attrs.update(attrs))
 
 
 def _permuted(permutation: np.ndarray) -> Edit:
