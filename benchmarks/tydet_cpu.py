@@ -36,7 +36,8 @@ from toolchain.compress.degrade import degrade
 from toolchain.data.bin_scenes import write_dataset
 from toolchain.models import darknet
 from toolchain.pipelines import SCHEMAS
-from toolchain.pipelines.detector import dataset_root, fine_tune_settings, load_model, map_scores, read_split
+from toolchain.pipelines.detector import fine_tune_settings, map_scores
+from toolchain.pipelines.detector_folder import dataset_root, load_model, read_split
 from toolchain.train.checkpoint import digest
 from toolchain.train.detector import train_detector
 

@@ -1,8 +1,11 @@
 # A few seconds of the whole detector flow (seed 001), for the test suite.
 #
 # Everything is recipes/yolov3-tiny-cpu.yaml but a tiny network (width 0.125, 96 x 96) on
-# 40 small rendered scenes for 2 epochs: it checks that data, train and eval run and write
-# their files, not that the detector is good (benchmarks/detector_train_cpu.py does that).
+# 40 small rendered scenes for 2 epochs: it checks that data, train, eval, quantize, export
+# and verify run and write their files, not that the detector is good
+# (benchmarks/detector_train_cpu.py and benchmarks/detector_fixed_point.py do that). A
+# network trained for seconds finds next to nothing, so its deployed mAP is noise: the
+# verify gate here only asks that the files are made and scored.
 #
 # Run it:
 #   toolchain run recipes/yolov3-tiny-smoke.yaml
@@ -31,3 +34,12 @@ train:
 
 eval:
   draw: 4                  # test images drawn with their predicted boxes
+
+quantize:
+  calibration_images: 4    # training images the feature maps' exponents are chosen on
+
+verify:
+  sqnr_images: 4           # test images of the SQNR table and the profiling plot
+
+gate:
+  max_deployed_drop: 1.0   # verify: largest accepted drop from the float model (noise here, see above)

@@ -76,9 +76,57 @@ prune:                     # TYDET compression (toolchain prune): off while drop
   epochs: 10               # fine-tuning epochs after pruning (resumable); 0 = none
   lr_scale: 0.1            # fine-tuning learning rate, fraction of train.lr
 
-gate:                      # prune exits 1 when the fine-tuned model fails either bound
-  min_map50: 0.0           # lowest accepted test mAP@0.5
-  max_drop: 1.0            # largest accepted drop of test mAP@0.5 from the trained model
+quantize:                  # dynamic fixed point of the deployed model (toolchain quantize; seed 001), BN folded
+  norm: l2                 # error norm the per-tensor exponent search minimises: l1, l2 or linf
+  calibration_images: 16   # training images (spread over the split) the feature maps' exponents are chosen on
+  leaky_bits: 8            # width of leaky's multiplier m, slope m / 2^s nearest 0.1: 8 = 205/2048, 2 = shift-add 3/32, 1 = x >> 3
+  default:                 # formats of every layer, unless its kind (kinds) or its own entry (layers) says otherwise
+    weight_bits: 8         # folded conv weights
+    bias_bits: 16          # folded biases, pre-loaded into the accumulators
+    accumulator_bits: 32   # conv accumulators (saturate or wrap once, when written out)
+    activation_bits: 8     # each layer's output feature map (a head's: its raw words)
+    rounding: half_up      # floor, half_up (add half, then shift), half_even or toward_zero
+    overflow: saturate     # saturate or wrap
+  kinds:                   # overrides per kind of layer (same keys as default); null keeps the default
+    conv:                  # every [convolutional] layer
+      weight_bits: null    # folded conv weights
+      bias_bits: null      # folded biases
+      accumulator_bits: null # conv accumulators
+      activation_bits: null # output feature map
+      rounding: null       # rounding
+      overflow: null       # overflow
+    head:                  # the convolutions feeding a [yolo] layer, after conv
+      weight_bits: null    # folded conv weights
+      bias_bits: null      # folded biases
+      accumulator_bits: null # conv accumulators
+      activation_bits: null # output feature map
+      rounding: null       # rounding
+      overflow: null       # overflow
+    route:                 # the concatenation of a [route] of several layers
+      weight_bits: null    # folded conv weights
+      bias_bits: null      # folded biases
+      accumulator_bits: null # conv accumulators
+      activation_bits: null # output feature map
+      rounding: null       # rounding
+      overflow: null       # overflow
+  layers: {}               # overrides of one layer by name, e.g. layer15: {activation_bits: 16} (Darknet's layer index)
+
+export:                    # files for the accelerator (toolchain export)
+  tiles: [8, 8]            # [Tcout, Tcin] of WeightBuffer[Tcout][Tcin][K][K]: weights stored tile by tile, zero-padded
+  formats: [bin, mem, coe, mif, c]   # bin: weights.bin + index (every layer); mem/coe/mif: the small layers; c: header
+  rom_max_bits: 589824     # a parameter of at most this many bits also gets mem/coe/mif images (16 x 36 Kb block RAMs)
+  test_vectors: 2          # test images written as input words with their expected head words
+
+verify:                    # the bit-true check of the exported files (toolchain verify)
+  source: bin              # the files the engine rebuilds the graph from: bin or c
+  sqnr_images: 16          # test images the per-layer SQNR table and the profiling plot are measured on
+
+gate:                      # prune exits 1 when the fine-tuned model fails min_map50 / max_drop; verify when the deployed one fails the rest
+  min_map50: 0.0           # prune: lowest accepted test mAP@0.5
+  max_drop: 1.0            # prune: largest accepted drop of test mAP@0.5 from the trained model
+  metric: map50            # verify: the gated figure, map50 (mAP@0.5) or map50_95 (COCO mAP@[.5:.95])
+  min_deployed: 0.0        # verify: lowest accepted deployed (bit-true) value of the metric
+  max_deployed_drop: 0.005 # verify: largest accepted drop of the metric from the float model
 
 limits:                    # sizes checked before anything is allocated (a bad or hostile file fails with one line)
   image_pixels: 50000000   # largest image accepted, width x height from its header; larger ones are reported and skipped

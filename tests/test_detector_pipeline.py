@@ -19,7 +19,7 @@ from toolchain.cli import main
 from toolchain.data.detection_batches import DetectionImages
 from toolchain.data.detection_formats import read_yolo
 from toolchain.pipelines import SCHEMAS
-from toolchain.pipelines.detector import load_model
+from toolchain.pipelines.detector_folder import load_model
 
 SMOKE = "recipes/yolov3-tiny-smoke.yaml"
 

@@ -182,3 +182,42 @@ def test_test_vectors_hold_the_bus_words_in_order_and_the_engines_answers(tmp_pa
     assert sent[16:18] == [int(codes[1, 0]), int(codes[1, 1])]
     assert memory_files.read(tmp_path / "vectors_out.mem", "mem", 2, 7) == expected.tolist()
     assert (tmp_path / "vectors_in.mem").read_text().splitlines()[-1] == format(int(codes[6, 15]), "02x")
+
+
+# sha256 (first 16 hex digits, the toolchain version replaced by VERSION) of every file the MLP
+# writers produce for one fixed random core, recorded before the deployment stages were shared
+# by the families: the MLP's exported bytes must not change with them.
+PINNED_MLP_FILES = {
+    "bias1.coe": "b3d1f1f4e492b91c", "bias1.mem": "d529bdbdc05b68f5", "bias1.mif": "cd30a4337850b4f8",
+    "bias2.coe": "b843a5cc64cea9d4", "bias2.mem": "7511486218d8105a", "bias2.mif": "f93b8c6cfcc035f0",
+    "pin_core.h": "eff8e20ca0e3a8b2", "pin_core.v": "8260cbf5c5d9a138", "pin_core_pkg.vhd": "6596d4e9ce86d910",
+    "pin_tb.v": "cf91f098310cad9f", "rom1.coe": "7ad6d31312ed3dc4", "rom1.mem": "32f1a399309c027e",
+    "rom1.mif": "913b5fab50cd4ead", "rom2.coe": "1d5db46ff472ea55", "rom2.mem": "e5ec2eff74971dd8",
+    "rom2.mif": "1aca153269c38835", "rom3.coe": "32050c6db5592b1a", "rom3.mem": "1da55dba03c004b7",
+    "rom3.mif": "9feb2c298212cdac", "vectors_in.mem": "c0518bb2f9b41c01", "vectors_out.mem": "03f20fa164582184",
+}
+PINNED_MLP_MANIFEST = {"arithmetic": "1ce9c14d867f3908", "roms": "405c03ee9569dfe7", "graph": "d973d98a54e5e4aa"}
+
+
+def test_mlp_export_files_keep_their_recorded_bytes(tmp_path):
+    import json
+
+    from conftest import random_core
+
+    from toolchain import __version__
+    from toolchain.export import verilog_core
+
+    graph = random_core(np.random.default_rng(11))
+    levels = 1 << graph.tensors["codes"].format.bits
+    codes = np.random.default_rng(3).integers(0, levels, (6, graph.tensors["codes"].shape[0]))
+    expected = engine.run(graph, {"codes": codes}).words("class")
+    extra = test_vectors.write(tmp_path, codes, expected, graph.tensors["class"].format.bits)
+    extra |= verilog_core.write(graph, tmp_path, "pin", "blocked")
+    manifest = hardware_files.write(graph, tmp_path, "pin_core", "blocked", ["coe", "mem", "mif", "c", "vhdl"], {},
+                                    extra)
+    digest = lambda data: hashlib.sha256(data).hexdigest()[:16]
+    found = {name: digest((tmp_path / name).read_bytes().replace(__version__.encode(), b"VERSION"))
+             for name in PINNED_MLP_FILES}
+    assert found == PINNED_MLP_FILES
+    assert {key: digest(json.dumps(manifest[key], sort_keys=True).encode()) for key in PINNED_MLP_MANIFEST} \
+        == PINNED_MLP_MANIFEST

@@ -14,7 +14,7 @@ from toolchain.data.detection_formats import read_yolo
 from toolchain.models import darknet
 from toolchain.models.darknet_cfg import layer_sections, read_cfg
 from toolchain.pipelines import SCHEMAS
-from toolchain.pipelines.detector import _images, load_model
+from toolchain.pipelines.detector_folder import images_of, load_model
 
 SMOKE = "recipes/tydet-smoke.yaml"
 
@@ -38,7 +38,7 @@ def test_prune_writes_a_smaller_darknet_model_that_opencv_runs_alike(run_folder)
     model, _ = load_model(recipe, run_folder, "prune")
     assert darknet.count_parameters(model) == metrics["parameters"]["pruned"] < metrics["parameters"]["degraded"]
     samples, _ = read_yolo(run_folder / "data" / "dataset", "test")
-    batch = _images(recipe, samples[:2], model).batch(range(2))[0].contiguous()
+    batch = images_of(recipe, samples[:2], model).batch(range(2))[0].contiguous()
     net = cv2.dnn.readNetFromDarknet(str(run_folder / "prune" / "model.cfg"), str(run_folder / "prune" / "model.weights"))
     net.setInput(batch.numpy())
     with torch.no_grad():

@@ -4,7 +4,8 @@ The MLP's training plot follows MATLAB's performance plot: train, validation and
 per epoch on a log scale, with the best validation epoch marked. The detector's shows its
 loss terms per epoch and the validation mAP where it was measured; `pr_curves` its
 precision-recall curves per class; `detection_examples` draws test images with their
-labelled and predicted boxes.
+labelled and predicted boxes; `fixed_point_profile` a quantized detector's values per layer
+against the ranges of their formats.
 """
 
 from __future__ import annotations
@@ -186,6 +187,32 @@ def channels_per_layer(layers: dict, path: Path) -> None:
     ax.set_xlabel("conv layer")
     ax.set_ylabel("channels")
     ax.legend()
+    fig.tight_layout()
+    write_with(path, lambda tmp: fig.savefig(tmp, format="png"))
+    plt.close(fig)
+
+
+def fixed_point_profile(rows: list[dict], path: Path) -> None:
+    """Per layer, the histogram of the float model's |values| (log2) against the range of the
+    format chosen for it: its step (2^-exp) and its largest value, so a user sees what is
+    rounded away below and what saturates above.
+
+    `rows`: {"layer", "format", "log2_abs" (the values' log2 |x|, zeros left out), "step", "largest"}.
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.55 * len(rows) + 2), 4.5), dpi=100)
+    for x, row in enumerate(rows):
+        values = np.asarray(row["log2_abs"], np.float64)
+        if values.size:
+            counts, edges = np.histogram(values, bins=48)
+            widths = 0.8 * counts / max(counts.max(), 1)
+            centres = (edges[:-1] + edges[1:]) / 2
+            ax.barh(centres, widths, height=edges[1] - edges[0], left=x - 0.4, color="tab:blue", alpha=0.6)
+        ax.hlines([np.log2(row["step"]), np.log2(row["largest"])], x - 0.45, x + 0.45, color=["tab:orange", "tab:red"],
+                  linewidth=1.5)
+    ax.set_xticks(range(len(rows)), [f"{row['layer']}\n{row['format']}" for row in rows], fontsize=7)
+    ax.set_ylabel("log2 |value| of the float model")
+    ax.set_title("values per layer (blue) against the format: step (orange), largest value (red)", fontsize=10)
     fig.tight_layout()
     write_with(path, lambda tmp: fig.savefig(tmp, format="png"))
     plt.close(fig)

@@ -10,6 +10,14 @@ semantics, the LUT's addressing and the max circuit's tie rule. `ROUNDING_RULES`
 `OVERFLOW_RULES` spell out each mode as integer operations; the C header and the VHDL package
 carry the same constants (`source_headers`).
 
+The CNN's ops (`fixedpoint.cnn_ops`) are described the same way: a conv2d's weight shape,
+stride, pad (zeros outside the image), bias alignment, product and accumulator, whose exact
+sum saturates or wraps once, when it is written (a wide register, not dense's per-step MACs),
+with the bound that says whether it can overflow at all; a leaky's multiplier and shift and
+the requantize after it; a maxpool's window (padded positions never win); an upsample's
+stride; a concat's inputs in channel order. Each CNN op lists all its inputs under "inputs"
+(a list of tensor names; dense's "inputs" is its input count, kept as it was).
+
 The rules are the ones `fixedpoint.format` and `fixedpoint.engine` implement; a test rebuilds
 the datapath from this section and the ROM files alone and matches the engine word for word.
 """
@@ -18,7 +26,7 @@ from __future__ import annotations
 
 import re
 
-from toolchain.fixedpoint import engine
+from toolchain.fixedpoint import engine, exact
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op
 
@@ -118,7 +126,86 @@ def _argmax(graph: IntegerGraph, op: Op) -> dict:
                     "the running maximum is replaced by a greater or equal output: the highest index wins"}
 
 
-DESCRIBE = {"dense": _dense, "requantize": _requantize, "offset": _offset, "lut": _lut, "argmax": _argmax}
+# -- the CNN's ops (toolchain/fixedpoint/cnn_ops.py states their integer semantics) ---------------
+
+def _window(op: Op, k: int) -> dict:
+    """Stride, pad and the output-size rule shared by conv2d and maxpool."""
+    stride, pad = int(op.attrs["stride"]), [int(p) for p in op.attrs.get("pad", [0, 0, 0, 0])]
+    return {"stride": stride, "pad": pad,
+            "pad_order": "[top, left, bottom, right]",
+            "output_size": f"Hout = (H + {pad[0]} + {pad[2]} - {k}) // {stride} + 1, "
+                           f"Wout = (W + {pad[1]} + {pad[3]} - {k}) // {stride} + 1",
+            "position": (f"output (oy, ox) reads input row oy*{stride} - {pad[0]} + ky, "
+                         f"column ox*{stride} - {pad[1]} + kx")}
+
+
+def _conv2d(graph: IntegerGraph, op: Op) -> dict:
+    x, acc = graph.tensors[op.inputs[0]].format, graph.tensors[op.output].format
+    weight, bias = graph.param(op, "weight"), graph.param(op, "bias")
+    cout, cin, k, _ = weight.words.shape
+    preload = acc.requantize(bias.words, bias.format.exp)[0]
+    bound = exact.partial_sum_bound(exact.largest_word(x), weight.words.reshape(cout, -1).T, preload)
+    w = op.params["weight"]
+    return {
+        "inputs": list(op.inputs), "weight": w, "bias": op.params["bias"],
+        "weight_shape": [int(cout), int(cin), int(k), int(k)], "in_channels": int(cin), "out_channels": int(cout),
+        "kernel": int(k), "weight_index": f"{w}[co][ci][ky][kx] multiplies input channel ci into output channel co",
+        **_window(op, int(k)), "padding": "positions outside the image are 0",
+        "product": {"bits": x.bits + weight.format.bits, "exp": x.exp + weight.format.exp,
+                    "rule": "input word x signed integer product with the weight word, exact"},
+        "bias_alignment": bias_alignment(bias.format, acc),
+        "sum": (f"s[co, oy, ox] = preload[co] + the sum over ci < {cin}, ky < {k}, kx < {k} of "
+                f"x[ci, row, column] * {w}[co][ci][ky][kx], exact (in any order)"),
+        "accumulator": {"exp_rule": f"exp = {op.inputs[0]}.exp + {w}.exp = {acc.exp}", "overflow": acc.overflow,
+                        "when": ("once, when the exact sum is written out: the accumulator is a wide register, "
+                                 "no step saturates or wraps (unlike dense's serial MACs)"),
+                        "partial_sum_bound": bound, "can_overflow": bound > min(-acc.min_int, acc.max_int)},
+    }
+
+
+def _leaky(graph: IntegerGraph, op: Op) -> dict:
+    x, y = graph.tensors[op.inputs[0]].format, graph.tensors[op.output].format
+    m, s = int(op.attrs["multiplier"]), int(op.attrs["shift"])
+    shift = x.exp + s - y.exp                      # > 0: t has more fraction bits than y, shift right
+    xn = op.inputs[0]
+    scale = (f"t = {xn} << {s} where {xn} >= 0, {xn} * {m} where {xn} < 0; "
+             f"y = requantize(t) from exp {xn}.exp + {s} = {x.exp + s}: ")
+    return {"inputs": list(op.inputs), "multiplier": m, "shift": s, "slope": m / 2 ** s, "slope_text": f"{m} / 2^{s}",
+            "output_shift": abs(shift), "direction": "right" if shift > 0 else "left" if shift < 0 else "none",
+            "rounding": y.rounding if shift > 0 else "exact", "overflow": y.overflow,
+            "rule": scale + (f"{op.output} = {y.overflow}_{y.bits}(round_{y.rounding}(t >> {shift}))" if shift > 0
+                             else f"{op.output} = {y.overflow}_{y.bits}(t << {-shift})")}
+
+
+def _maxpool(graph: IntegerGraph, op: Op) -> dict:
+    size = int(op.attrs["size"])
+    return {"inputs": list(op.inputs), "size": size, **_window(op, size),
+            "padding": ("padded positions are ignored (never win): the max is over the window's positions "
+                        "inside the image"),
+            "rule": f"{op.output}[c, oy, ox] = the largest {op.inputs[0]} word of the window; "
+                    "the output format is the input's, no word changes"}
+
+
+def _upsample(graph: IntegerGraph, op: Op) -> dict:
+    stride = int(op.attrs["stride"])
+    return {"inputs": list(op.inputs), "stride": stride,
+            "rule": f"{op.output}[c, oy, ox] = {op.inputs[0]}[c, oy // {stride}, ox // {stride}] "
+                    f"(nearest neighbour: each word repeated {stride} x {stride}; the format is the input's)"}
+
+
+def _concat(graph: IntegerGraph, op: Op) -> dict:
+    channels, first = [], 0
+    for name in op.inputs:
+        count = int(graph.tensors[name].shape[0])
+        channels.append({"input": name, "channels": f"{first}..{first + count - 1}"})
+        first += count
+    return {"inputs": list(op.inputs), "axis": "channel", "channels": channels,
+            "rule": (f"{op.output} = {', '.join(op.inputs)} stacked on the channel axis in this order; every input "
+                     "has the output's format (bits, exp, signedness), so no word changes")}
+
+
+DESCRIBE = {"dense": _dense, "requantize": _requantize, "offset": _offset, "lut": _lut, "argmax": _argmax,
+            "conv2d": _conv2d, "leaky": _leaky, "maxpool": _maxpool, "upsample": _upsample, "concat": _concat}
 
 
 def arithmetic(graph: IntegerGraph) -> dict:
@@ -171,6 +258,8 @@ def constants(graph: IntegerGraph) -> list[tuple[str, int, str]]:
             rows.append((f"{prefix}_DEPTH", described["depth"], described["addressing"]))
         elif op.kind == "argmax":
             rows.append((f"{prefix}_TIES_FIRST", int(described["ties"] == "first"), described["rule"]))
+        else:
+            rows += _cnn_rows(prefix, op.kind, described)
     bus = graph.meta.get("bus")
     if bus:
         rows += [("BUS_WIDTH", bus["input"]["width"], "bits of an input bus word"),
@@ -178,6 +267,38 @@ def constants(graph: IntegerGraph) -> list[tuple[str, int, str]]:
                  ("BUS_WORDS_PER_SAMPLE", bus["input"]["words_per_sample"], bus["input"]["word_order"])]
     if "cycles" in graph.meta:
         rows.append(("CYCLES_TOTAL", graph.meta["cycles"]["total"], "clocks from word 0 taken to the class out"))
+    return rows
+
+
+def _signed_shift(shift: int, direction: str) -> int:
+    return -shift if direction == "left" else shift
+
+
+def _cnn_rows(prefix: str, kind: str, described: dict) -> list[tuple[str, int, str]]:
+    """The constants of a CNN op (concat has none: it moves no word)."""
+    rows = []
+    if kind == "conv2d":
+        alignment = described["bias_alignment"]
+        rows += [(f"{prefix}_IN_CHANNELS", described["in_channels"], ""),
+                 (f"{prefix}_OUT_CHANNELS", described["out_channels"], ""),
+                 (f"{prefix}_KERNEL", described["kernel"], "K of the (Cout, Cin, K, K) weight")]
+    if kind == "maxpool":
+        rows.append((f"{prefix}_SIZE", described["size"], "the window is SIZE x SIZE"))
+    if kind in ("conv2d", "maxpool", "upsample"):
+        rows.append((f"{prefix}_STRIDE", described["stride"], ""))
+    if kind in ("conv2d", "maxpool"):
+        rows += [(f"{prefix}_PAD_{side}", pad, described["padding"])
+                 for side, pad in zip(("TOP", "LEFT", "BOTTOM", "RIGHT"), described["pad"])]
+    if kind == "conv2d":
+        rows += [(f"{prefix}_BIAS_SHIFT", _signed_shift(alignment["shift"], alignment["direction"]), alignment["rule"]),
+                 (f"{prefix}_CAN_OVERFLOW", int(described["accumulator"]["can_overflow"]),
+                  f"no sum exceeds {described['accumulator']['partial_sum_bound']} in size")]
+    if kind == "leaky":
+        rows += [(f"{prefix}_MULTIPLIER", described["multiplier"], f"slope {described['slope_text']} for x < 0"),
+                 (f"{prefix}_SLOPE_SHIFT", described["shift"], "slope = MULTIPLIER / 2^SLOPE_SHIFT; x >= 0 is "
+                                                               "shifted left by it"),
+                 (f"{prefix}_SHIFT", _signed_shift(described["output_shift"], described["direction"]),
+                  described["rule"])]
     return rows
 
 

@@ -45,8 +45,22 @@ def file_stem(name: str) -> str:
     return _identifier(name).lower()
 
 
+def _decimal(values: np.ndarray) -> list[str]:
+    """Each word as decimal text, without a Python call per word where the words are narrow:
+    the text of every value in their range is made once and looked up (a CNN's 8-bit weights
+    are millions of words over 256 values)."""
+    flat = np.asarray(values).ravel()
+    if flat.size > 1 << 16:
+        low, high = int(flat.min()), int(flat.max())
+        if high - low < 1 << 16:
+            table = np.array([str(v) for v in range(low, high + 1)], dtype=object)
+            return table[flat.astype(np.int64) - low].tolist()
+    return list(map(str, flat.tolist()))
+
+
 def _rows(values: np.ndarray, per_line: int = 16) -> list[str]:
-    flat = [str(int(v)) for v in values.ravel()]
+    """The words as decimal text, `per_line` to a row."""
+    flat = _decimal(values)
     return [", ".join(flat[i:i + per_line]) for i in range(0, len(flat), per_line)]
 
 
@@ -101,33 +115,58 @@ def vhdl_package(graph: IntegerGraph, name: str, version: str) -> str:
     return "\n".join(lines + [f"end package {package};", ""])
 
 
-def _parse_numbers(path: Path, text: str, start: int, body: str, depth: int, what: str) -> np.ndarray:
-    line = text.count("\n", 0, start) + 1
-    items = [item.strip() for item in body.replace("\n", " ").split(",") if item.strip()]
+def _parse_numbers(path: Path, text: str, start: int, body_start: int, body: str, depth: int,
+                   what: str) -> np.ndarray:
+    """The comma-separated integers of an array body (a trailing comma allowed); `start` is where
+    the array's declaration begins in `text`, `body_start` where its body does (for line numbers)."""
+    items = body.split(",")
+    if items and not items[-1].strip():
+        items.pop()                                # the C rows' trailing comma
     try:
-        values = np.asarray([int(item) for item in items], np.int64)
-    except ValueError:
-        bad = next(item for item in items if not re.fullmatch(r"-?\d+", item))
-        raise UserError(f"{path}:{line}: {what}: {bad!r} is not an integer") from None
+        values = np.array(list(map(int, items)), np.int64)
+    except (ValueError, OverflowError):            # an empty, malformed or too large item: find and name it
+        values = _parse_slowly(path, text, body_start, body, what)
     if len(values) != depth:
+        line = text.count("\n", 0, start) + 1
         raise UserError(f"{path}:{line}: {what} holds {len(values)} words, declared {depth}")
     return values
+
+
+def _parse_slowly(path: Path, text: str, body_start: int, body: str, what: str) -> np.ndarray:
+    """Item by item, as `int` reads them: empty items are skipped (as they always were); the first
+    bad one is named with its own line."""
+    values, position = [], 0
+    for raw in body.split(","):
+        item = raw.strip()
+        if item:
+            try:
+                value = int(item)
+                problem = None if -(1 << 63) <= value < 1 << 63 else "does not fit 64 bits"
+            except ValueError:
+                problem = "is not an integer"
+            if problem:
+                line = text.count("\n", 0, body_start + position + len(raw) - len(raw.lstrip())) + 1
+                raise UserError(f"{path}:{line}: {what}: {item!r} {problem}")
+            values.append(value)
+        position += len(raw) + 1
+    return np.asarray(values, np.int64)
 
 
 def read_c(path: Path, param: str) -> np.ndarray:
     text = read_tagged(path, "/*")
     p = _identifier(param)
-    match = re.search(rf"static const int\d+_t {p}\[(\d+)\] = \{{(.*?)\}};", text, re.S)
-    if not match:
+    match = re.search(rf"static const int\d+_t {p}\[(\d+)\] = \{{", text)
+    end = text.find("};", match.end()) if match else -1       # str.find: a regex scan of megabytes is slow
+    if end < 0:
         raise UserError(f"{path}: no array {p} (truncated or edited?)")
-    return _parse_numbers(path, text, match.start(), match.group(2), int(match.group(1)), p)
+    return _parse_numbers(path, text, match.start(), match.end(), text[match.end():end], int(match.group(1)), p)
 
 
 def read_vhdl(path: Path, param: str) -> np.ndarray:
     text = read_tagged(path, "--")
     p = _identifier(param)
-    match = re.search(rf"array \(0 to (\d+)\) of integer range -?\d+ to -?\d+;\s*constant {p} : \w+ := \((.*?)\);",
-                      text, re.S)
-    if not match:
+    match = re.search(rf"array \(0 to (\d+)\) of integer range -?\d+ to -?\d+;\s*constant {p} : \w+ := \(", text)
+    end = text.find(");", match.end()) if match else -1
+    if end < 0:
         raise UserError(f"{path}: no constant {p} (truncated or edited?)")
-    return _parse_numbers(path, text, match.start(), match.group(2), int(match.group(1)) + 1, p)
+    return _parse_numbers(path, text, match.start(), match.end(), text[match.end():end], int(match.group(1)) + 1, p)

@@ -10,12 +10,16 @@ i. A wrapping accumulator gives the exact sum modulo 2^bits whatever the order, 
 matrix product serves; a saturating one needs the step order only if some partial sum can
 leave the range, and then the engine steps through the inputs as the MACs do.
 
-`run(graph, inputs)` returns every tensor's words and, per tensor, the number of words that
-had to be saturated or wrapped on the way into it (its saturation events).
+`run(graph, inputs)` returns every tensor's words (or those named in `keep`) and, per
+tensor, the number of words that had to be saturated or wrapped on the way into it (its
+saturation events). Samples go through in chunks that hold at most `MEMORY_WORDS` words
+of all tensors together, and a tensor no later op reads is dropped as soon as it is not
+needed (unless kept): a CNN's feature maps of hundreds of images never sit in memory at once.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,32 +40,47 @@ class Run:
         return self.values[name].to(torch.int64).numpy()
 
 
+MEMORY_WORDS = 1 << 25          # words of all tensors of one chunk: 32 M (128 MB in float32)
+MOST_SAMPLES = 1 << 14          # samples per chunk at most (a chunk of small vectors stays in cache)
+
+
+def chunk_size(graph: IntegerGraph) -> int:
+    """Samples per chunk: as many as keep every tensor of the chunk within MEMORY_WORDS."""
+    per_sample = sum(max(1, math.prod(t.shape)) for t in graph.tensors.values())
+    return max(1, min(MOST_SAMPLES, MEMORY_WORDS // per_sample))
+
+
 def run(graph: IntegerGraph, inputs: dict[str, np.ndarray | torch.Tensor], keep: list[str] | None = None,
-        chunk: int = 1 << 14) -> Run:
-    """Run the graph on a batch of input words (first axis = samples), in chunks that stay in
-    cache; return the tensors named in `keep` (default: all of them)."""
+        chunk: int | None = None) -> Run:
+    """Run the graph on a batch of input words (first axis = samples), `chunk` samples at a
+    time (default `chunk_size`); return the tensors named in `keep` (default: all of them)."""
     count = len(next(iter(inputs.values())))
-    keep = list(graph.tensors) if keep is None else keep
+    keep = list(graph.tensors) if keep is None else list(keep)
+    chunk = chunk or chunk_size(graph)
     tensors = {name: torch.as_tensor(np.asarray(words)) for name, words in inputs.items()}
     pieces: list[Run] = []
     for start in range(0, max(count, 1), chunk):
         batch = {name: words[start:start + chunk] for name, words in tensors.items()}
-        piece = _run_chunk(graph, batch)
+        piece = _run_chunk(graph, batch, set(keep))
         pieces.append(Run({name: piece.values[name] for name in keep}, piece.saturated))
     values = {name: torch.cat([p.values[name] for p in pieces]) for name in keep}
     saturated = {name: sum(p.saturated[name] for p in pieces) for name in pieces[0].saturated}
     return Run(values, saturated)
 
 
-def _run_chunk(graph: IntegerGraph, inputs: dict[str, torch.Tensor]) -> Run:
+def _run_chunk(graph: IntegerGraph, inputs: dict[str, torch.Tensor], keep: set[str]) -> Run:
+    last_read = {name: i for i, op in enumerate(graph.ops) for name in op.inputs}
     values = {}
     for name in graph.inputs:
         fmt = graph.tensors[name].format
         values[name] = inputs[name].to(exact_dtype(largest_word(fmt) + 1))
     saturated = {}
-    for op in graph.ops:
+    for i, op in enumerate(graph.ops):
         out_fmt = graph.tensors[op.output].format
         values[op.output], saturated[op.output] = KERNELS[op.kind](graph, op, [values[n] for n in op.inputs], out_fmt)
+        for name in set(op.inputs):
+            if last_read[name] == i and name not in keep:
+                del values[name]
     return Run(values, saturated)
 
 

@@ -8,6 +8,9 @@
     verify    the exported files run bit-true; accuracy and the gate      -> <out>/verify[-DIR]/
     run       all of them in order
 
+quantize, export and verify are the shared deployment stages (`pipelines/deployment.py`);
+`Deployment` below is this family's adapter to them.
+
 Each stage writes its resolved recipe, metrics.json and stage.json (the keys and earlier
 results it was made from, `STAGES`) into its folder and returns the one line the CLI prints;
 a stage that reads an earlier stage's results first checks that they fit its recipe.
@@ -22,9 +25,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from toolchain import artifacts, gate, plots, provenance
+from toolchain import plots, provenance
 from toolchain.data import image_folder, wooden_pieces
-from toolchain.errors import RunFailure, UserError
+from toolchain.errors import UserError
 from toolchain.export import coverage_vectors, hardware_files, onnx_mlp, test_vectors, verilog_core
 from toolchain.features.dataset_codes import Encoded, encode
 from toolchain.fixedpoint import engine
@@ -33,6 +36,7 @@ from toolchain.hw import mlp_core, rtl_simulation
 from toolchain.metrics.classification import MISS, classification_report
 from toolchain.models.mlp import MLP, build
 from toolchain.parallel import ordered_map
+from toolchain.pipelines import deployment
 from toolchain.pipelines.chaincode_schema import SCHEMA
 from toolchain.pipelines.timing import timed
 from toolchain.train import checkpoint
@@ -241,43 +245,43 @@ def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
             f"{report['misses']} misses{_skipped(encoded)}), MSE {report['mse']:.4f} -> {folder}")
 
 
-def quantize(recipe, out: Path) -> str:
-    """Dynamic fixed point of the trained MLP into the core's integer graph (calibrated on train)."""
-    folder = out / "quantize"
-    inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe), "train")
-    model, saved = load_model(out, recipe)
-    encoded = encoded_split(recipe, out, saved["classes"], "train")
-    codes = encoded.codes[encoded.found]
-    if not len(codes):
-        raise UserError(f"{dataset_root(recipe, out)}: no training image gives codes to calibrate on")
-    graph = mlp_core.build_graph(model, codes, recipe.hardware, recipe.quantize, saved["classes"])
-    graph.save(folder)
-    deployed = engine.run(graph, {"codes": codes})
-    floating = float_classes(model, codes)
-    agreement = float((deployed.words("class") == floating).mean())
-    cycles = graph.meta["cycles"]
-    metrics = {
-        "formats": {name: str(t.format) for name, t in graph.tensors.items()}
-                   | {name: str(p.format) for name, p in graph.params.items()},
-        "cycles": cycles, "latency_us": cycles["total"] / recipe.hardware.clock_mhz,
-        "calibration": {"samples": int(len(codes)), "agreement_with_float": agreement,
-                        "saturated": deployed.saturated},
-    }
-    STAGES.record(folder, "quantize", recipe, metrics, inputs, ("graph.json", "graph.npz"))
-    f = metrics["formats"]
-    return (f"quantize: ROM1 {f['rom1']}, ROM2 {f['rom2']}, ROM3 address {f['address']} -> {f['h']}; "
-            f"{cycles['total']} cycles ({metrics['latency_us']:.2f} us at {recipe.hardware.clock_mhz:g} MHz); "
-            f"train-split agreement with float {agreement:.4f} -> {folder}")
+class Deployment:
+    """The chain-code MLP's adapter to the deployment stages (`pipelines/deployment.py`)."""
 
+    stages = STAGES
 
-def export(recipe, out: Path) -> str:
-    """ROM images, headers, the float ONNX model and test vectors, from the integer graph."""
-    inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe), "train", "quantize")
-    graph = IntegerGraph.load(out / "quantize")
-    model, saved = load_model(out, recipe)
-    folder = out / "export"
-    with artifacts.staged_folder(folder) as tmp:
-        onnx_mlp.export_mlp(model, tmp / "mlp.onnx")
+    def model_stage(self, recipe) -> str:
+        return "train"
+
+    def quantize(self, recipe, out: Path) -> deployment.Quantized:
+        """Dynamic fixed point of the trained MLP into the core's integer graph (calibrated on train)."""
+        model, saved = load_model(out, recipe)
+        encoded = encoded_split(recipe, out, saved["classes"], "train")
+        codes = encoded.codes[encoded.found]
+        if not len(codes):
+            raise UserError(f"{dataset_root(recipe, out)}: no training image gives codes to calibrate on")
+        graph = mlp_core.build_graph(model, codes, recipe.hardware, recipe.quantize, saved["classes"])
+        deployed = engine.run(graph, {"codes": codes})
+        floating = float_classes(model, codes)
+        agreement = float((deployed.words("class") == floating).mean())
+        cycles = graph.meta["cycles"]
+        metrics = {
+            "formats": {name: str(t.format) for name, t in graph.tensors.items()}
+                       | {name: str(p.format) for name, p in graph.params.items()},
+            "cycles": cycles, "latency_us": cycles["total"] / recipe.hardware.clock_mhz,
+            "calibration": {"samples": int(len(codes)), "agreement_with_float": agreement,
+                            "saturated": deployed.saturated},
+        }
+        f = metrics["formats"]
+        line = (f"ROM1 {f['rom1']}, ROM2 {f['rom2']}, ROM3 address {f['address']} -> {f['h']}; "
+                f"{cycles['total']} cycles ({metrics['latency_us']:.2f} us at {recipe.hardware.clock_mhz:g} MHz); "
+                f"train-split agreement with float {agreement:.4f}")
+        return deployment.Quantized(graph, metrics, line)
+
+    def export(self, recipe, out: Path, graph: IntegerGraph, folder: Path) -> deployment.Exported:
+        """ROM images, headers, the float ONNX model, test vectors and the Verilog core."""
+        model, saved = load_model(out, recipe)
+        onnx_mlp.export_mlp(model, folder / "mlp.onnx")
         extra = {"mlp.onnx": "the float network as ONNX (input codes, output class scores)"}
         coverage = None
         if recipe.export.test_vectors or recipe.export.coverage_vectors:
@@ -286,23 +290,74 @@ def export(recipe, out: Path) -> str:
             # Test-split samples first, then vectors that make each usual hardware mistake visible.
             codes, coverage = coverage_vectors.choose(graph, samples, recipe.seed, recipe.export.coverage_vectors)
             expected = engine.run(graph, {"codes": codes}).words("class")
-            extra |= test_vectors.write(tmp, codes, expected, graph.tensors["class"].format.bits)
+            extra |= test_vectors.write(folder, codes, expected, graph.tensors["class"].format.bits)
         if recipe.export.rtl:
-            extra |= verilog_core.write(graph, tmp, recipe.name, recipe.export.layout)   # <name>_core.v, <name>_tb.v
-        manifest = hardware_files.write(graph, tmp, f"{recipe.name}_core", recipe.export.layout,
+            extra |= verilog_core.write(graph, folder, recipe.name, recipe.export.layout)  # <name>_core.v, _tb.v
+        manifest = hardware_files.write(graph, folder, f"{recipe.name}_core", recipe.export.layout,
                                         recipe.export.formats, recipe.to_dict(), extra)
-    metrics = {"files": manifest["files"], "layout": recipe.export.layout,
-               "roms": {name: {k: rom[k] for k in ("depth", "width", "format", "layout")}
-                        for name, rom in manifest["roms"].items()},
-               "coverage": coverage}
-    STAGES.record(folder, "export", recipe, metrics, inputs, ("manifest.json",))
-    line = f"export: {len(manifest['files'])} files, {recipe.export.layout} layout"
-    if coverage:
-        line += (f"; {coverage['vectors']} test vectors ({coverage['samples']} test-split), "
-                 f"{sum(isinstance(v, int) for v in coverage['mutants'].values())} of "
-                 f"{len(coverage['mutants']) - sum(isinstance(v, str) for v in coverage['mutants'].values())} "
-                 f"hardware mistakes caught, {coverage['exact_ties']} exact ties")
-    return line + f" -> {folder}"
+        metrics = {"layout": recipe.export.layout,
+                   "roms": {name: {k: rom[k] for k in ("depth", "width", "format", "layout")}
+                            for name, rom in manifest["roms"].items()},
+                   "coverage": coverage}
+        line = f"{recipe.export.layout} layout"
+        if coverage:
+            line += (f"; {coverage['vectors']} test vectors ({coverage['samples']} test-split), "
+                     f"{sum(isinstance(v, int) for v in coverage['mutants'].values())} of "
+                     f"{len(coverage['mutants']) - sum(isinstance(v, str) for v in coverage['mutants'].values())} "
+                     f"hardware mistakes caught, {coverage['exact_ties']} exact ties")
+        return deployment.Exported(manifest, metrics, line)
+
+    def read_export(self, recipe, folder: Path) -> IntegerGraph:
+        rtl = recipe.verify.source == "rtl"
+        if rtl and not rtl_simulation.available():
+            raise UserError(rtl_simulation.MISSING)
+        return hardware_files.read(folder, "mem" if rtl else recipe.verify.source)
+
+    def score(self, recipe, out: Path, graph: IntegerGraph, folder_of, data_dir: Path | None) -> deployment.Scored:
+        """The exported graph's classes (or the simulated Verilog core's) beside the float network's."""
+        model, saved = load_model(out, recipe)
+        classes = graph.meta["classes"]
+        encoded, suffix, what = _evaluation_set(recipe, out, classes, data_dir)
+        scored = encoded.readable
+        found = encoded.found
+        deployed = np.full(len(encoded.paths), MISS, np.int64)
+        floating = np.full(len(encoded.paths), MISS, np.int64)
+        run_ = engine.run(graph, {"codes": encoded.codes[found]})
+        deployed[found] = run_.words("class")
+        simulated = (_simulate_rtl(graph, out / "export", encoded.codes[found], deployed[found])
+                     if recipe.verify.source == "rtl" else None)
+        if simulated:
+            deployed[found] = simulated.answers
+        floating[found] = float_classes(model, encoded.codes[found])
+        deployed_report = classification_report(encoded.labels[scored], deployed[scored], classes)
+        float_report = classification_report(encoded.labels[scored], floating[scored], classes)
+        agreement = float((deployed[found] == floating[found]).mean()) if found.any() else 0.0
+        report = {
+            "data": what, "source": recipe.verify.source,
+            "float_accuracy": float_report["accuracy"], "deployed_accuracy": deployed_report["accuracy"],
+            "difference": deployed_report["accuracy"] - float_report["accuracy"], "agreement": agreement,
+            "per_class": deployed_report["per_class"], "confusion": deployed_report["confusion"],
+            "float_per_class": float_report["per_class"], "classes": classes,
+            "saturated": run_.saturated, "count": deployed_report["count"], "preprocessing": _preprocessing(encoded),
+        }
+        failure = None
+        if simulated:
+            report["rtl"] = {"samples": int(found.sum()), "mismatches_with_engine": simulated.mismatches,
+                             "cycles": simulated.cycles, "cycles_promised": graph.meta["cycles"]["total"]}
+            if simulated.mismatches or simulated.cycles != graph.meta["cycles"]["total"]:
+                failure = (f"the Verilog core answered {simulated.mismatches} samples unlike the engine, in "
+                           f"{simulated.cycles} clocks (promised {graph.meta['cycles']['total']})")
+        plots.confusion_matrix(report["confusion"], classes, f"deployed, {what}: accuracy "
+                               f"{report['deployed_accuracy']:.3f}", folder_of(suffix) / "confusion.png")
+        figure = deployment.Gate("deployed accuracy", report["deployed_accuracy"], report["float_accuracy"],
+                                 recipe.gate.min_deployed_accuracy, "gate.min_deployed_accuracy", recipe.gate.max_drop)
+        line = (f"{what} deployed accuracy {report['deployed_accuracy']:.4f} (float "
+                f"{report['float_accuracy']:.4f}, difference {report['difference']:+.4f}), agreement "
+                f"{agreement:.4f}, {sum(run_.saturated.values())} saturations{_skipped(encoded)}, "
+                + (f"simulated in Icarus Verilog in {simulated.seconds:.1f} s ({simulated.mismatches} mismatches "
+                   f"with the engine, {simulated.cycles} clocks per sample)" if simulated
+                   else f"read from {recipe.verify.source}"))
+        return deployment.Scored(report, suffix, figure, failure, line)
 
 
 def _simulate_rtl(graph: IntegerGraph, export_folder: Path, codes: np.ndarray, expected: np.ndarray):
@@ -317,58 +372,8 @@ def _simulate_rtl(graph: IntegerGraph, export_folder: Path, codes: np.ndarray, e
                                        work / "sim")
 
 
-def verify(recipe, out: Path, data_dir: Path | None = None) -> str:
-    """Run the exported files bit-true on the test split (or --data DIR) and apply the gate."""
-    inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe, data_dir), "train", "export")
-    rtl = recipe.verify.source == "rtl"
-    if rtl and not rtl_simulation.available():
-        raise UserError(rtl_simulation.MISSING)
-    graph = hardware_files.read(out / "export", "mem" if rtl else recipe.verify.source)
-    model, saved = load_model(out, recipe)
-    classes = graph.meta["classes"]
-    encoded, suffix, what = _evaluation_set(recipe, out, classes, data_dir)
-    folder = out / f"verify{suffix}"
-    scored = encoded.readable
-    found = encoded.found
-    deployed = np.full(len(encoded.paths), MISS, np.int64)
-    floating = np.full(len(encoded.paths), MISS, np.int64)
-    run_ = engine.run(graph, {"codes": encoded.codes[found]})
-    deployed[found] = run_.words("class")
-    simulated = _simulate_rtl(graph, out / "export", encoded.codes[found], deployed[found]) if rtl else None
-    if simulated:
-        deployed[found] = simulated.answers
-    floating[found] = float_classes(model, encoded.codes[found])
-    deployed_report = classification_report(encoded.labels[scored], deployed[scored], classes)
-    float_report = classification_report(encoded.labels[scored], floating[scored], classes)
-    agreement = float((deployed[found] == floating[found]).mean()) if found.any() else 0.0
-    report = {
-        "data": what, "source": recipe.verify.source,
-        "float_accuracy": float_report["accuracy"], "deployed_accuracy": deployed_report["accuracy"],
-        "difference": deployed_report["accuracy"] - float_report["accuracy"], "agreement": agreement,
-        "per_class": deployed_report["per_class"], "confusion": deployed_report["confusion"],
-        "float_per_class": float_report["per_class"], "classes": classes,
-        "saturated": run_.saturated, "count": deployed_report["count"], "preprocessing": _preprocessing(encoded),
-    }
-    if simulated:
-        report["rtl"] = {"samples": int(found.sum()), "mismatches_with_engine": simulated.mismatches,
-                         "cycles": simulated.cycles, "cycles_promised": graph.meta["cycles"]["total"]}
-    plots.confusion_matrix(report["confusion"], classes, f"deployed, {what}: accuracy "
-                           f"{report['deployed_accuracy']:.3f}", folder / "confusion.png")
-    failure = gate.check(report, recipe.gate)
-    if simulated and (simulated.mismatches or simulated.cycles != graph.meta["cycles"]["total"]):
-        failure = (f"the Verilog core answered {simulated.mismatches} samples unlike the engine, in "
-                   f"{simulated.cycles} clocks (promised {graph.meta['cycles']['total']})")
-    report["gate"] = {"passed": failure is None, "reason": failure, **recipe.gate.to_dict()}
-    STAGES.record(folder, "verify", recipe, report, inputs)
-    line = (f"verify: {what} deployed accuracy {report['deployed_accuracy']:.4f} (float "
-            f"{report['float_accuracy']:.4f}, difference {report['difference']:+.4f}), agreement "
-            f"{agreement:.4f}, {sum(run_.saturated.values())} saturations{_skipped(encoded)}, "
-            + (f"simulated in Icarus Verilog in {simulated.seconds:.1f} s ({simulated.mismatches} mismatches with "
-               f"the engine, {simulated.cycles} clocks per sample)" if simulated else f"read from {recipe.verify.source}") + f" -> {folder}")
-    if failure:
-        print(line)
-        raise RunFailure(f"gate: {failure}")
-    return line + "; gate passed"
+DEPLOYMENT = Deployment()
+quantize, export, verify = (deployment.commands(DEPLOYMENT)[name] for name in ("quantize", "export", "verify"))
 
 
 def run(recipe, out: Path) -> str:

@@ -11,11 +11,18 @@
     eval   mAP@0.5 (Darknet's rules), COCO mAP@[.5:.95], per class, PR curves, of the
            pruned model if the recipe prunes, on the test split or --data DIR
                                                                          -> <out>/eval[-DIR]/
-    run    data + train (+ prune) + eval
+    quantize  the eval'd model in the accelerator's dynamic fixed point   -> <out>/quantize/
+    export    weights.bin + index, block-RAM images, C header, vectors     -> <out>/export/
+    verify    bit-true mAP from the exported files, SQNR per layer, gate   -> <out>/verify[-DIR]/
+    run    data + train (+ prune) + eval + quantize + export + verify
+
+quantize, export and verify are the shared deployment stages (`pipelines/deployment.py`),
+through this family's adapter (`pipelines/detector_deployment.py`).
 
 Every stage of the network reads and writes the one model description: the Darknet cfg
 (`toolchain/models/darknet_cfg.py`) with its weights. Each stage records the keys and earlier
-results it was made from (`STAGES`, see toolchain/provenance.py) and checks those it reads.
+results it was made from (`STAGES`, in pipelines/detector_folder.py; see
+toolchain/provenance.py) and checks those it reads.
 """
 
 from __future__ import annotations
@@ -31,12 +38,15 @@ from toolchain.compress.degrade import degrade
 from toolchain.data import anchors as anchor_fit
 from toolchain.data import bin_scenes, detection_formats
 from toolchain.data.bin_scenes import SPLITS
-from toolchain.data.detection_batches import DetectionImages
 from toolchain.data.image_folder import split_order
 from toolchain.errors import RunFailure, UserError
 from toolchain.metrics.detection import without_curves
 from toolchain.models import darknet, darknet_cfg
 from toolchain.evaluation.detector import evaluate_images, head_contributions
+from toolchain.pipelines import deployment
+from toolchain.pipelines.detector_deployment import DEPLOYMENT
+from toolchain.pipelines.detector_folder import (STAGES, dataset_root, evaluation_set, images_of, load_model,
+                                                model_limits, model_stage, prunes, read_split)
 from toolchain.pipelines.detector_schema import SCHEMA
 from toolchain.pipelines.timing import timed
 from toolchain.train import checkpoint
@@ -45,49 +55,12 @@ from toolchain.train.detector import init_head_priors, train_detector
 
 __all__ = ["SCHEMA", "COMMANDS"]
 
-# The recipe keys that decide each stage's result (each includes those of the stages it reads).
-_TRAIN = ("seed", "data", "model", "train")
-# prune's head table (and so auto_drop_below's choice) is scored with the eval settings.
-_PRUNE = _TRAIN + ("prune", "eval.conf", "eval.nms_iou", "eval.threshold")
-STAGES = provenance.Stages({"data": ("seed", "data"), "train": _TRAIN, "prune": _PRUNE, "eval": _PRUNE + ("eval",),
-                            "anchors": ("seed", "data", "model.cfg", "model.size")},
-                           ignored=("train.threads", "train.checkpoint_every"))
 _MODEL_FILES = ("model.cfg", "model.weights", "model.onnx")   # last.pt is checked as a checkpoint first
-
-
-def prunes(recipe) -> bool:
-    """Whether the recipe compresses the trained model (then eval, and later stages, use the pruned one)."""
-    p = recipe.prune
-    return bool(p.drop_heads) or p.auto_drop_below is not None or p.rule != "none"
-
-
-def _model_stage(recipe) -> str:
-    return "prune" if prunes(recipe) else "train"
-
-
-def dataset_root(recipe, out: Path) -> Path:
-    return Path(recipe.data.path) if recipe.data.path else out / "data" / "dataset"
 
 
 def _relative_to_recipe(recipe, path: str) -> Path:
     path = Path(path)
     return path if path.is_absolute() else recipe.source.parent / path
-
-
-def read_split(recipe, root: Path, split: str, required: bool = True, problems: list | None = None) -> list:
-    """One split's labelled images; every skipped image is printed (and added to `problems`)."""
-    try:
-        samples, found = detection_formats.read_yolo(root, split, workers=recipe.workers,
-                                                     max_pixels=recipe.limits.image_pixels)
-    except UserError:
-        if required:
-            raise
-        return []
-    for line in found:
-        print(f"skipped {line}")
-    if problems is not None:
-        problems += found
-    return samples
 
 
 def data(recipe, out: Path, convert: Path | None = None) -> str:
@@ -149,11 +122,6 @@ def _recipe_cfg(recipe) -> list:
     return sections
 
 
-def _model_limits(recipe) -> dict:
-    return {"max_parameters": recipe.limits.model_parameters,
-            "max_feature_map_elements": recipe.limits.feature_map_elements}
-
-
 def build_model(recipe, names: list[str], train_samples: list) -> tuple[darknet.DarknetModel, dict]:
     """The recipe's cfg edited for this dataset: classes, input size, width, anchors."""
     sections = _recipe_cfg(recipe)
@@ -171,7 +139,7 @@ def build_model(recipe, names: list[str], train_samples: list) -> tuple[darknet.
         sections = anchor_fit.set_anchors(sections, fitted)
         info["anchors"] = {"sizes": fitted.as_cfg_values(0), "mean_iou": fitted.mean_iou}
     torch.manual_seed(recipe.seed)
-    model = darknet.DarknetModel(sections, **_model_limits(recipe))
+    model = darknet.DarknetModel(sections, **model_limits(recipe))
     loaded = 0
     if recipe.model.weights:
         # Darknet's published backbones (yolov3-tiny.conv.15) hold only the first layers.
@@ -241,7 +209,7 @@ def prune(recipe, out: Path) -> str:
     train_samples, test_samples = read_split(recipe, root, "train"), read_split(recipe, root, "test")
     val_samples = read_split(recipe, root, "val", required=False) or train_samples
     p = recipe.prune
-    table = head_contributions(trained, _images(recipe, val_samples, trained), names, recipe.eval.conf,
+    table = head_contributions(trained, images_of(recipe, val_samples, trained), names, recipe.eval.conf,
                                recipe.eval.nms_iou, recipe.eval.threshold, recipe.device)
     for row in table:
         print(f"  heads {'+'.join(map(str, row.heads))} ({row.grid}): val mAP@0.5 {row.map50:.4f}"
@@ -252,7 +220,7 @@ def prune(recipe, out: Path) -> str:
         if len(cheap) == len(table) - 1:        # never all: the head that finds most alone stays
             cheap.remove(max(cheap, key=lambda row: row.map50))
         dropped = sorted(row.heads[0] for row in cheap)
-    degraded = degrade(trained, dropped, **_model_limits(recipe)) if dropped else trained
+    degraded = degrade(trained, dropped, **model_limits(recipe)) if dropped else trained
     pruned, channels = degraded, None
     if p.rule != "none":
         options = {"threshold_area": p.area, "b_limit": p.b_limit} if p.rule == "ab" else {"percentile": p.percentile,
@@ -262,7 +230,7 @@ def prune(recipe, out: Path) -> str:
     stages = {"trained": trained, "degraded": degraded, "pruned": pruned}
     scores = {name: map_scores(recipe, model, test_samples, names) for name, model in stages.items()}
     few = val_samples[:4]
-    border = bn_prune.border_effect(degraded, pruned, _images(recipe, few, pruned).batch(range(len(few)))[0]) \
+    border = bn_prune.border_effect(degraded, pruned, images_of(recipe, few, pruned).batch(range(len(few)))[0]) \
         if channels else None
 
     fit = None
@@ -314,12 +282,8 @@ def fine_tune_settings(recipe) -> dict:
                                      "sparsity": 0.0}
 
 
-def _images(recipe, samples: list, model: darknet.DarknetModel) -> DetectionImages:
-    return DetectionImages(samples, model.net_width, model.net_height, max_pixels=recipe.limits.image_pixels)
-
-
 def map_scores(recipe, model: darknet.DarknetModel, samples: list, names: list[str]) -> dict:
-    report = evaluate_images(model, _images(recipe, samples, model), names, recipe.eval.conf, recipe.eval.nms_iou,
+    report = evaluate_images(model, images_of(recipe, samples, model), names, recipe.eval.conf, recipe.eval.nms_iou,
                              recipe.eval.threshold, recipe.device).report
     return {"map50": report["map50"], "map50_95": report["map50_95"]}
 
@@ -345,40 +309,12 @@ def anchors(recipe, out: Path) -> str:
             f"{fitted.mean_iou:.3f} (the cfg's: {stock_iou:.3f}) -> {out / 'anchors'}")
 
 
-def load_model(recipe, out: Path, stage: str | None = None) -> tuple[darknet.DarknetModel, list[str]]:
-    """The model from its Darknet files (model.cfg + model.weights, float32 as trained) of `stage`
-    (train, or prune where the recipe prunes), and its class names from the dataset's data.yaml."""
-    folder = out / (stage or _model_stage(recipe))
-    if not (folder / "model.cfg").exists() or not (folder / "model.weights").exists():
-        raise UserError(f"{folder}: no model here (model.cfg, model.weights); run `toolchain {folder.name}` "
-                        f"with the same recipe and --out first")
-    model = darknet.DarknetModel(darknet_cfg.read_cfg(folder / "model.cfg"), **_model_limits(recipe))
-    darknet.read_darknet_weights(model, folder / "model.weights")
-    names = detection_formats.yolo_names(dataset_root(recipe, out))
-    if len(names) != model.yolo_heads[0].classes:
-        raise UserError(f"{dataset_root(recipe, out)}: {len(names)} classes, but the model in {folder} has "
-                        f"{model.yolo_heads[0].classes}; evaluate with the dataset it was trained on")
-    return model.eval(), names
-
-
 def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
-    inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe, data_dir), _model_stage(recipe))
+    inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe, data_dir), model_stage(recipe))
     model, names = load_model(recipe, out)
-    if data_dir is not None:
-        root = Path(data_dir)
-        split = next((s for s in ("test", "val", "train") if _has_split(root, s)), "test")
-        folder, what = out / f"eval-{root.resolve().name}", f"{root} ({split})"
-        if detection_formats.yolo_names(root) != names:
-            raise UserError(f"{root}: its classes {detection_formats.yolo_names(root)} are not the model's {names}")
-    else:
-        root, split = dataset_root(recipe, out), "test"
-        folder, what = out / "eval", "test split"
-    skipped: list[str] = []
-    samples = read_split(recipe, root, split, problems=skipped)
-    if not samples:
-        raise UserError(f"{root}: the {split} split has no usable image to evaluate on"
-                        + (f" ({len(skipped)} skipped, listed above)" if skipped else ""))
-    images = _images(recipe, samples, model)
+    samples, skipped, suffix, what = evaluation_set(recipe, out, names, data_dir)
+    folder = out / f"eval{suffix}"
+    images = images_of(recipe, samples, model)
     report, found, truths = evaluate_images(model, images, names, recipe.eval.conf, recipe.eval.nms_iou,
                                             recipe.eval.threshold, recipe.device)
     plots.pr_curves(report, folder / "pr_curves.png", f"{what}: mAP@0.5 {report['map50']:.3f}")
@@ -395,18 +331,16 @@ def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
             + (f" ({len(skipped)} skipped)" if skipped else "") + f" -> {folder}")
 
 
-def _has_split(root: Path, split: str) -> bool:
-    try:
-        detection_formats.read_yolo(root, split, check_images=False)
-        return True
-    except UserError:
-        return False
+quantize, export, verify = (deployment.commands(DEPLOYMENT)[name] for name in ("quantize", "export", "verify"))
 
 
 def run(recipe, out: Path) -> str:
-    for stage in ([] if recipe.data.path else [data]) + [train] + ([prune] if prunes(recipe) else []):
+    """The whole flow: data (unless data.path), train, prune (if the recipe prunes), eval, quantize, export, verify."""
+    for stage in ([] if recipe.data.path else [data]) + [train] + ([prune] if prunes(recipe) else []) + [
+            evaluate, quantize, export]:
         print(timed(stage, recipe, out))
-    return evaluate(recipe, out)
+    return verify(recipe, out)
 
 
-COMMANDS = {"data": data, "anchors": anchors, "train": train, "prune": prune, "eval": evaluate, "run": run}
+COMMANDS = {"data": data, "anchors": anchors, "train": train, "prune": prune, "eval": evaluate, "quantize": quantize,
+            "export": export, "verify": verify, "run": run}

@@ -7,13 +7,37 @@ CPU-sized `recipes/yolov3-tiny-cpu.yaml` changes the few that make it train on 2
 """
 
 from toolchain.data.bin_scenes import STYLES
+from toolchain.fixedpoint.exponents import NORMS
+from toolchain.fixedpoint.format import OVERFLOWS, ROUNDINGS
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, split_counts
 from toolchain.models.darknet import MAX_FEATURE_MAP_ELEMENTS, MAX_PARAMETERS
-from toolchain.recipe import Key, Section
+from toolchain.recipe import Key, Section, Table
 from toolchain.train.detector import AMPS, OPTIMIZERS, SCHEDULES, WARMUPS, DetectorSettings
 from toolchain.train.yolo_loss import BOX_LOSSES
 
 TRAIN = DetectorSettings()      # the train section's defaults are the training loop's own
+EXPORT_FORMATS = ("bin", "mem", "coe", "mif", "c")
+
+
+def _formats(doc: str, defaults: dict | None = None) -> Section:
+    """A level of the format cascade (hw/darknet_accelerator.py): the defaults, or overrides (null = inherit)."""
+    given = defaults or {}
+    nullable = defaults is None
+    return Section(
+        doc,
+        weight_bits=Key(int, given.get("weight_bits"), "word length of the folded conv weights", low=2, high=32,
+                        nullable=nullable),
+        bias_bits=Key(int, given.get("bias_bits"), "word length of the folded biases (pre-loaded into the "
+                      "accumulators)", low=2, high=48, nullable=nullable),
+        accumulator_bits=Key(int, given.get("accumulator_bits"), "word length of the conv accumulators", low=2,
+                             high=62, nullable=nullable),
+        activation_bits=Key(int, given.get("activation_bits"), "word length of the layer's output feature map "
+                            "(for a head: its raw words)", low=2, high=32, nullable=nullable),
+        rounding=Key(str, given.get("rounding"), "rounding: floor, half_up (add half, shift), half_even, toward_zero",
+                     choices=ROUNDINGS, nullable=nullable),
+        overflow=Key(str, given.get("overflow"), "overflow of the accumulators and feature maps: saturate or wrap",
+                     choices=OVERFLOWS, nullable=nullable),
+    )
 
 
 
@@ -23,6 +47,12 @@ def _rules(r) -> list[tuple[str, str]]:
     if r.model.size % 32:
         problems.append(("model.size", f"{r.model.size} is not a multiple of 32 (YOLOv3-tiny downsamples by 32)"))
     split = r.data.scenes.split
+    if r.verify.source not in r.export.formats:
+        problems.append(("verify.source", f"{r.verify.source} files are not among export.formats "
+                         f"{list(r.export.formats)}"))
+    if "bin" not in r.export.formats and "c" not in r.export.formats:
+        problems.append(("export.formats", "needs bin or c: only those hold every layer (mem, coe and mif hold the "
+                         "layers of at most export.rom_max_bits)"))
     if sum(split) <= 0:
         problems.append(("data.scenes.split", "the fractions add up to 0"))
     elif r.data.path is None:
@@ -135,11 +165,53 @@ SCHEMA = Section(
         epochs=Key(int, 10, "fine-tuning epochs after pruning (resumable, as training); 0 = none", low=0),
         lr_scale=Key(float, 0.1, "fine-tuning learning rate as a fraction of train.lr", low=0.0),
     ),
+    quantize=Section(
+        "dynamic fixed point of the network (seed 001): per-layer power-of-two exponents, BN folded",
+        norm=Key(str, "l2", "error norm the exponent search minimises: l1, l2 or linf", choices=NORMS),
+        calibration_images=Key(int, 16, "training images the feature maps' exponents are chosen on", low=1),
+        leaky_bits=Key(int, 8, "width of leaky's multiplier m, slope m / 2^s nearest Darknet's 0.1 (8: 205/2048; "
+                       "2: the shift-add 3/32; 1: the single shift 1/8)", low=1, high=16),
+        default=_formats("formats of every layer unless its kind or its own entry says otherwise",
+                         {"weight_bits": 8, "bias_bits": 16, "accumulator_bits": 32, "activation_bits": 8,
+                          "rounding": "half_up", "overflow": "saturate"}),
+        kinds=Section(
+            "overrides per kind of layer (null keeps the default)",
+            conv=_formats("every [convolutional] layer"),
+            head=_formats("the convolutions feeding a [yolo] layer (after conv)"),
+            route=_formats("a [route] of several layers: its concatenation's format"),
+        ),
+        layers=Table("overrides of one layer, by name layer<i> (Darknet's layer index i; after its kind)",
+                     _formats("overrides of one layer")),
+    ),
+    export=Section(
+        "files for the accelerator",
+        tiles=Key(list, [8, 8], "[Tcout, Tcin]: the weight buffers' output- and input-channel tile "
+                  "(WeightBuffer[Tcout][Tcin][K][K]); weights are stored tile by tile, zero-padded", of=int, length=2,
+                  low=1),
+        formats=Key(list, list(EXPORT_FORMATS), "files to write: bin (every layer in one blob with an index), "
+                    "mem, coe, mif (the layers small enough for block RAM), c (a header with every layer)", of=str,
+                    choices=EXPORT_FORMATS, length=(1, 5)),
+        rom_max_bits=Key(int, 589_824, "a parameter of at most this many bits also gets mem/coe/mif images (the "
+                         "default: 16 block RAMs of 36 Kb)", low=0),
+        test_vectors=Key(int, 2, "test images written as input words with their expected head words", low=0),
+    ),
+    verify=Section(
+        "the bit-true check of the exported files",
+        source=Key(str, "bin", "which files the engine rebuilds the graph from: bin or c", choices=("bin", "c")),
+        sqnr_images=Key(int, 16, "test images the per-layer SQNR and the profiling plot are measured on", low=1),
+    ),
     gate=Section(
-        "the mAP gate on the pruned model: prune exits 1 when it fails",
-        min_map50=Key(float, 0.0, "lowest accepted test mAP@0.5 of the fine-tuned model", low=0.0, high=1.0),
-        max_drop=Key(float, 1.0, "largest accepted drop of test mAP@0.5 from the trained model", low=0.0,
+        "the gates: prune exits 1 when the pruned model fails min_map50 / max_drop, verify when the deployed "
+        "model fails min_deployed / max_deployed_drop",
+        min_map50=Key(float, 0.0, "prune: lowest accepted test mAP@0.5 of the fine-tuned model", low=0.0, high=1.0),
+        max_drop=Key(float, 1.0, "prune: largest accepted drop of test mAP@0.5 from the trained model", low=0.0,
                      high=1.0),
+        metric=Key(str, "map50", "verify: the figure gated, map50 (mAP@0.5) or map50_95 (COCO mAP@[.5:.95])",
+                   choices=("map50", "map50_95")),
+        min_deployed=Key(float, 0.0, "verify: lowest accepted deployed (bit-true) value of the metric", low=0.0,
+                         high=1.0),
+        max_deployed_drop=Key(float, 0.005, "verify: largest accepted drop of the metric from the float model",
+                              low=0.0, high=1.0),
     ),
     eval=Section(
         "evaluation as Darknet's `detector map` does it",

@@ -1,0 +1,249 @@
+"""The detector's adapter to the deployment stages (`pipelines/deployment.py`).
+
+    quantize  the deployed model (the pruned one where the recipe prunes) as the
+              accelerator's integer graph (`hw/darknet_accelerator.py`), calibrated on
+              `quantize.calibration_images` training images spread over the split
+    export    weights.bin with its index, mem/coe/mif images of the layers that fit block
+              RAM, the C header, model.cfg (whose [yolo] sections the processor decodes the
+              heads by), test vectors (image words in, head words out), manifest.json
+    verify    the graph rebuilt from the exported files, run bit-true on the test split or
+              --data DIR beside the float model: mAP@0.5 and mAP@[.5:.95] of both and their
+              difference, saturation counts, the signal-to-quantization-noise ratio of every
+              layer against the float model (where the first large error enters), and the
+              profiling plot; the gate on `gate.metric`
+
+Decoding and NMS run in float on the processor side, as in seed 001: the deployed mAP is
+the float decode of the engine's head words.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from toolchain import artifacts, plots
+from toolchain.errors import UserError
+from toolchain.evaluation.detector import evaluate_images
+from toolchain.export import hardware_files, test_vectors
+from toolchain.fixedpoint import engine
+from toolchain.fixedpoint.graph import IntegerGraph
+from toolchain.hw import darknet_accelerator
+from toolchain.metrics.detection import evaluate, without_curves
+from toolchain.models.darknet_cfg import YoloHead
+from toolchain.models.yolo_postprocess import detections
+from toolchain.pipelines import deployment
+from toolchain.pipelines.detector_folder import (STAGES, dataset_root, evaluation_set, images_of, load_model,
+                                                model_stage, read_split)
+
+PROFILE_VALUES = 1 << 16        # values per layer drawn in the profiling plot
+
+
+def spread(count: int, wanted: int) -> list[int]:
+    """`wanted` indices spread evenly over 0..count-1 (all of them when there are fewer)."""
+    if wanted >= count:
+        return list(range(count))
+    return [int(i) for i in np.linspace(0, count - 1, wanted).round()]
+
+
+def yolo_heads(graph: IntegerGraph) -> list[YoloHead]:
+    """The heads' decoding, as the graph's meta (from the exported manifest) states it."""
+    try:
+        return [YoloHead(**{k: tuple(map(tuple, v)) if k in ("anchors", "all_anchors") else
+                            tuple(v) if k == "mask" else v for k, v in head["decode"].items()})
+                for head in graph.meta["heads"]]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise UserError(f"the exported graph's heads cannot be decoded ({exc})") from None
+
+
+def _float_images(images, indices) -> torch.Tensor:
+    return images.batch(indices)[0]
+
+
+class Deployment:
+    """The YOLO detector's adapter (see the module text)."""
+
+    stages = STAGES
+
+    def model_stage(self, recipe) -> str:
+        return model_stage(recipe)
+
+    def quantize(self, recipe, out: Path) -> deployment.Quantized:
+        model, names = load_model(recipe, out)
+        words = calibration_words(recipe, out, model)
+        graph, saturated = quantized_graph(model, names, words, recipe.quantize)
+        weights = sum(p.words.size for name, p in graph.params.items() if name.endswith(".weight"))
+        layers = layer_formats(graph)
+        metrics = {"calibration": {"images": len(words), "saturated": saturated,
+                                   "saturated_total": sum(saturated.values())},
+                   "weight_words": int(weights), "layers": layers}
+        d = recipe.quantize.default
+        line = (f"{sum(1 for row in layers if 'weight' in row)} conv layers, {weights:,} weight words; default "
+                f"{d.weight_bits}-bit weights, {d.activation_bits}-bit activations, leaky 0.1 as "
+                f"{_slope(graph)}; calibrated on {len(words)} training images, "
+                f"{sum(saturated.values())} saturated words")
+        return deployment.Quantized(graph, metrics, line)
+
+    def export(self, recipe, out: Path, graph: IntegerGraph, folder: Path) -> deployment.Exported:
+        model, names = load_model(recipe, out)
+        artifacts.write_text(folder / "model.cfg", model.cfg_text())
+        extra = {"model.cfg": "the Darknet cfg of the deployed model: its [yolo] sections decode the heads"}
+        if recipe.export.test_vectors:
+            samples = evaluation_set(recipe, out, names, None)[0][:recipe.export.test_vectors]
+            images = images_of(recipe, samples, model)
+            words = darknet_accelerator.image_words(images, range(len(images)))
+            result = engine.run(graph, {"image": words}, keep=graph.outputs)
+            extra |= test_vectors.write_images(folder, words, graph.tensors["image"].format.bits,
+                                               [(name, result.words(name), graph.tensors[name].format)
+                                                for name in graph.outputs])
+        manifest = hardware_files.write(graph, folder, f"{recipe.name}_accelerator", "flat", recipe.export.formats,
+                                        recipe.to_dict(), extra, tiles=tuple(recipe.export.tiles),
+                                        rom_max_bits=recipe.export.rom_max_bits)
+        roms = [name for name, rom in manifest["roms"].items() if "mem" in rom["files"] or "coe" in rom["files"]]
+        metrics = {"tiles": list(recipe.export.tiles), "block_ram_params": roms,
+                   "blob_bytes": sum(e["bytes"] for e in manifest.get("blob", {}).get("entries", []))}
+        tco, tci = recipe.export.tiles
+        line = (f"weights in {tco} x {tci} tiles, {len(roms)} of {len(manifest['roms'])} parameters also as memory "
+                f"images (at most {recipe.export.rom_max_bits:,} bits), {recipe.export.test_vectors} test images")
+        return deployment.Exported(manifest, metrics, line)
+
+    def read_export(self, recipe, folder: Path) -> IntegerGraph:
+        return hardware_files.read(folder, recipe.verify.source)
+
+    def score(self, recipe, out: Path, graph: IntegerGraph, folder_of, data_dir: Path | None) -> deployment.Scored:
+        model, names = load_model(recipe, out)
+        if graph.meta.get("classes") != names:
+            raise UserError(f"{out / 'export'}: the exported graph detects {graph.meta.get('classes')}, the model "
+                            f"{names}; re-run `toolchain export`")
+        samples, skipped, suffix, what = evaluation_set(recipe, out, names, data_dir)
+        folder = folder_of(suffix)
+        images = images_of(recipe, samples, model)
+        e = recipe.eval
+        floating = evaluate_images(model, images, names, e.conf, e.nms_iou, e.threshold, recipe.device)
+        found, saturated = deployed_detections(graph, images, e.conf, e.nms_iou)
+        deployed = evaluate(found, floating.truths, len(names), names, e.threshold)
+        sqnr, profile = layer_sqnr(model, graph, images, range(min(recipe.verify.sqnr_images, len(images))))
+        plots.fixed_point_profile(profile, folder / "profile.png")
+        plots.pr_curves(deployed, folder / "pr_curves.png", f"deployed, {what}: mAP@0.5 {deployed['map50']:.3f}")
+        figures = ("map50", "map50_95")
+        report = {
+            "data": what, "source": recipe.verify.source, "images": len(samples), "skipped": len(skipped),
+            "problems": skipped[:50],
+            "float": {k: floating.report[k] for k in (*figures, "precision", "recall")},
+            "deployed": {k: deployed[k] for k in (*figures, "precision", "recall")},
+            "difference": {k: _minus(deployed[k], floating.report[k]) for k in figures},
+            "saturated": saturated, "saturated_total": sum(saturated.values()), "sqnr": sqnr,
+            "per_class": without_curves(deployed)["per_class"],
+        }
+        metric = recipe.gate.metric
+        label = {"map50": "deployed mAP@0.5", "map50_95": "deployed mAP@[.5:.95]"}[metric]
+        figure = deployment.Gate(label, deployed[metric] or 0.0, floating.report[metric] or 0.0,
+                                 recipe.gate.min_deployed, "gate.min_deployed", recipe.gate.max_deployed_drop,
+                                 "gate.max_deployed_drop")
+        worst = min((row for row in sqnr if row["sqnr_db"] is not None), key=lambda row: row["sqnr_db"], default=None)
+        line = (f"{what} deployed mAP@0.5 {deployed['map50']:.4f} (float {floating.report['map50']:.4f}, difference "
+                f"{report['difference']['map50']:+.4f}), mAP@[.5:.95] {_text(deployed['map50_95'])} (float "
+                f"{_text(floating.report['map50_95'])}), {report['saturated_total']} saturations"
+                + (f", lowest SQNR {worst['sqnr_db']:.1f} dB at {worst['tensor']}" if worst else "")
+                + f", {len(samples)} images" + (f" ({len(skipped)} skipped)" if skipped else "")
+                + f", read from {recipe.verify.source}")
+        return deployment.Scored(report, suffix, figure, None, line)
+
+
+def calibration_words(recipe, out: Path, model) -> np.ndarray:
+    """The bytes of `quantize.calibration_images` training images spread over the split, letterboxed."""
+    samples = read_split(recipe, dataset_root(recipe, out), "train")
+    picked = [samples[i] for i in spread(len(samples), recipe.quantize.calibration_images)]
+    return darknet_accelerator.image_words(images_of(recipe, picked, model), range(len(picked)))
+
+
+def quantized_graph(model, names: list[str], calibration: np.ndarray, quantize) -> tuple[IntegerGraph, dict]:
+    """`darknet_accelerator.build_graph`, with what the processor needs to decode the heads in its meta."""
+    graph, saturated = darknet_accelerator.build_graph(model, calibration, quantize)
+    for head, yolo in zip(graph.meta["heads"], model.yolo_heads):
+        head["decode"] = {k: getattr(yolo, k) for k in YoloHead.__dataclass_fields__}
+    graph.meta["classes"] = names
+    return graph, saturated
+
+
+def deployed_detections(graph: IntegerGraph, images, conf: float, nms_iou: float) -> tuple[list, dict]:
+    """The engine's head words for every image, decoded and NMS'd in float; saturations per tensor.
+
+    Images go through in chunks (`engine.chunk_size`), keeping only the heads' words."""
+    heads = yolo_heads(graph)
+    _, net_h, net_w = graph.tensors["image"].shape
+    found, saturated = [], {}
+    step = engine.chunk_size(graph)
+    for start in range(0, len(images), step):
+        indices = range(start, min(start + step, len(images)))
+        result = engine.run(graph, {"image": darknet_accelerator.image_words(images, indices)}, keep=graph.outputs)
+        raws = [torch.from_numpy(graph.tensors[name].format.to_float(result.words(name))).float()
+                for name in graph.outputs]
+        found += detections(raws, heads, net_w, net_h, [images.letterboxes[i] for i in indices], conf, nms_iou)
+        for name, count in result.saturated.items():
+            saturated[name] = saturated.get(name, 0) + count
+    return found, saturated
+
+
+def layer_sqnr(model, graph: IntegerGraph, images, indices) -> tuple[list[dict], list[dict]]:
+    """Per layer that computes: SQNR in dB of the deployed values against the float model's
+    (10 log10 of signal power over error power; None where they are equal), and the rows of
+    the profiling plot."""
+    indices = list(indices)
+    rows, profile = [], []
+    if not indices:
+        return rows, profile
+    layers = [row for row in graph.meta["layers"] if row["op"]]
+    result = engine.run(graph, {"image": darknet_accelerator.image_words(images, indices)},
+                        keep=[row["tensor"] for row in layers])
+    floats = darknet_accelerator.float_layers(model, _float_images(images, indices))
+    for row in layers:
+        fmt = graph.tensors[row["tensor"]].format
+        reference = floats[row["index"]].double().numpy()
+        error = fmt.to_float(result.words(row["tensor"])) - reference
+        signal, noise = float(np.square(reference).sum()), float(np.square(error).sum())
+        sqnr = None if noise == 0 else (math.inf if signal == 0 else 10 * math.log10(signal / noise))
+        rows.append({"layer": row["index"], "type": row["type"], "tensor": row["tensor"], "format": str(fmt),
+                     "sqnr_db": None if sqnr is None or math.isinf(sqnr) else round(sqnr, 2),
+                     "saturated": result.saturated.get(row["tensor"], 0)})
+        magnitudes = np.abs(reference.reshape(-1))
+        magnitudes = magnitudes[magnitudes > 0]
+        magnitudes = magnitudes[:: max(1, magnitudes.size // PROFILE_VALUES)]
+        profile.append({"layer": row["tensor"], "format": str(fmt), "log2_abs": np.log2(magnitudes),
+                        "step": fmt.step, "largest": fmt.max_int * fmt.step})
+    return rows, profile
+
+
+def layer_formats(graph: IntegerGraph) -> list[dict]:
+    """Per Darknet layer that computes: its output tensor's format and, for a conv, its params' and accumulator's."""
+    rows = []
+    for row in graph.meta["layers"]:
+        if not row["op"]:
+            continue
+        entry = {"layer": row["index"], "type": row["type"], "tensor": row["tensor"],
+                 "format": str(graph.tensors[row["tensor"]].format)}
+        name = darknet_accelerator.layer_name(row["index"])
+        if f"{name}.weight" in graph.params:
+            entry |= {"weight": str(graph.params[f"{name}.weight"].format),
+                      "bias": str(graph.params[f"{name}.bias"].format),
+                      "accumulator": str(graph.tensors[f"{name}.acc"].format)}
+        rows.append(entry)
+    return rows
+
+
+def _slope(graph: IntegerGraph) -> str:
+    op = next((op for op in graph.ops if op.kind == "leaky"), None)
+    return f"{op.attrs['multiplier']}/2^{op.attrs['shift']}" if op else "none"
+
+
+def _minus(a, b):
+    return None if a is None or b is None else a - b
+
+
+def _text(value) -> str:
+    return "n/a" if value is None else f"{value:.4f}"
+
+
+DEPLOYMENT = Deployment()
