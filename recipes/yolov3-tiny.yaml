@@ -99,7 +99,7 @@ quantize:                  # dynamic fixed point of the deployed model (toolchai
       weight_bits: null    # folded conv weights
       bias_bits: null      # folded biases
       accumulator_bits: null # conv accumulators
-      activation_bits: null # output feature map
+      activation_bits: 16  # its raw words, to the processor: fine enough to rank the scores
       rounding: null       # rounding
       overflow: null       # overflow
     route:                 # the concatenation of a [route] of several layers
@@ -109,7 +109,7 @@ quantize:                  # dynamic fixed point of the deployed model (toolchai
       activation_bits: null # output feature map
       rounding: null       # rounding
       overflow: null       # overflow
-  layers: {}               # overrides of one layer by name, e.g. layer15: {activation_bits: 16} (Darknet's layer index)
+  layers: {}               # overrides of one layer by name, e.g. layer13: {weight_bits: 6} (Darknet's layer index i)
 
 export:                    # files for the accelerator (toolchain export)
   tiles: [8, 8]            # [Tcout, Tcin] of WeightBuffer[Tcout][Tcin][K][K]: weights stored tile by tile, zero-padded

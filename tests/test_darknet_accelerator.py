@@ -146,6 +146,7 @@ def test_formats_cascade_from_default_to_kind_to_layer():
                          "quantize.kinds.route.activation_bits=10")
     assert settings(q, 0, "conv") == {"weight_bits": 6, "bias_bits": 16, "accumulator_bits": 32,
                                       "activation_bits": 8, "rounding": "half_up", "overflow": "saturate"}
+    assert settings(quantize_section(), 6, "head")["activation_bits"] == 16     # the heads' own default
     assert settings(q, 2, "conv")["weight_bits"] == 4                 # its own entry beats its kind
     head = settings(q, 6, "head")
     assert (head["weight_bits"], head["activation_bits"], head["rounding"]) == (6, 16, "floor")   # conv, head, layer
@@ -233,7 +234,8 @@ def head_sqnr(model, x, *overrides) -> tuple[list[float], dict]:
 def test_deployed_heads_follow_the_float_model_6_db_per_bit():
     model, x = small_model(3), images(4, seed=3)
     ratios = [head_sqnr(model, x, f"quantize.default.weight_bits={bits}", f"quantize.default.activation_bits={bits}",
-                        "quantize.default.bias_bits=32", "quantize.default.accumulator_bits=48")[0]
+                        f"quantize.kinds.head.activation_bits={bits}", "quantize.default.bias_bits=32",
+                        "quantize.default.accumulator_bits=48")[0]
               for bits in (4, 6, 8, 10, 12)]
     assert min(ratios[2]) > 30                                   # 8 bits
     for fewer, more in zip(ratios, ratios[1:]):                  # quantization noise: ~6 dB per bit
@@ -302,7 +304,7 @@ def test_every_conv_layer_equals_onnxruntime_on_its_own_integer_input():
     requantize) QLinearConv with the formats' power-of-two scales is its output, word for word."""
     ort = pytest.importorskip("onnxruntime")
     from onnx import TensorProto, helper, numpy_helper
-    graph, _ = small_graph("quantize.default.rounding=half_even")
+    graph, _ = small_graph("quantize.default.rounding=half_even", "quantize.kinds.head.activation_bits=8")
     x = images(2, seed=4)
     result = engine.run(graph, {"image": x})
     convs = [op for op in graph.ops if op.kind == "conv2d"]

@@ -219,9 +219,12 @@ def _conv2d(graph, op, args, fmt):
     dtype = exact.exact_dtype(bound + 1)
     n, k = x.shape[0], weight.words.shape[2]
     if dtype.is_floating_point:
+        w, b = torch.as_tensor(weight.words).to(dtype), torch.as_tensor(preload).to(dtype)
         with torch.backends.nnpack.flags(enabled=False):
-            xp = F.pad(x.to(dtype), (left, right, top, bottom))
-            acc = F.conv2d(xp, torch.as_tensor(weight.words).to(dtype), torch.as_tensor(preload).to(dtype), stride)
+            if (top, left) == (bottom, right):      # conv2d pads with zeros itself: no padded copy
+                acc = F.conv2d(x.to(dtype), w, b, stride, (top, left))
+            else:
+                acc = F.conv2d(F.pad(x.to(dtype), (left, right, top, bottom)), w, b, stride)
     else:
         if bound >= 2.0 ** 63:
             raise ValueError(f"op {op.name} (conv2d): partial sums up to {bound:.3g} pass int64")
@@ -242,10 +245,25 @@ def _leaky(graph, op, args, fmt):
     (x,) = args
     x_fmt = graph.tensors[op.inputs[0]].format
     m, s = int(op.attrs["multiplier"]), int(op.attrs["shift"])
-    dtype = exact.exact_dtype(exact.largest_word(x_fmt) * max(1 << s, abs(m)) + 1)
-    x = x.to(dtype)
-    t = torch.where(x >= 0, x * (1 << s), x * m)
-    return exact.requantize(t, x_fmt.exp + s, fmt)
+    shift = x_fmt.exp + s - fmt.exp          # t (at exp x.exp + s) is shifted right by this into y
+    # |t| is bounded from the words themselves, not from the input's format: a 32-bit
+    # accumulator holds far smaller sums, and the narrower exact type is the faster one.
+    low, high = x.aminmax() if x.numel() else (torch.zeros(()), torch.zeros(()))
+    peak = max(-float(low), float(high))
+    dtype = exact.exact_dtype(peak * max(1 << s, abs(m)) + 2.0 ** max(shift, 0) + 1)
+    if not dtype.is_floating_point:
+        x = x.to(torch.int64)
+        return exact.requantize(torch.where(x >= 0, x * (1 << s), x * m), x_fmt.exp + s, fmt)
+    # v = t / 2^s: x where x >= 0, x * m / 2^s where x < 0 (x * m is an integer below the
+    # bound, so the product is exact); then v * 2^(s - shift) = t / 2^shift, exact, is rounded
+    # in place as `exact.shift_round` rounds.
+    v = x.to(dtype, copy=True)
+    F.leaky_relu(v, m / 2 ** s, inplace=True)
+    v.mul_(2.0 ** (s - shift))
+    if shift > 0:
+        exact.round_in_place(v, fmt.rounding)
+    v, count = exact.fit(v, fmt)
+    return v.to(exact.exact_dtype(exact.largest_word(fmt) + 1)), count
 
 
 def _maxpool(graph, op, args, fmt):
@@ -254,6 +272,11 @@ def _maxpool(graph, op, args, fmt):
     size, stride = int(op.attrs["size"]), int(op.attrs["stride"])
     top, left, bottom, right = _pad(op, below=size)
     if x.is_floating_point():
+        h, w = x.shape[2], x.shape[3]
+        unreached = (top == left == 0 and (h + bottom - size) // stride == (h - size) // stride
+                     and (w + right - size) // stride == (w - size) // stride)
+        if unreached:                           # no window reaches the padding: pool the words as they are
+            return F.max_pool2d(x, size, stride), 0
         xp = F.pad(x, (left, right, top, bottom), value=-float("inf"))
         return F.max_pool2d(xp, size, stride), 0
     xp = F.pad(x, (left, right, top, bottom), value=torch.iinfo(x.dtype).min)

@@ -40,7 +40,9 @@ def fit(words: torch.Tensor, fmt: Fixed) -> tuple[torch.Tensor, int]:
     low, high = words.aminmax()
     if low >= fmt.min_int and high <= fmt.max_int:      # the common case: one pass, nothing to do
         return words, 0
-    count = int(((words < fmt.min_int) | (words > fmt.max_int)).sum())
+    # only the side(s) that overflowed are counted: one comparison pass, not three
+    count = (int(torch.count_nonzero(words < fmt.min_int)) if low < fmt.min_int else 0) + \
+        (int(torch.count_nonzero(words > fmt.max_int)) if high > fmt.max_int else 0)
     if fmt.overflow == "saturate":
         return words.clamp(fmt.min_int, fmt.max_int), count
     return wrap(words, fmt), count
@@ -71,6 +73,20 @@ def shift_round(words: torch.Tensor, shift: int, rounding: str) -> torch.Tensor:
         return torch.trunc(scaled)
     if rounding == "half_even":
         return torch.round(scaled)
+    raise ValueError(f"unknown rounding {rounding!r}")
+
+
+def round_in_place(values: torch.Tensor, rounding: str) -> torch.Tensor:
+    """Round floating values to integers in place, as `shift_round` rounds a scaled word (the
+    caller has checked that value + 1/2 is exact in the type)."""
+    if rounding == "floor":
+        return values.floor_()
+    if rounding == "half_up":
+        return values.add_(0.5).floor_()
+    if rounding == "toward_zero":
+        return values.trunc_()
+    if rounding == "half_even":
+        return values.round_()
     raise ValueError(f"unknown rounding {rounding!r}")
 
 

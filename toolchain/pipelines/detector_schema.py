@@ -19,10 +19,10 @@ TRAIN = DetectorSettings()      # the train section's defaults are the training 
 EXPORT_FORMATS = ("bin", "mem", "coe", "mif", "c")
 
 
-def _formats(doc: str, defaults: dict | None = None) -> Section:
-    """A level of the format cascade (hw/darknet_accelerator.py): the defaults, or overrides (null = inherit)."""
+def _formats(doc: str, defaults: dict | None = None, nullable: bool = True) -> Section:
+    """A level of the format cascade (hw/darknet_accelerator.py): the defaults (nullable=False), or
+    overrides (null = inherit), some of which may have a default of their own."""
     given = defaults or {}
-    nullable = defaults is None
     return Section(
         doc,
         weight_bits=Key(int, given.get("weight_bits"), "word length of the folded conv weights", low=2, high=32,
@@ -173,11 +173,14 @@ SCHEMA = Section(
                        "2: the shift-add 3/32; 1: the single shift 1/8)", low=1, high=16),
         default=_formats("formats of every layer unless its kind or its own entry says otherwise",
                          {"weight_bits": 8, "bias_bits": 16, "accumulator_bits": 32, "activation_bits": 8,
-                          "rounding": "half_up", "overflow": "saturate"}),
+                          "rounding": "half_up", "overflow": "saturate"}, nullable=False),
         kinds=Section(
             "overrides per kind of layer (null keeps the default)",
             conv=_formats("every [convolutional] layer"),
-            head=_formats("the convolutions feeding a [yolo] layer (after conv)"),
+            # The heads' raw words go to the processor, not into another layer's buffer: 16 bits
+            # there cost little and keep the scores fine enough to rank (8-bit logits in steps
+            # of 1/8 tie many detections' scores and cost mAP; see the README's figures).
+            head=_formats("the convolutions feeding a [yolo] layer (after conv)", {"activation_bits": 16}),
             route=_formats("a [route] of several layers: its concatenation's format"),
         ),
         layers=Table("overrides of one layer, by name layer<i> (Darknet's layer index i; after its kind)",
