@@ -1,7 +1,7 @@
 """The detector in dynamic fixed point: deployed mAP, bit-exactness, word lengths, engine speed.
 
     python benchmarks/detector_fixed_point.py --recipe recipes/tydet-cpu.yaml --out exports/tydet-cpu \\
-        [--data DIR] [--sweep] [--reference-images 30]
+        [--data DIR] [--sweep] [--reference-images 30] [--literal-images 1] [--only speed]
 
 Needs a run folder that `toolchain run` of the recipe has taken through export (it reads
 quantize/ and export/). It prints, on the test split (and on --data DIR, a YOLO folder such
@@ -93,15 +93,24 @@ def map_of(graph: IntegerGraph, images, recipe, names) -> tuple[float, float]:
 
 
 def speed(model, graph: IntegerGraph, images) -> tuple[float, float]:
-    started = time.perf_counter()
+    """One timed run of each over all images, after one warm-up batch of each. Both get their
+    inputs ready beforehand (the engine the image bytes, PyTorch the float tensors), so only
+    the arithmetic is timed; both take the same batches (the engine's chunk)."""
     step = engine.chunk_size(graph)
-    for start in range(0, len(images), step):
-        heads(graph, images, range(start, min(start + step, len(images))))
+    batches = [range(start, min(start + step, len(images))) for start in range(0, len(images), step)]
+    words = [darknet_accelerator.image_words(images, batch) for batch in batches]
+    tensors = [images.batch(batch)[0] for batch in batches]
+    engine.run(graph, {"image": words[0][:4]}, keep=graph.outputs)
+    with torch.inference_mode():
+        model(tensors[0][:4])
+    started = time.perf_counter()
+    for chunk in words:
+        engine.run(graph, {"image": chunk}, keep=graph.outputs)
     bit_true = time.perf_counter() - started
     started = time.perf_counter()
     with torch.inference_mode():
-        for start in range(0, len(images), 16):
-            model(images.batch(range(start, min(start + 16, len(images))))[0])
+        for batch in tensors:
+            model(batch)
     return bit_true, time.perf_counter() - started
 
 
@@ -152,6 +161,7 @@ def main() -> None:
     parser.add_argument("--sweep", action="store_true", help="the word-length sweep 4..16 bits")
     parser.add_argument("--reference-images", type=int, default=30)
     parser.add_argument("--literal-images", type=int, default=1)
+    parser.add_argument("--only", choices=("speed",), help="only the engine's time over float's (on a quiet machine)")
     args = parser.parse_args()
     recipe = recipes.load(args.recipe, [], SCHEMAS)
     if not (args.out / "export" / "manifest.json").exists():
@@ -163,6 +173,11 @@ def main() -> None:
     from_bin = hardware_files.read(args.out / "export", "bin")
     from_c = hardware_files.read(args.out / "export", "c")
     every = list(range(len(images)))
+    if args.only == "speed":
+        bit_true, float_time = speed(model, in_memory, images)
+        print(f"engine {bit_true:.1f} s, float32 PyTorch {float_time:.1f} s on {len(images)} images: "
+              f"{bit_true / float_time:.2f}x ({torch.get_num_threads()} threads)")
+        return
 
     started = time.perf_counter()
     assert toolchain(["verify", args.recipe, "--out", str(args.out)]) in (0, 1)

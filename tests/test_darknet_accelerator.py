@@ -342,3 +342,16 @@ def test_every_conv_layer_equals_onnxruntime_on_its_own_integer_input():
             assert np.array_equal(result.words(requantize.output), answers[1].astype(np.int64)), op
             checked.append(op.name)
     assert checked == ["layer6.conv", "layer12.conv"]
+
+
+def test_channels_last_words_give_the_same_words():
+    """The engine keeps the images' H, W, C memory order (faster convolutions); the words and
+    saturation events must not depend on it."""
+    graph, _ = small_graph("quantize.default.accumulator_bits=14")
+    nhwc = np.random.default_rng(8).integers(0, 256, (3, 32, 32, 3)).astype(np.uint8)
+    last = engine.run(graph, {"image": nhwc.transpose(0, 3, 1, 2)})
+    plain = engine.run(graph, {"image": np.ascontiguousarray(nhwc.transpose(0, 3, 1, 2))})
+    assert last.values["layer0"].is_contiguous(memory_format=torch.channels_last)
+    for name in graph.tensors:
+        assert np.array_equal(last.words(name), plain.words(name)), name
+    assert last.saturated == plain.saturated and sum(last.saturated.values()) > 0

@@ -237,8 +237,29 @@ def _conv2d(graph, op, args, fmt):
             for kx in range(k):
                 tap = xp[:, :, ky:ky + stride * (hout - 1) + 1:stride, kx:kx + stride * (wout - 1) + 1:stride]
                 acc += torch.einsum("nchw,oc->nohw", tap, w[:, :, ky, kx])
-    acc, count = exact.fit(acc, fmt)
+    if fmt.overflow == "wrap" or not (fmt.min_int <= -bound and bound <= fmt.max_int):
+        acc, count = exact.fit(acc, fmt)     # else no sum can leave the range: nothing to look at
+    else:
+        count = 0
     return acc, count + preload_saturated * n * acc.shape[2] * acc.shape[3]
+
+
+def _input_bound(graph, op, x) -> float:
+    """The largest |word| op's input can hold: from its producer's bound when a conv2d wrote
+    it (a 32-bit accumulator holds far smaller sums than its format allows, and a narrower
+    exact type is faster), else from the words themselves."""
+    producer = next((o for o in graph.ops if o.output == op.inputs[0]), None)
+    if producer is not None and producer.kind == "conv2d":
+        weight, bias = graph.param(producer, "weight"), graph.param(producer, "bias")
+        acc = graph.tensors[producer.output].format
+        preload, _ = acc.requantize(bias.words, bias.format.exp)
+        bound = exact.partial_sum_bound(exact.largest_word(graph.tensors[producer.inputs[0]].format),
+                                        weight.words.reshape(weight.words.shape[0], -1).T, preload)
+        return float(min(bound, exact.largest_word(acc)))
+    if not x.numel():
+        return 0.0
+    low, high = x.aminmax()
+    return max(-float(low), float(high))
 
 
 def _leaky(graph, op, args, fmt):
@@ -246,24 +267,25 @@ def _leaky(graph, op, args, fmt):
     x_fmt = graph.tensors[op.inputs[0]].format
     m, s = int(op.attrs["multiplier"]), int(op.attrs["shift"])
     shift = x_fmt.exp + s - fmt.exp          # t (at exp x.exp + s) is shifted right by this into y
-    # |t| is bounded from the words themselves, not from the input's format: a 32-bit
-    # accumulator holds far smaller sums, and the narrower exact type is the faster one.
-    low, high = x.aminmax() if x.numel() else (torch.zeros(()), torch.zeros(()))
-    peak = max(-float(low), float(high))
-    dtype = exact.exact_dtype(peak * max(1 << s, abs(m)) + 2.0 ** max(shift, 0) + 1)
+    dtype = exact.exact_dtype(_input_bound(graph, op, x) * max(1 << s, abs(m)) + 2.0 ** max(shift, 0) + 1)
     if not dtype.is_floating_point:
         x = x.to(torch.int64)
         return exact.requantize(torch.where(x >= 0, x * (1 << s), x * m), x_fmt.exp + s, fmt)
-    # v = t / 2^s: x where x >= 0, x * m / 2^s where x < 0 (x * m is an integer below the
-    # bound, so the product is exact); then v * 2^(s - shift) = t / 2^shift, exact, is rounded
-    # in place as `exact.shift_round` rounds.
-    v = x.to(dtype, copy=True)
+    # v = x * 2^(s - shift) (a power of two: exact), then where x < 0 times m / 2^s, which is
+    # x * m / 2^shift, exact while x * m is an integer below the bound: v = t / 2^shift, rounded
+    # in place as `exact.shift_round` rounds. One new buffer, every other pass in place (a
+    # fresh feature map costs more to allocate than to compute).
+    # Elementwise, so computed on the words in their memory order: a channels-last map as
+    # its contiguous (N, H, W, C) view, where every pass and the range check run at full speed.
+    last = x.dim() == 4 and not x.is_contiguous() and x.is_contiguous(memory_format=torch.channels_last)
+    dense = x.permute(0, 2, 3, 1) if last else x
+    v = dense.to(dtype, copy=True).mul_(2.0 ** (s - shift))
     F.leaky_relu(v, m / 2 ** s, inplace=True)
-    v.mul_(2.0 ** (s - shift))
     if shift > 0:
         exact.round_in_place(v, fmt.rounding)
-    v, count = exact.fit(v, fmt)
-    return v.to(exact.exact_dtype(exact.largest_word(fmt) + 1)), count
+    v, count = exact.fit(v, fmt, in_place=True)
+    v = v.to(exact.exact_dtype(exact.largest_word(fmt) + 1))
+    return (v.permute(0, 3, 1, 2) if last else v), count
 
 
 def _maxpool(graph, op, args, fmt):

@@ -33,8 +33,9 @@ def largest_word(fmt: Fixed) -> int:
     return max(-fmt.min_int, fmt.max_int)
 
 
-def fit(words: torch.Tensor, fmt: Fixed) -> tuple[torch.Tensor, int]:
-    """Saturate or wrap words to the format; count the ones that did not fit."""
+def fit(words: torch.Tensor, fmt: Fixed, in_place: bool = False) -> tuple[torch.Tensor, int]:
+    """Saturate or wrap words to the format; count the ones that did not fit. `in_place`
+    saturates in the given tensor (the caller owns it)."""
     if not words.numel():
         return words, 0
     low, high = words.aminmax()
@@ -44,7 +45,7 @@ def fit(words: torch.Tensor, fmt: Fixed) -> tuple[torch.Tensor, int]:
     count = (int(torch.count_nonzero(words < fmt.min_int)) if low < fmt.min_int else 0) + \
         (int(torch.count_nonzero(words > fmt.max_int)) if high > fmt.max_int else 0)
     if fmt.overflow == "saturate":
-        return words.clamp(fmt.min_int, fmt.max_int), count
+        return (words.clamp_ if in_place else words.clamp)(fmt.min_int, fmt.max_int), count
     return wrap(words, fmt), count
 
 

@@ -23,7 +23,8 @@ names start with `layer<i>`:
 
 Formats per layer come from the recipe's cascade: `quantize.default`, then
 `quantize.kinds.<input|conv|head|route>` (head: a convolution feeding a [yolo] layer), then
-`quantize.layers.layer<i>`; each level may set word lengths, rounding and overflow.
+`quantize.layers.layer<i>`; each level may set word lengths, rounding and overflow (the
+recipe schema gives the heads' raw words 16 bits of their own: they go to the processor).
 Exponents: weights and biases by the argmin of the error on their own values; every other
 tensor on calibration images, with the upstream layers already quantized, so each choice
 sees the errors before it; an accumulator's exponent is its input's plus its weight's.
@@ -244,8 +245,11 @@ def build_graph(model: DarknetModel, calibration: np.ndarray, quantize) -> tuple
 
 
 def image_words(images, indices) -> np.ndarray:
-    """(N, C, H, W) int64 bytes of letterboxed images (`data.detection_batches.DetectionImages`)."""
-    return np.stack([images.images[i] for i in indices]).transpose(0, 3, 1, 2).astype(np.int64)
+    """(N, C, H, W) uint8 bytes of letterboxed images (`data.detection_batches.DetectionImages`):
+    the input words as they are (a copy in int64 would be 8 times the memory), in the images'
+    own H, W, C memory order. The engine keeps that channels-last layout through the network,
+    where PyTorch's CPU convolutions run about twice as fast (the words are the same)."""
+    return np.stack([images.images[i] for i in indices]).transpose(0, 3, 1, 2)
 
 
 @torch.no_grad()
