@@ -290,6 +290,7 @@ def test_calibration_memory_is_released_layer_by_layer():
     (lambda text: text, "quantize.layers.layer99: the model has no such layer"),
     (lambda text: text.replace("activation=leaky", "activation=mish", 1), "activation=mish"),
     (lambda text: text.replace("layers=-1, 2", "layers=-1, 2\ngroups=2\ngroup_id=1"), "routes whole layers"),
+    (lambda text: text.replace("filters=8\nsize=3", "filters=8\ngroups=2\nsize=3", 1), "ungrouped convolutions"),
 ])
 def test_what_the_graph_cannot_hold_is_refused_in_one_line(edit, message):
     model = randomised(parse_cfg(edit(SMALL_YOLO)))

@@ -213,6 +213,8 @@ def build_graph(model: DarknetModel, calibration: np.ndarray, quantize) -> tuple
             previous = tensor_of[-1] if tensor_of else "image"
             kind = section.type
             if kind == "convolutional":
+                if layer.conv.groups != 1:
+                    raise UserError(f"{section.where('groups')}: the integer graph has ungrouped convolutions only")
                 tensor = build.conv(index, layer, previous, "head" if index in feeds_head else "conv")
             elif kind == "maxpool":
                 size, stride, padding = maxpool_geometry(section)
