@@ -125,6 +125,10 @@ class Deployment:
         found, saturated = deployed_detections(graph, images, e.conf, e.nms_iou)
         deployed = evaluate(found, floating.truths, len(names), names, e.threshold)
         sqnr, profile = layer_sqnr(model, graph, images, range(min(recipe.verify.sqnr_images, len(images))))
+        for row in sqnr:            # where the first large error enters
+            db = "exact" if row["sqnr_db"] is None else f"{row['sqnr_db']:5.1f} dB"
+            print(f"  {row['tensor']:>8} {row['type']:<13} {row['format']:<13} SQNR {db}, "
+                  f"{row['saturated']} saturated")
         plots.fixed_point_profile(profile, folder / "profile.png")
         plots.pr_curves(deployed, folder / "pr_curves.png", f"deployed, {what}: mAP@0.5 {deployed['map50']:.3f}")
         figures = ("map50", "map50_95")
