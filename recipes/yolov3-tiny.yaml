@@ -87,6 +87,7 @@ quantize:                  # dynamic fixed point of the deployed model (toolchai
     activation_bits: 8     # each layer's output feature map (a head's: its raw words)
     rounding: half_up      # floor, half_up (add half, then shift), half_even or toward_zero
     overflow: saturate     # saturate or wrap
+    conv: direct           # the convolution's hardware form: direct, or winograd (F(2x2, 3x3); 3x3 stride-1 layers)
   kinds:                   # overrides per kind of layer (same keys as default); null keeps the default
     conv:                  # every [convolutional] layer
       weight_bits: null    # folded conv weights
@@ -95,6 +96,7 @@ quantize:                  # dynamic fixed point of the deployed model (toolchai
       activation_bits: null # output feature map
       rounding: null       # rounding
       overflow: null       # overflow
+      conv: null           # direct or winograd
     head:                  # the convolutions feeding a [yolo] layer, after conv
       weight_bits: null    # folded conv weights
       bias_bits: null      # folded biases
@@ -102,6 +104,7 @@ quantize:                  # dynamic fixed point of the deployed model (toolchai
       activation_bits: 16  # its raw words, to the processor: fine enough to rank the scores
       rounding: null       # rounding
       overflow: null       # overflow
+      conv: null           # direct or winograd
     route:                 # the concatenation of a [route] of several layers
       weight_bits: null    # folded conv weights
       bias_bits: null      # folded biases
@@ -109,6 +112,7 @@ quantize:                  # dynamic fixed point of the deployed model (toolchai
       activation_bits: null # output feature map
       rounding: null       # rounding
       overflow: null       # overflow
+      conv: null           # direct or winograd
   layers: {}               # overrides of one layer by name, e.g. layer13: {weight_bits: 6} (Darknet's layer index i)
 
 export:                    # files for the accelerator (toolchain export)

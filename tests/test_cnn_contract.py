@@ -131,7 +131,7 @@ def test_cnn_constants_by_hand():
     assert {k: v for k, v in rows.items() if k.startswith("OP_")} == {
         "OP_CONV_IN_CHANNELS": 2, "OP_CONV_OUT_CHANNELS": 3, "OP_CONV_KERNEL": 3, "OP_CONV_STRIDE": 1,
         "OP_CONV_PAD_TOP": 1, "OP_CONV_PAD_LEFT": 1, "OP_CONV_PAD_BOTTOM": 1, "OP_CONV_PAD_RIGHT": 1,
-        "OP_CONV_BIAS_SHIFT": 1, "OP_CONV_CAN_OVERFLOW": 0,
+        "OP_CONV_BIAS_SHIFT": 1, "OP_CONV_CAN_OVERFLOW": 0, "OP_CONV_WINOGRAD": 0,
         "OP_ACT_MULTIPLIER": 13, "OP_ACT_SLOPE_SHIFT": 7, "OP_ACT_SHIFT": 8,
         "OP_POOL_SIZE": 2, "OP_POOL_STRIDE": 2, "OP_POOL_PAD_TOP": 0, "OP_POOL_PAD_LEFT": 0,
         "OP_POOL_PAD_BOTTOM": 1, "OP_POOL_PAD_RIGHT": 1, "OP_UP_STRIDE": 2}

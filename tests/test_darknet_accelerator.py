@@ -145,7 +145,8 @@ def test_formats_cascade_from_default_to_kind_to_layer():
                          "quantize.layers.layer2.weight_bits=4", "quantize.layers.layer6.rounding=floor",
                          "quantize.kinds.route.activation_bits=10")
     assert settings(q, 0, "conv") == {"weight_bits": 6, "bias_bits": 16, "accumulator_bits": 32,
-                                      "activation_bits": 8, "rounding": "half_up", "overflow": "saturate"}
+                                      "activation_bits": 8, "rounding": "half_up", "overflow": "saturate",
+                                      "conv": "direct"}
     assert settings(quantize_section(), 6, "head")["activation_bits"] == 16     # the heads' own default
     assert settings(q, 2, "conv")["weight_bits"] == 4                 # its own entry beats its kind
     head = settings(q, 6, "head")
@@ -356,3 +357,21 @@ def test_channels_last_words_give_the_same_words():
     for name in graph.tensors:
         assert np.array_equal(last.words(name), plain.words(name)), name
     assert last.saturated == plain.saturated and sum(last.saturated.values()) > 0
+
+
+def test_winograd_layers_give_the_direct_graphs_words_everywhere():
+    """`conv: winograd` puts every 3x3 stride-1 conv into F(2x2, 3x3) with bound word lengths;
+    the whole graph then computes the same words as the direct one, tensor for tensor."""
+    direct, _ = small_graph("quantize.default.accumulator_bits=14")
+    fast, _ = small_graph("quantize.default.accumulator_bits=14", "quantize.default.conv=winograd")
+    forms = {op.name: op.attrs.get("algorithm", "direct") for op in fast.ops if op.kind == "conv2d"}
+    assert forms == {"layer0.conv": "winograd", "layer2.conv": "winograd", "layer4.conv": "winograd",
+                     "layer6.conv": "direct", "layer9.conv": "direct", "layer12.conv": "direct"}   # 1x1 stay direct
+    assert fast.ops[0].attrs["u_bits"] == 12                                       # 8-bit weights
+    x = images(3, seed=6)
+    a, b = engine.run(direct, {"image": x}), engine.run(fast, {"image": x})
+    for name in direct.tensors:
+        assert np.array_equal(a.words(name), b.words(name)), name
+    assert a.saturated == b.saturated and sum(a.saturated.values()) > 0
+    one = small_graph("quantize.layers.layer2.conv=winograd")[0]
+    assert [op.name for op in one.ops if op.attrs.get("algorithm") == "winograd"] == ["layer2.conv"]

@@ -170,3 +170,22 @@ def test_the_first_layer_computed_from_the_c_header_alone(run_folder, tmp_path):
     expected = engine.run(graph, {"image": image}, keep=["layer0"]).words("layer0").reshape(-1)
     assert [int(v) for v in done.stdout.split()] == expected.tolist()
     assert len(set(expected.tolist())) > 10
+
+
+def test_the_winograd_accelerator_deploys_the_same_words(run_folder, tmp_path, capsys):
+    """quantize.default.conv=winograd: the 3x3 layers' graph ops become F(2x2, 3x3) with their
+    word lengths in the manifest; verify rebuilds that graph from the files and finds the
+    direct graph's mAP, and the test vectors are byte for byte the direct ones."""
+    out = tmp_path / "winograd"
+    shutil.copytree(run_folder, out)
+    for command in ("quantize", "export", "verify"):
+        assert main([command, SMOKE, "quantize.default.conv=winograd", "--out", str(out)]) == 0, command
+    manifest = read_json(out / "export" / "manifest.json")
+    forms = {op["name"]: op.get("algorithm", "direct") for op in manifest["arithmetic"]["ops"] if op["op"] == "conv2d"}
+    assert forms["layer0.conv"] == "winograd" and "direct" in forms.values()
+    layer0 = next(op for op in manifest["arithmetic"]["ops"] if op["name"] == "layer0.conv")
+    assert layer0["winograd"]["u_bits"] == 12 and layer0["winograd"]["G'"][0] == [2, 0, 0]
+    direct = read_json(run_folder / "verify" / "metrics.json")["deployed"]
+    assert read_json(out / "verify" / "metrics.json")["deployed"] == direct
+    for vectors in (run_folder / "export").glob("vectors_*.mem"):
+        assert (out / "export" / vectors.name).read_bytes() == vectors.read_bytes(), vectors.name

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import re
 
-from toolchain.fixedpoint import engine, exact
+from toolchain.fixedpoint import engine, exact, winograd
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op
 
@@ -160,7 +160,21 @@ def _conv2d(graph: IntegerGraph, op: Op) -> dict:
                         "when": ("once, when the exact sum is written out: the accumulator is a wide register, "
                                  "no step saturates or wraps (unlike dense's serial MACs)"),
                         "partial_sum_bound": bound, "can_overflow": bound > min(-acc.min_int, acc.max_int)},
+        "algorithm": op.attrs.get("algorithm", "direct"),
+        **({"winograd": _winograd(op, acc)} if op.attrs.get("algorithm") == "winograd" else {}),
     }
+
+
+def _winograd(op: Op, acc: Fixed) -> dict:
+    """How the F(2x2, 3x3) form computes the same sums (fixedpoint/winograd.py)."""
+    return {"G'": winograd.G2.tolist(), "B^T": winograd.BT.tolist(), "A^T": winograd.AT.tolist(),
+            "u_bits": op.attrs["u_bits"], "v_bits": op.attrs["v_bits"], "m_bits": op.attrs["m_bits"],
+            "overflow": acc.overflow,
+            "rule": ("per 2x2 output tile at (2ty, 2tx) and input channel ci: d = the 4x4 input tile from row "
+                     "2ty - top, column 2tx - left (0 outside the image); V = B^T d B (v_bits); U' = G' g G'^T "
+                     "(u_bits, 4 x the textbook U); M = the sum over ci of U'[co, ci] * V elementwise (m_bits); "
+                     "Y' = A^T M A = 4 x the direct sum; s = preload + (Y' >> 2), exact; V and M saturate or wrap "
+                     "into their word lengths as the accumulator does")}
 
 
 def _leaky(graph: IntegerGraph, op: Op) -> dict:
@@ -292,7 +306,12 @@ def _cnn_rows(prefix: str, kind: str, described: dict) -> list[tuple[str, int, s
     if kind == "conv2d":
         rows += [(f"{prefix}_BIAS_SHIFT", _signed_shift(alignment["shift"], alignment["direction"]), alignment["rule"]),
                  (f"{prefix}_CAN_OVERFLOW", int(described["accumulator"]["can_overflow"]),
-                  f"no sum exceeds {described['accumulator']['partial_sum_bound']} in size")]
+                  f"no sum exceeds {described['accumulator']['partial_sum_bound']} in size"),
+                 (f"{prefix}_WINOGRAD", int(described["algorithm"] == "winograd"), "1: F(2x2, 3x3), see the manifest")]
+        if described["algorithm"] == "winograd":
+            rows += [(f"{prefix}_{key.upper()}", described["winograd"][key], f"word length of {what}")
+                     for key, what in (("u_bits", "U' = G' g G'^T"), ("v_bits", "V = B^T d B"),
+                                       ("m_bits", "M, the channel sum"))]
     if kind == "leaky":
         rows += [(f"{prefix}_MULTIPLIER", described["multiplier"], f"slope {described['slope_text']} for x < 0"),
                  (f"{prefix}_SLOPE_SHIFT", described["shift"], "slope = MULTIPLIER / 2^SLOPE_SHIFT; x >= 0 is "

@@ -13,6 +13,9 @@ conv2d      inputs [x]; params weight (Cout, Cin, K, K) and bias (Cout); attrs
                               x[ci, oy*stride - top + ky, ox*stride - left + kx] * w[co, ci, ky, kx]
                               (positions outside the image are 0)
                 y[co,oy,ox] = fit(s, acc)                          (saturate or wrap, ONCE)
+            `algorithm` (default direct) winograd computes a 3x3 stride-1 conv as seed 001's
+            accelerator does, in F(2x2, 3x3)'s transformed domain with word lengths `u_bits`,
+            `v_bits`, `m_bits` (`fixedpoint/winograd.py`): the same words when none overflows.
             Hout = (H + top + bottom - K) // stride + 1 (likewise W). Unlike the MLP core's
             serial MACs, the conv accumulator is a wide register: the exact sum is formed and
             saturates or wraps only when it is written out. Saturation events: one per output
@@ -54,7 +57,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from toolchain.fixedpoint import exact
+from toolchain.fixedpoint import exact, winograd
 from toolchain.fixedpoint.format import Fixed
 
 KINDS = ("conv2d", "leaky", "maxpool", "upsample", "concat")
@@ -146,6 +149,15 @@ def output_shape(op, input_shapes: list[tuple], params: dict) -> tuple:
             raise ValueError(f"op {op.name} (conv2d): weight has {weight.shape[1]} input channels, the input {c}")
         if bias.shape != (weight.shape[0],):
             raise ValueError(f"op {op.name} (conv2d): bias shape {list(bias.shape)} is not ({weight.shape[0]},)")
+        algorithm = op.attrs.get("algorithm", "direct")
+        if algorithm not in ("direct", "winograd"):
+            raise ValueError(f"op {op.name} (conv2d): algorithm {algorithm!r} is not direct or winograd")
+        if algorithm == "winograd":
+            if not winograd.applies(weight.shape, stride):
+                raise ValueError(f"op {op.name} (conv2d): winograd F(2x2, 3x3) needs a 3x3 kernel and stride 1")
+            for key in ("u_bits", "v_bits", "m_bits"):
+                if _int(op, key, 2) > 62:
+                    raise ValueError(f"op {op.name} (conv2d): {key} {op.attrs[key]} is above 62")
         return (int(weight.shape[0]),) + _window(op, h, w, int(weight.shape[2]), stride, pad)
     if op.kind == "leaky":
         _int(op, "multiplier")
@@ -218,6 +230,10 @@ def _conv2d(graph, op, args, fmt):
     bound = float(exact.partial_sum_bound(exact.largest_word(x_fmt), weight.words.reshape(cout, -1).T, preload))
     dtype = exact.exact_dtype(bound + 1)
     n, k = x.shape[0], weight.words.shape[2]
+    if op.attrs.get("algorithm", "direct") == "winograd":
+        acc, events = winograd.conv2d(x, weight.words, preload, [top, left, bottom, right], op.attrs, fmt)
+        acc, count = exact.fit(acc, fmt)
+        return acc, events + count + preload_saturated * n * acc.shape[2] * acc.shape[3]
     if dtype.is_floating_point:
         w, b = torch.as_tensor(weight.words).to(dtype), torch.as_tensor(preload).to(dtype)
         with torch.backends.nnpack.flags(enabled=False):

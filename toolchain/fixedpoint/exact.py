@@ -33,6 +33,14 @@ def largest_word(fmt: Fixed) -> int:
     return max(-fmt.min_int, fmt.max_int)
 
 
+def largest_word_of(words: torch.Tensor) -> int:
+    """max |word| of a tensor (0 for an empty one)."""
+    if not words.numel():
+        return 0
+    low, high = words.aminmax()
+    return int(max(-float(low), float(high)))
+
+
 def fit(words: torch.Tensor, fmt: Fixed, in_place: bool = False) -> tuple[torch.Tensor, int]:
     """Saturate or wrap words to the format; count the ones that did not fit. `in_place`
     saturates in the given tensor (the caller owns it)."""

@@ -23,7 +23,9 @@ names start with `layer<i>`:
 
 Formats per layer come from the recipe's cascade: `quantize.default`, then
 `quantize.kinds.<input|conv|head|route>` (head: a convolution feeding a [yolo] layer), then
-`quantize.layers.layer<i>`; each level may set word lengths, rounding and overflow (the
+`quantize.layers.layer<i>`; each level may set word lengths, rounding, overflow and the
+conv's hardware form (`conv: winograd`: F(2x2, 3x3) in `fixedpoint/winograd.py`, its word
+lengths from the bounds, for the 3x3 stride-1 layers; the others stay direct) (the
 recipe schema gives the heads' raw words 16 bits of their own: they go to the processor).
 Exponents: weights and biases by the argmin of the error on their own values; every other
 tensor on calibration images, with the upstream layers already quantized, so each choice
@@ -38,7 +40,7 @@ import numpy as np
 import torch
 
 from toolchain.errors import UserError
-from toolchain.fixedpoint import cnn_ops, engine
+from toolchain.fixedpoint import cnn_ops, engine, winograd
 from toolchain.fixedpoint.exponents import best_exponent
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
@@ -47,7 +49,6 @@ from toolchain.models.darknet_cfg import conv_padding, layer_sections, maxpool_g
 
 KINDS = ("conv", "head", "route")
 _CASCADE = {"conv": ("conv",), "head": ("conv", "head"), "route": ("route",)}   # a head is a conv too
-SETTINGS = ("weight_bits", "bias_bits", "accumulator_bits", "activation_bits", "rounding", "overflow")
 INPUT_FORMAT = Fixed(8, 8, signed=False, rounding="half_up")
 BYTE_SCALE = 256 / 255              # folded into the first convolution: byte / 256 * 256/255 = byte / 255
 SEARCH_VALUES = 1 << 20             # the exponent search sees at most this many values per tensor
@@ -146,9 +147,13 @@ class _Builder:
                         overflow=s["overflow"])
         pad = conv_padding(layer_sections(self.model.sections)[index])
         stride = layer.conv.stride[0]
+        attrs = {"stride": int(stride), "pad": [pad] * 4}
+        words = self.params[f"{name}.weight"].words
+        if s["conv"] == "winograd" and winograd.applies(words.shape, stride):
+            attrs |= {"algorithm": "winograd", **winograd.bounds(words, max(-x_fmt.min_int, x_fmt.max_int),
+                                                                 max(-w_fmt.min_int, w_fmt.max_int))}
         conv = Op(f"{name}.conv", "conv2d", [source], f"{name}.acc", {"weight": f"{name}.weight",
-                                                                     "bias": f"{name}.bias"},
-                  {"stride": int(stride), "pad": [pad] * 4})
+                                                                     "bias": f"{name}.bias"}, attrs)
         shape = cnn_ops.output_shape(conv, [self.tensors[source].shape],
                                      {"weight": self.params[f"{name}.weight"], "bias": self.params[f"{name}.bias"]})
         self.add(conv, acc_fmt, shape)

@@ -230,9 +230,12 @@ def layer_formats(graph: IntegerGraph) -> list[dict]:
                  "format": str(graph.tensors[row["tensor"]].format)}
         name = darknet_accelerator.layer_name(row["index"])
         if f"{name}.weight" in graph.params:
+            conv = next(op for op in graph.ops if op.name == f"{name}.conv")
             entry |= {"weight": str(graph.params[f"{name}.weight"].format),
                       "bias": str(graph.params[f"{name}.bias"].format),
-                      "accumulator": str(graph.tensors[f"{name}.acc"].format)}
+                      "accumulator": str(graph.tensors[f"{name}.acc"].format),
+                      "conv": conv.attrs.get("algorithm", "direct"),
+                      **{k: conv.attrs[k] for k in ("u_bits", "v_bits", "m_bits") if k in conv.attrs}}
         rows.append(entry)
     return rows
 

@@ -37,6 +37,9 @@ def _formats(doc: str, defaults: dict | None = None, nullable: bool = True) -> S
                      choices=ROUNDINGS, nullable=nullable),
         overflow=Key(str, given.get("overflow"), "overflow of the accumulators and feature maps: saturate or wrap",
                      choices=OVERFLOWS, nullable=nullable),
+        conv=Key(str, given.get("conv"), "the convolution's hardware form: direct, or winograd (F(2x2, 3x3), seed "
+                 "001's accelerator; 3x3 stride-1 layers, the others stay direct)", choices=("direct", "winograd"),
+                 nullable=nullable),
     )
 
 
@@ -173,7 +176,7 @@ SCHEMA = Section(
                        "2: the shift-add 3/32; 1: the single shift 1/8)", low=1, high=16),
         default=_formats("formats of every layer unless its kind or its own entry says otherwise",
                          {"weight_bits": 8, "bias_bits": 16, "accumulator_bits": 32, "activation_bits": 8,
-                          "rounding": "half_up", "overflow": "saturate"}, nullable=False),
+                          "rounding": "half_up", "overflow": "saturate", "conv": "direct"}, nullable=False),
         kinds=Section(
             "overrides per kind of layer (null keeps the default)",
             conv=_formats("every [convolutional] layer"),
