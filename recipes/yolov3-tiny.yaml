@@ -88,6 +88,7 @@ quantize:                  # dynamic fixed point of the deployed model (toolchai
     rounding: half_up      # floor, half_up (add half, then shift), half_even or toward_zero
     overflow: saturate     # saturate or wrap
     conv: direct           # the convolution's hardware form: direct, or winograd (F(2x2, 3x3); 3x3 stride-1 layers)
+    pool: separate         # a conv then a 2x2 stride-2 max-pool: separate ops, or fused (the max of each output tile)
   kinds:                   # overrides per kind of layer (same keys as default); null keeps the default
     conv:                  # every [convolutional] layer
       weight_bits: null    # folded conv weights
@@ -97,6 +98,7 @@ quantize:                  # dynamic fixed point of the deployed model (toolchai
       rounding: null       # rounding
       overflow: null       # overflow
       conv: null           # direct or winograd
+      pool: null           # separate or fused
     head:                  # the convolutions feeding a [yolo] layer, after conv
       weight_bits: null    # folded conv weights
       bias_bits: null      # folded biases
@@ -105,6 +107,7 @@ quantize:                  # dynamic fixed point of the deployed model (toolchai
       rounding: null       # rounding
       overflow: null       # overflow
       conv: null           # direct or winograd
+      pool: null           # separate or fused
     route:                 # the concatenation of a [route] of several layers
       weight_bits: null    # folded conv weights
       bias_bits: null      # folded biases
@@ -113,6 +116,7 @@ quantize:                  # dynamic fixed point of the deployed model (toolchai
       rounding: null       # rounding
       overflow: null       # overflow
       conv: null           # direct or winograd
+      pool: null           # separate or fused
   layers: {}               # overrides of one layer by name, e.g. layer13: {weight_bits: 6} (Darknet's layer index i)
 
 export:                    # files for the accelerator (toolchain export)
@@ -120,6 +124,8 @@ export:                    # files for the accelerator (toolchain export)
   formats: [bin, mem, coe, mif, c]   # bin: weights.bin + index (every layer); mem/coe/mif: the small layers; c: header
   rom_max_bits: 589824     # a parameter of at most this many bits also gets mem/coe/mif images (16 x 36 Kb block RAMs)
   test_vectors: 2          # test images written as input words with their expected head words
+  clock_mhz: 150.0         # the accelerator's clock, for the cost table's frames per second (seed 001: 150 MHz)
+  bytes_per_cycle: 8.0     # memory bytes moved per clock (one 64-bit AXI port), for the cost table
 
 verify:                    # the bit-true check of the exported files (toolchain verify)
   source: bin              # the files the engine rebuilds the graph from: bin or c

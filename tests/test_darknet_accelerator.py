@@ -22,6 +22,7 @@ from literal_reference import run_graph
 from toolchain import recipe as recipes
 from toolchain.errors import UserError
 from toolchain.fixedpoint import engine
+from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.fixedpoint.exponents import quantization_error
 from toolchain.hw import darknet_accelerator
 from toolchain.hw.darknet_accelerator import build_graph, folded, settings
@@ -146,7 +147,7 @@ def test_formats_cascade_from_default_to_kind_to_layer():
                          "quantize.kinds.route.activation_bits=10")
     assert settings(q, 0, "conv") == {"weight_bits": 6, "bias_bits": 16, "accumulator_bits": 32,
                                       "activation_bits": 8, "rounding": "half_up", "overflow": "saturate",
-                                      "conv": "direct"}
+                                      "conv": "direct", "pool": "separate"}
     assert settings(quantize_section(), 6, "head")["activation_bits"] == 16     # the heads' own default
     assert settings(q, 2, "conv")["weight_bits"] == 4                 # its own entry beats its kind
     head = settings(q, 6, "head")
@@ -375,3 +376,32 @@ def test_winograd_layers_give_the_direct_graphs_words_everywhere():
     assert a.saturated == b.saturated and sum(a.saturated.values()) > 0
     one = small_graph("quantize.layers.layer2.conv=winograd")[0]
     assert [op.name for op in one.ops if op.attrs.get("algorithm") == "winograd"] == ["layer2.conv"]
+
+
+@pytest.mark.parametrize("conv", ["direct", "winograd"])
+def test_fused_conv_pool_gives_the_separate_ops_words(conv):
+    """`pool: fused` turns each conv -> leaky -> 2x2 stride-2 max-pool into one conv_pool op; the
+    graph then computes the same words (and the same saturation events, summed) as apart."""
+    apart, _ = small_graph("quantize.default.accumulator_bits=14", f"quantize.default.conv={conv}")
+    fused, _ = small_graph("quantize.default.accumulator_bits=14", f"quantize.default.conv={conv}",
+                           "quantize.default.pool=fused")
+    assert fused.check() is None
+    kinds = [op.kind for op in fused.ops]
+    # layers 0+1 only: layer 2's map is also routed (layer 11), so it must be stored; layer 5's pool is stride 1
+    assert kinds.count("conv_pool") == 1 and "layer2" in fused.tensors
+    assert "layer0" not in fused.tensors and "layer0.acc" not in fused.tensors
+    assert [row.get("fused_into") for row in fused.meta["layers"][:2]] == ["layer1", None]
+    x = images(3, seed=12)
+    a, b = engine.run(apart, {"image": x}), engine.run(fused, {"image": x})
+    for name in fused.tensors:
+        assert np.array_equal(a.words(name), b.words(name)), name
+    assert b.saturated["layer1"] == a.saturated["layer0.acc"] + a.saturated["layer0"] + a.saturated["layer1"]
+    rebuilt = IntegerGraph.from_description(fused.describe(), {n: p.words for n, p in fused.params.items()}, "test")
+    assert np.array_equal(engine.run(rebuilt, {"image": x}).words("layer12"), a.words("layer12"))
+
+
+def test_a_fused_op_whose_pool_is_not_a_2x2_tile_is_refused():
+    fused, _ = small_graph("quantize.default.pool=fused")
+    op = next(op for op in fused.ops if op.kind == "conv_pool")
+    op.attrs["pool"] = {"size": 2, "stride": 1, "pad": [0, 0, 1, 1]}
+    assert "the pool must be 2x2 with stride 2" in fused.check()

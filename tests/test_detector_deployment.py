@@ -172,19 +172,35 @@ def test_the_first_layer_computed_from_the_c_header_alone(run_folder, tmp_path):
     assert len(set(expected.tolist())) > 10
 
 
-def test_the_winograd_accelerator_deploys_the_same_words(run_folder, tmp_path, capsys):
+@pytest.mark.parametrize("fused", [False, True])
+def test_the_winograd_accelerator_deploys_the_same_words(run_folder, tmp_path, fused):
     """quantize.default.conv=winograd: the 3x3 layers' graph ops become F(2x2, 3x3) with their
-    word lengths in the manifest; verify rebuilds that graph from the files and finds the
-    direct graph's mAP, and the test vectors are byte for byte the direct ones."""
+    word lengths in the manifest (and with pool=fused, each conv + 2x2 pool one op); verify
+    rebuilds that graph from the files and finds the direct graph's mAP, and the test
+    vectors are byte for byte the direct ones."""
     out = tmp_path / "winograd"
     shutil.copytree(run_folder, out)
+    keys = ["quantize.default.conv=winograd"] + (["quantize.default.pool=fused"] if fused else [])
     for command in ("quantize", "export", "verify"):
-        assert main([command, SMOKE, "quantize.default.conv=winograd", "--out", str(out)]) == 0, command
+        assert main([command, SMOKE, *keys, "--out", str(out)]) == 0, command
     manifest = read_json(out / "export" / "manifest.json")
-    forms = {op["name"]: op.get("algorithm", "direct") for op in manifest["arithmetic"]["ops"] if op["op"] == "conv2d"}
+    ops = manifest["arithmetic"]["ops"]
+    if fused:
+        pools = [op for op in ops if op["op"] == "conv_pool"]
+        assert pools and pools[0]["name"] == "layer0.conv_pool" and pools[0]["parts"][2]["op"] == "maxpool"
+        ops = [part for op in ops for part in (op["parts"] if op["op"] == "conv_pool" else [op])]
+    forms = {op["name"].replace("_pool.conv", ""): op.get("algorithm", "direct") for op in ops if op["op"] == "conv2d"}
     assert forms["layer0.conv"] == "winograd" and "direct" in forms.values()
-    layer0 = next(op for op in manifest["arithmetic"]["ops"] if op["name"] == "layer0.conv")
+    layer0 = next(op for op in ops if op["name"].replace("_pool.conv", "") == "layer0.conv")
     assert layer0["winograd"]["u_bits"] == 12 and layer0["winograd"]["G'"][0] == [2, 0, 0]
+    # the deployed form's words: U' (4 x 4 per kernel, 12 bits) in tile order, in the blob and block RAM images
+    rom = manifest["roms"]["layer0.winograd"]
+    assert (rom["bits"], rom["layout"], rom["shape"][2:]) == (12, "tiles", [4, 4])
+    assert {"bin", "mem", "c"} <= set(rom["files"])
+    rebuilt = hardware_files.read(out / "export", "bin")
+    from toolchain.fixedpoint import winograd
+    assert np.array_equal(rebuilt.params["layer0.winograd"].words,
+                          winograd.transform_weights(rebuilt.params["layer0.weight"].words))
     direct = read_json(run_folder / "verify" / "metrics.json")["deployed"]
     assert read_json(out / "verify" / "metrics.json")["deployed"] == direct
     for vectors in (run_folder / "export").glob("vectors_*.mem"):

@@ -55,7 +55,11 @@ def conv_graph(x_fmt, shape, weight, bias, acc, pad, algorithm="direct", attrs=N
     cout = weight.words.shape[0]
     hout, wout = shape[1] + pad[0] + pad[2] - 2, shape[2] + pad[1] + pad[3] - 2
     tensors["acc"] = Tensor(acc, (cout, hout, wout))
-    graph = IntegerGraph(["x"], ["acc"], tensors, {"w": weight, "b": bias}, [op])
+    params = {"w": weight, "b": bias}
+    if algorithm == "winograd":
+        params["u"] = Param(Fixed(attrs["u_bits"], weight.format.exp), winograd.transform_weights(weight.words))
+        op.params["transformed"] = "u"
+    graph = IntegerGraph(["x"], ["acc"], tensors, params, [op])
     assert graph.check() is None, graph.check()
     return graph
 
@@ -118,6 +122,16 @@ def test_winograd_needs_a_3x3_stride_1_conv():
     assert "needs a 3x3 kernel and stride 1" in graph.check()
     graph.ops[0].attrs["algorithm"] = "fft"
     assert "is not direct or winograd" in graph.check()
+
+
+def test_stored_u_prime_must_be_the_transform_of_the_weights():
+    rng = np.random.default_rng(2)
+    x_fmt, shape, weight, bias, acc, pad, x = random_layer(rng)
+    graph = conv_graph(x_fmt, shape, weight, bias, acc, pad, "winograd", winograd.bounds(weight.words, 2048, 512))
+    graph.params["u"].words[0, 0, 1, 2] += 1          # one U' word edited (a file changed after export)
+    assert "its transformed weights are not G' g G'^T of its weights" in graph.check()
+    del graph.ops[0].params["transformed"]
+    assert "winograd needs param transformed" in graph.check()
 
 
 def test_winograd_in_float64_and_int64_alike(monkeypatch):

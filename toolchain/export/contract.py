@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import re
 
-from toolchain.fixedpoint import engine, exact, winograd
+from toolchain.fixedpoint import conv_pool, engine, exact, winograd
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op
 
@@ -218,8 +218,20 @@ def _concat(graph: IntegerGraph, op: Op) -> dict:
                      "has the output's format (bits, exp, signedness), so no word changes")}
 
 
+def _conv_pool(graph: IntegerGraph, op: Op) -> dict:
+    """The fused conv + leaky + 2x2 max-pool: each part as it is described alone."""
+    sub, parts = conv_pool.parts(graph, op)
+    return {"inputs": list(op.inputs), "accumulator": op.attrs["accumulator"],
+            "parts": [{"name": part.name, "op": part.kind, "input": part.inputs[0], "output": part.output,
+                       **DESCRIBE[part.kind](sub, part)} for part in parts],
+            "rule": (f"{op.output} = the 2x2 max-pool of leaky of the conv, computed as one op: the activation on "
+                     "each accumulator word, then the largest of each 2x2 output tile; the full-size maps "
+                     f"({parts[0].output}, {parts[1].output}) are never stored")}
+
+
 DESCRIBE = {"dense": _dense, "requantize": _requantize, "offset": _offset, "lut": _lut, "argmax": _argmax,
-            "conv2d": _conv2d, "leaky": _leaky, "maxpool": _maxpool, "upsample": _upsample, "concat": _concat}
+            "conv2d": _conv2d, "leaky": _leaky, "maxpool": _maxpool, "upsample": _upsample, "concat": _concat,
+            "conv_pool": _conv_pool}
 
 
 def arithmetic(graph: IntegerGraph) -> dict:
@@ -272,6 +284,9 @@ def constants(graph: IntegerGraph) -> list[tuple[str, int, str]]:
             rows.append((f"{prefix}_DEPTH", described["depth"], described["addressing"]))
         elif op.kind == "argmax":
             rows.append((f"{prefix}_TIES_FIRST", int(described["ties"] == "first"), described["rule"]))
+        elif op.kind == "conv_pool":
+            for part in described["parts"]:
+                rows += _cnn_rows(f"OP_{identifier(part['name'])}", part["op"], part)
         else:
             rows += _cnn_rows(prefix, op.kind, described)
     bus = graph.meta.get("bus")

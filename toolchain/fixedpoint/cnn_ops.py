@@ -14,8 +14,9 @@ conv2d      inputs [x]; params weight (Cout, Cin, K, K) and bias (Cout); attrs
                               (positions outside the image are 0)
                 y[co,oy,ox] = fit(s, acc)                          (saturate or wrap, ONCE)
             `algorithm` (default direct) winograd computes a 3x3 stride-1 conv as seed 001's
-            accelerator does, in F(2x2, 3x3)'s transformed domain with word lengths `u_bits`,
-            `v_bits`, `m_bits` (`fixedpoint/winograd.py`): the same words when none overflows.
+            accelerator does, in F(2x2, 3x3)'s transformed domain from the param `transformed`
+            (U' = G' g G'^T, checked against the weights) with word lengths `u_bits`, `v_bits`,
+            `m_bits` (`fixedpoint/winograd.py`): the same words when none overflows.
             Hout = (H + top + bottom - K) // stride + 1 (likewise W). Unlike the MLP core's
             serial MACs, the conv accumulator is a wide register: the exact sum is formed and
             saturates or wraps only when it is written out. Saturation events: one per output
@@ -158,6 +159,12 @@ def output_shape(op, input_shapes: list[tuple], params: dict) -> tuple:
             for key in ("u_bits", "v_bits", "m_bits"):
                 if _int(op, key, 2) > 62:
                     raise ValueError(f"op {op.name} (conv2d): {key} {op.attrs[key]} is above 62")
+            transformed = params.get("transformed")
+            if transformed is None or transformed.words.shape != weight.shape[:2] + (4, 4):
+                raise ValueError(f"op {op.name} (conv2d): winograd needs param transformed, U' of shape "
+                                 f"{list(weight.shape[:2]) + [4, 4]}")
+            if not np.array_equal(transformed.words, winograd.transform_weights(weight)):
+                raise ValueError(f"op {op.name} (conv2d): its transformed weights are not G' g G'^T of its weights")
         return (int(weight.shape[0]),) + _window(op, h, w, int(weight.shape[2]), stride, pad)
     if op.kind == "leaky":
         _int(op, "multiplier")
@@ -231,7 +238,8 @@ def _conv2d(graph, op, args, fmt):
     dtype = exact.exact_dtype(bound + 1)
     n, k = x.shape[0], weight.words.shape[2]
     if op.attrs.get("algorithm", "direct") == "winograd":
-        acc, events = winograd.conv2d(x, weight.words, preload, [top, left, bottom, right], op.attrs, fmt)
+        acc, events = winograd.conv2d(x, roles["transformed"].words, preload, [top, left, bottom, right], op.attrs,
+                                      fmt)
         acc, count = exact.fit(acc, fmt)
         return acc, events + count + preload_saturated * n * acc.shape[2] * acc.shape[3]
     if dtype.is_floating_point:

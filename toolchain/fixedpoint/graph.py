@@ -20,6 +20,8 @@ and the CNN's ops on (C, H, W) tensors, whose exact integer semantics `cnn_ops` 
     maxpool     y = max over the window's in-image positions (attrs size, stride, pad)
     upsample    y = each word repeated stride x stride (nearest neighbour)
     concat      y = the inputs on the channel axis (a route; one format for all of them)
+    conv_pool   conv2d, leaky and a 2x2 stride-2 maxpool as one op (`conv_pool`: the
+                accelerator's fused output buffer; the same words as the three apart)
 
 `check` verifies for these the attributes, the output tensor's shape and the format rules.
 
@@ -38,7 +40,8 @@ from toolchain import artifacts
 from toolchain.errors import UserError
 from toolchain.fixedpoint.format import Fixed
 
-OPS = ("offset", "dense", "requantize", "lut", "argmax", "conv2d", "leaky", "maxpool", "upsample", "concat")
+OPS = ("offset", "dense", "requantize", "lut", "argmax", "conv2d", "leaky", "maxpool", "upsample", "concat",
+       "conv_pool")
 VERSION = 1
 
 
@@ -135,7 +138,7 @@ class IntegerGraph:
     def check(self) -> str | None:
         """The first inconsistency (unknown op, missing tensor, word out of range; for a CNN op
         bad attributes, an output shape its inputs do not give, a format rule broken), or None."""
-        from toolchain.fixedpoint import cnn_ops       # here: it imports torch, the graph alone does not
+        from toolchain.fixedpoint import cnn_ops, conv_pool   # here: they import torch, the graph alone does not
         known = set(self.inputs)
         for name in self.inputs:
             if name not in self.tensors:
@@ -151,8 +154,9 @@ class IntegerGraph:
             for role, pname in op.params.items():
                 if pname not in self.params:
                     return f"op {op.name}: parameter {pname} ({role}) is missing"
-            if op.kind in cnn_ops.KINDS:
-                problem = cnn_ops.check_op(op, self.tensors, self.params)
+            if op.kind in cnn_ops.KINDS or op.kind == conv_pool.KIND:
+                problem = (cnn_ops.check_op(op, self.tensors, self.params) if op.kind in cnn_ops.KINDS
+                           else conv_pool.check_op(op, self))
                 if problem:
                     return problem
             known.add(op.output)

@@ -68,16 +68,17 @@ def _fmt(bits: int, overflow: str) -> Fixed:
     return Fixed(int(bits), 0, overflow=overflow)
 
 
-def conv2d(x: torch.Tensor, weight: np.ndarray, preload: np.ndarray, pad: list[int], attrs: dict,
+def conv2d(x: torch.Tensor, transformed: np.ndarray, preload: np.ndarray, pad: list[int], attrs: dict,
            acc: Fixed) -> tuple[torch.Tensor, int]:
-    """The Winograd form of conv2d on words x (N, Cin, H, W): the accumulator's words before
-    its own fit, and the saturation events of V and M (see the module text)."""
+    """The Winograd form of conv2d on words x (N, Cin, H, W) from the stored U' (Cout, Cin, 4,
+    4): the accumulator's words before its own fit, and the saturation events of U', V and M
+    (see the module text)."""
     top, left, bottom, right = pad
     n, cin, h, w = x.shape
     hout, wout = h + top + bottom - 2, w + left + right - 2
     tiles_y, tiles_x = -(-hout // 2), -(-wout // 2)
     u_fmt, v_fmt, m_fmt = (_fmt(attrs[k], acc.overflow) for k in ("u_bits", "v_bits", "m_bits"))
-    u_words, events = u_fmt.fit(transform_weights(weight))
+    u_words, events = u_fmt.fit(transformed)
     x_bound = float(exact.largest_word_of(x))
     v_dtype = exact.exact_dtype(4 * x_bound + 1)
     xp = torch.nn.functional.pad(x.to(v_dtype), (left, right + 2 * tiles_x - wout, top, bottom + 2 * tiles_y - hout))

@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from toolchain.errors import UserError
-from toolchain.fixedpoint import cnn_ops, engine, winograd
+from toolchain.fixedpoint import cnn_ops, conv_pool, engine, winograd
 from toolchain.fixedpoint.exponents import best_exponent
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
@@ -149,13 +149,17 @@ class _Builder:
         stride = layer.conv.stride[0]
         attrs = {"stride": int(stride), "pad": [pad] * 4}
         words = self.params[f"{name}.weight"].words
+        roles = {"weight": f"{name}.weight", "bias": f"{name}.bias"}
         if s["conv"] == "winograd" and winograd.applies(words.shape, stride):
             attrs |= {"algorithm": "winograd", **winograd.bounds(words, max(-x_fmt.min_int, x_fmt.max_int),
                                                                  max(-w_fmt.min_int, w_fmt.max_int))}
-        conv = Op(f"{name}.conv", "conv2d", [source], f"{name}.acc", {"weight": f"{name}.weight",
-                                                                     "bias": f"{name}.bias"}, attrs)
+            # U' = G' g G'^T, the words the accelerator stores (4 x U, at the weights' exponent)
+            self.params[f"{name}.winograd"] = Param(Fixed(attrs["u_bits"], w_fmt.exp),
+                                                    winograd.transform_weights(words))
+            roles["transformed"] = f"{name}.winograd"
+        conv = Op(f"{name}.conv", "conv2d", [source], f"{name}.acc", roles, attrs)
         shape = cnn_ops.output_shape(conv, [self.tensors[source].shape],
-                                     {"weight": self.params[f"{name}.weight"], "bias": self.params[f"{name}.bias"]})
+                                     {role: self.params[pname] for role, pname in roles.items()})
         self.add(conv, acc_fmt, shape)
         acc = self.real(f"{name}.acc")
         if layer.activation == "leaky":
@@ -244,11 +248,20 @@ def build_graph(model: DarknetModel, calibration: np.ndarray, quantize) -> tuple
                                 f"convolutional, maxpool, upsample, route and yolo)")
             tensor_of.append(tensor)
             layers.append({"index": index, "type": kind, "tensor": tensor, "op": tensor == layer_name(index)})
+    fused = {f"{layer_name(row['index'])}.conv" for row in layers
+             if row["type"] == "convolutional" and settings(quantize, row["index"], "head" if row["index"] in feeds_head
+                                                            else "conv")["pool"] == "fused"}
+    graph = conv_pool.fuse(build.graph(outputs, {}), fused) if fused else build.graph(outputs, {})
+    for row in layers:
+        if row["tensor"] not in graph.tensors:       # a conv whose full-size map the fused op never stores
+            row["op"] = False
+            row["fused_into"] = next(op.output for op in graph.ops if op.name == f"{row['tensor']}.conv_pool")
     meta = {"family": "detector", "heads": heads, "layers": layers, "input": {
         "tensor": "image", "format": str(INPUT_FORMAT),
         "words": "the letterboxed RGB image's bytes, channel-major (C, H, W), R first; the float network reads "
                  "byte / 255, and 256/255 is folded into the first convolution's weights"}}
-    return build.graph(outputs, meta), build.saturated
+    graph.meta = meta
+    return graph, build.saturated
 
 
 def image_words(images, indices) -> np.ndarray:

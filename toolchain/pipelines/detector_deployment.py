@@ -30,7 +30,7 @@ from toolchain.evaluation.detector import evaluate_images
 from toolchain.export import hardware_files, test_vectors
 from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.graph import IntegerGraph
-from toolchain.hw import darknet_accelerator
+from toolchain.hw import accelerator_cost, darknet_accelerator
 from toolchain.metrics.detection import evaluate, without_curves
 from toolchain.models.darknet_cfg import YoloHead
 from toolchain.models.yolo_postprocess import detections
@@ -102,11 +102,18 @@ class Deployment:
                                         recipe.to_dict(), extra, tiles=tuple(recipe.export.tiles),
                                         rom_max_bits=recipe.export.rom_max_bits)
         roms = [name for name, rom in manifest["roms"].items() if "mem" in rom["files"] or "coe" in rom["files"]]
+        rows = accelerator_cost.layer_costs(graph, tuple(recipe.export.tiles), recipe.export.bytes_per_cycle)
+        total = accelerator_cost.summary(rows, recipe.export.clock_mhz)
+        for line in accelerator_cost.table(rows, total):
+            print(line)
         metrics = {"tiles": list(recipe.export.tiles), "block_ram_params": roms,
-                   "blob_bytes": sum(e["bytes"] for e in manifest.get("blob", {}).get("entries", []))}
+                   "blob_bytes": sum(e["bytes"] for e in manifest.get("blob", {}).get("entries", [])),
+                   "cost": {"layers": rows, "total": total}}
         tco, tci = recipe.export.tiles
         line = (f"weights in {tco} x {tci} tiles, {len(roms)} of {len(manifest['roms'])} parameters also as memory "
-                f"images (at most {recipe.export.rom_max_bits:,} bits), {recipe.export.test_vectors} test images")
+                f"images (at most {recipe.export.rom_max_bits:,} bits), {recipe.export.test_vectors} test images; "
+                f"{total['multiplications']:,} multiplications per image, estimated {total['fps']:.1f} FPS at "
+                f"{recipe.export.clock_mhz:g} MHz")
         return deployment.Exported(manifest, metrics, line)
 
     def read_export(self, recipe, folder: Path) -> IntegerGraph:
@@ -221,21 +228,24 @@ def layer_sqnr(model, graph: IntegerGraph, images, indices) -> tuple[list[dict],
 
 
 def layer_formats(graph: IntegerGraph) -> list[dict]:
-    """Per Darknet layer that computes: its output tensor's format and, for a conv, its params' and accumulator's."""
+    """Per Darknet layer that computes: its output tensor's format and, for a conv, its params',
+    its accumulator's and its hardware form (a fused conv + pool reports the pool's map)."""
     rows = []
     for row in graph.meta["layers"]:
-        if not row["op"]:
+        if not row["op"] and "fused_into" not in row:
             continue
-        entry = {"layer": row["index"], "type": row["type"], "tensor": row["tensor"],
-                 "format": str(graph.tensors[row["tensor"]].format)}
+        tensor = row.get("fused_into", row["tensor"])
+        entry = {"layer": row["index"], "type": row["type"], "tensor": tensor,
+                 "format": str(graph.tensors[tensor].format)}
         name = darknet_accelerator.layer_name(row["index"])
-        if f"{name}.weight" in graph.params:
-            conv = next(op for op in graph.ops if op.name == f"{name}.conv")
+        conv = next((op for op in graph.ops if op.name in (f"{name}.conv", f"{name}.conv_pool")), None)
+        if conv is not None:
+            attrs = conv.attrs.get("conv", conv.attrs)
+            accumulator = conv.attrs.get("accumulator") or str(graph.tensors[conv.output].format)
             entry |= {"weight": str(graph.params[f"{name}.weight"].format),
-                      "bias": str(graph.params[f"{name}.bias"].format),
-                      "accumulator": str(graph.tensors[f"{name}.acc"].format),
-                      "conv": conv.attrs.get("algorithm", "direct"),
-                      **{k: conv.attrs[k] for k in ("u_bits", "v_bits", "m_bits") if k in conv.attrs}}
+                      "bias": str(graph.params[f"{name}.bias"].format), "accumulator": accumulator,
+                      "conv": attrs.get("algorithm", "direct"), "pool": "fused" if "accumulator" in conv.attrs
+                      else "separate", **{k: attrs[k] for k in ("u_bits", "v_bits", "m_bits") if k in attrs}}
         rows.append(entry)
     return rows
 

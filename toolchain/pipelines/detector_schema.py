@@ -40,6 +40,9 @@ def _formats(doc: str, defaults: dict | None = None, nullable: bool = True) -> S
         conv=Key(str, given.get("conv"), "the convolution's hardware form: direct, or winograd (F(2x2, 3x3), seed "
                  "001's accelerator; 3x3 stride-1 layers, the others stay direct)", choices=("direct", "winograd"),
                  nullable=nullable),
+        pool=Key(str, given.get("pool"), "a conv followed by a 2x2 stride-2 max-pool: separate ops, or fused into "
+                 "one (activation, then the max of each 2x2 output tile: the accelerator's output buffer)",
+                 choices=("separate", "fused"), nullable=nullable),
     )
 
 
@@ -176,7 +179,8 @@ SCHEMA = Section(
                        "2: the shift-add 3/32; 1: the single shift 1/8)", low=1, high=16),
         default=_formats("formats of every layer unless its kind or its own entry says otherwise",
                          {"weight_bits": 8, "bias_bits": 16, "accumulator_bits": 32, "activation_bits": 8,
-                          "rounding": "half_up", "overflow": "saturate", "conv": "direct"}, nullable=False),
+                          "rounding": "half_up", "overflow": "saturate", "conv": "direct", "pool": "separate"},
+                         nullable=False),
         kinds=Section(
             "overrides per kind of layer (null keeps the default)",
             conv=_formats("every [convolutional] layer"),
@@ -200,6 +204,10 @@ SCHEMA = Section(
         rom_max_bits=Key(int, 589_824, "a parameter of at most this many bits also gets mem/coe/mif images (the "
                          "default: 16 block RAMs of 36 Kb)", low=0),
         test_vectors=Key(int, 2, "test images written as input words with their expected head words", low=0),
+        clock_mhz=Key(float, 150.0, "the accelerator's clock, for the cost table's frames per second (seed 001: "
+                      "150 MHz)", low=0.001),
+        bytes_per_cycle=Key(float, 8.0, "memory bytes the accelerator moves per clock (one 64-bit AXI port)",
+                            low=0.001),
     ),
     verify=Section(
         "the bit-true check of the exported files",
