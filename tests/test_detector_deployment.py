@@ -205,3 +205,27 @@ def test_the_winograd_accelerator_deploys_the_same_words(run_folder, tmp_path, f
     assert read_json(out / "verify" / "metrics.json")["deployed"] == direct
     for vectors in (run_folder / "export").glob("vectors_*.mem"):
         assert (out / "export" / vectors.name).read_bytes() == vectors.read_bytes(), vectors.name
+
+
+def test_winograd_equals_direct_on_every_layer_of_the_trained_model(run_folder):
+    """The trained (and pruned) smoke model, quantized twice: every conv's accumulator words
+    on the test images are the same in F(2x2, 3x3) as direct."""
+    from toolchain import recipe as recipes
+    from toolchain.hw import darknet_accelerator
+    from toolchain.pipelines import SCHEMAS
+    from toolchain.pipelines.detector_deployment import calibration_words, quantized_graph
+    from toolchain.pipelines.detector_folder import evaluation_set, images_of, load_model
+
+    recipe = recipes.load(SMOKE, [], SCHEMAS)
+    model, names = load_model(recipe, run_folder)
+    calibration = calibration_words(recipe, run_folder, model)
+    direct, _ = quantized_graph(model, names, calibration, recipe.quantize)
+    fast, _ = quantized_graph(model, names, calibration,
+                              recipes.load(SMOKE, ["quantize.default.conv=winograd"], SCHEMAS).quantize)
+    samples = evaluation_set(recipe, run_folder, names, None)[0]
+    words = darknet_accelerator.image_words(images_of(recipe, samples, model), range(len(samples)))
+    convs = [op.output for op in fast.ops if op.kind == "conv2d"]
+    assert sum(op.attrs.get("algorithm") == "winograd" for op in fast.ops) >= 5
+    a, b = engine.run(direct, {"image": words}, keep=convs), engine.run(fast, {"image": words}, keep=convs)
+    for name in convs:
+        assert np.array_equal(a.words(name), b.words(name)), name
