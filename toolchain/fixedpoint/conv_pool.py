@@ -58,8 +58,8 @@ def check_op(op: Op, graph: IntegerGraph) -> str | None:
     """`IntegerGraph.check` for a conv_pool op: each of its parts checked as itself."""
     try:
         sub, ops = parts(graph, op)
-    except (KeyError, ValueError) as exc:
-        return str(exc)
+    except (KeyError, TypeError, ValueError) as exc:
+        return f"op {op.name} (conv_pool): {exc}" if not str(exc).startswith("op ") else str(exc)
     for part in ops:
         problem = cnn_ops.check_op(part, sub.tensors, sub.params)
         if problem:

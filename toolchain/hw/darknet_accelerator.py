@@ -25,7 +25,9 @@ Formats per layer come from the recipe's cascade: `quantize.default`, then
 `quantize.kinds.<input|conv|head|route>` (head: a convolution feeding a [yolo] layer), then
 `quantize.layers.layer<i>`; each level may set word lengths, rounding, overflow and the
 conv's hardware form (`conv: winograd`: F(2x2, 3x3) in `fixedpoint/winograd.py`, its word
-lengths from the bounds, for the 3x3 stride-1 layers; the others stay direct) (the
+lengths from the bounds and U' a parameter of its own, for the 3x3 stride-1 layers; the
+others stay direct; `pool: fused`: a conv and the 2x2 stride-2 max-pool after it as one
+`conv_pool` op, applied to the finished graph by `conv_pool.fuse`) (the
 recipe schema gives the heads' raw words 16 bits of their own: they go to the processor).
 Exponents: weights and biases by the argmin of the error on their own values; every other
 tensor on calibration images, with the upstream layers already quantized, so each choice
