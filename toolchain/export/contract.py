@@ -229,9 +229,19 @@ def _conv_pool(graph: IntegerGraph, op: Op) -> dict:
                      f"({parts[0].output}, {parts[1].output}) are never stored")}
 
 
+def _interval_votes(graph: IntegerGraph, op: Op) -> dict:
+    low = graph.param(op, "low")
+    classes, features = low.words.shape
+    wrap = list(op.attrs.get("wrap", []))
+    return {"low": op.params["low"], "high": op.params["high"], "classes": int(classes), "features": int(features),
+            "wrap": wrap, "table_index": f"{op.params['low']}[c][f], {op.params['high']}[c][f]: class c, feature f",
+            "rule": (f"{op.output}[c] = the number of features f with low[c][f] <= {op.inputs[0]}[f] <= high[c][f]; for "
+                     f"the wrapping features {wrap}, an interval with low > high holds x >= low or x <= high")}
+
+
 DESCRIBE = {"dense": _dense, "requantize": _requantize, "offset": _offset, "lut": _lut, "argmax": _argmax,
             "conv2d": _conv2d, "leaky": _leaky, "maxpool": _maxpool, "upsample": _upsample, "concat": _concat,
-            "conv_pool": _conv_pool}
+            "conv_pool": _conv_pool, "interval_votes": _interval_votes}
 
 
 def arithmetic(graph: IntegerGraph) -> dict:
@@ -284,6 +294,8 @@ def constants(graph: IntegerGraph) -> list[tuple[str, int, str]]:
             rows.append((f"{prefix}_DEPTH", described["depth"], described["addressing"]))
         elif op.kind == "argmax":
             rows.append((f"{prefix}_TIES_FIRST", int(described["ties"] == "first"), described["rule"]))
+        elif op.kind == "interval_votes":
+            rows += [(f"{prefix}_CLASSES", described["classes"], ""), (f"{prefix}_FEATURES", described["features"], "")]
         elif op.kind == "conv_pool":
             for part in described["parts"]:
                 rows += _cnn_rows(f"OP_{identifier(part['name'])}", part["op"], part)

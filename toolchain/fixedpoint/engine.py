@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from toolchain.fixedpoint import cnn_ops, conv_pool
+from toolchain.fixedpoint import cnn_ops, conv_pool, interval_ops
 # the exact-integer primitives, also this module's public names (`engine.partial_sum_bound`, ...)
 from toolchain.fixedpoint.exact import (exact_dtype, fit, largest_word, partial_sum_bound, requantize,  # noqa: F401
                                         shift_round)
@@ -148,4 +148,4 @@ def _dense(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
 
 KERNELS = {"offset": _offset, "dense": _dense, "requantize": _requantize, "lut": _lut, "argmax": _argmax,
            **cnn_ops.KERNELS,       # conv2d, leaky, maxpool, upsample, concat: see cnn_ops
-           conv_pool.KIND: conv_pool.kernel}
+           conv_pool.KIND: conv_pool.kernel, interval_ops.KIND: interval_ops.kernel}

@@ -23,6 +23,9 @@ and the CNN's ops on (C, H, W) tensors, whose exact integer semantics `cnn_ops` 
     conv_pool   conv2d, leaky and a 2x2 stride-2 maxpool as one op (`conv_pool`: the
                 accelerator's fused output buffer; the same words as the three apart)
 
+and the threshold classifier's `interval_votes` (`interval_ops`): per class, how many
+features lie in its trained intervals.
+
 `check` verifies for these the attributes, the output tensor's shape and the format rules.
 
 On disk: `graph.json` (tensors, ops, parameter formats, where it came from) beside
@@ -41,7 +44,7 @@ from toolchain.errors import UserError
 from toolchain.fixedpoint.format import Fixed
 
 OPS = ("offset", "dense", "requantize", "lut", "argmax", "conv2d", "leaky", "maxpool", "upsample", "concat",
-       "conv_pool")
+       "conv_pool", "interval_votes")
 VERSION = 1
 
 
@@ -138,7 +141,7 @@ class IntegerGraph:
     def check(self) -> str | None:
         """The first inconsistency (unknown op, missing tensor, word out of range; for a CNN op
         bad attributes, an output shape its inputs do not give, a format rule broken), or None."""
-        from toolchain.fixedpoint import cnn_ops, conv_pool   # here: they import torch, the graph alone does not
+        from toolchain.fixedpoint import cnn_ops, conv_pool, interval_ops   # they import torch, the graph does not
         known = set(self.inputs)
         for name in self.inputs:
             if name not in self.tensors:
@@ -154,6 +157,10 @@ class IntegerGraph:
             for role, pname in op.params.items():
                 if pname not in self.params:
                     return f"op {op.name}: parameter {pname} ({role}) is missing"
+            if op.kind == interval_ops.KIND:
+                problem = interval_ops.check_op(op, self.tensors, self.params)
+                if problem:
+                    return problem
             if op.kind in cnn_ops.KINDS or op.kind == conv_pool.KIND:
                 problem = (cnn_ops.check_op(op, self.tensors, self.params) if op.kind in cnn_ops.KINDS
                            else conv_pool.check_op(op, self))
