@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import re
 
-from toolchain.fixedpoint import conv_pool, engine, exact, winograd
+from toolchain.fixedpoint import cnn_ops, conv_pool, engine, winograd
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op
 
@@ -143,8 +143,7 @@ def _conv2d(graph: IntegerGraph, op: Op) -> dict:
     x, acc = graph.tensors[op.inputs[0]].format, graph.tensors[op.output].format
     weight, bias = graph.param(op, "weight"), graph.param(op, "bias")
     cout, cin, k, _ = weight.words.shape
-    preload = acc.requantize(bias.words, bias.format.exp)[0]
-    bound = exact.partial_sum_bound(exact.largest_word(x), weight.words.reshape(cout, -1).T, preload)
+    bound = cnn_ops.conv_bound(x, weight, bias, acc)[2]
     w = op.params["weight"]
     return {
         "inputs": list(op.inputs), "weight": w, "bias": op.params["bias"],

@@ -224,6 +224,16 @@ def _formats(graph, op, fmt):
 
 # -- kernels ---------------------------------------------------------------------------------
 
+def conv_bound(x_fmt: Fixed, weight, bias, acc: Fixed) -> tuple[np.ndarray, int, int]:
+    """A conv's pre-loaded biases (the accumulator's words), how many of them saturated, and
+    the bound no sum passes: max over co of |preload[co]| + max|x| * sum |w[co]| (the kernel
+    picks its exact type by it, the contract states it)."""
+    preload, saturated = acc.requantize(bias.words, bias.format.exp)
+    cout = weight.words.shape[0]
+    bound = exact.partial_sum_bound(exact.largest_word(x_fmt), weight.words.reshape(cout, -1).T, preload)
+    return preload, saturated, int(bound)
+
+
 def _conv2d(graph, op, args, fmt):
     (x,) = args
     roles = _formats(graph, op, fmt)
@@ -232,9 +242,8 @@ def _conv2d(graph, op, args, fmt):
     x_fmt = graph.tensors[op.inputs[0]].format
     weight, bias = roles["weight"], roles["bias"]
     stride, (top, left, bottom, right) = int(op.attrs["stride"]), _pad(op)
-    preload, preload_saturated = fmt.requantize(bias.words, bias.format.exp)
-    cout = weight.words.shape[0]
-    bound = float(exact.partial_sum_bound(exact.largest_word(x_fmt), weight.words.reshape(cout, -1).T, preload))
+    preload, preload_saturated, bound = conv_bound(x_fmt, weight, bias, fmt)
+    bound, cout = float(bound), weight.words.shape[0]
     dtype = exact.exact_dtype(bound + 1)
     n, k = x.shape[0], weight.words.shape[2]
     if op.attrs.get("algorithm", "direct") == "winograd":
@@ -274,16 +283,11 @@ def _input_bound(graph, op, x) -> float:
     exact type is faster), else from the words themselves."""
     producer = next((o for o in graph.ops if o.output == op.inputs[0]), None)
     if producer is not None and producer.kind == "conv2d":
-        weight, bias = graph.param(producer, "weight"), graph.param(producer, "bias")
         acc = graph.tensors[producer.output].format
-        preload, _ = acc.requantize(bias.words, bias.format.exp)
-        bound = exact.partial_sum_bound(exact.largest_word(graph.tensors[producer.inputs[0]].format),
-                                        weight.words.reshape(weight.words.shape[0], -1).T, preload)
+        _, _, bound = conv_bound(graph.tensors[producer.inputs[0]].format, graph.param(producer, "weight"),
+                                 graph.param(producer, "bias"), acc)
         return float(min(bound, exact.largest_word(acc)))
-    if not x.numel():
-        return 0.0
-    low, high = x.aminmax()
-    return max(-float(low), float(high))
+    return float(exact.largest_word_of(x))
 
 
 def _leaky(graph, op, args, fmt):
