@@ -46,7 +46,7 @@ from toolchain.fixedpoint import cnn_ops, conv_pool, engine, winograd
 from toolchain.fixedpoint.exponents import best_exponent
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
-from toolchain.models.darknet import LEAKY_SLOPE, ConvLayer, DarknetModel, RouteLayer, ShortcutLayer
+from toolchain.models.darknet import LEAKY_SLOPE, ConvLayer, DarknetModel
 from toolchain.models.darknet_cfg import conv_padding, layer_sections, maxpool_geometry, resolve_references
 
 KINDS = ("conv", "head", "route")
@@ -272,13 +272,3 @@ def image_words(images, indices) -> np.ndarray:
     own H, W, C memory order. The engine keeps that channels-last layout through the network,
     where PyTorch's CPU convolutions run about twice as fast (the words are the same)."""
     return np.stack([images.images[i] for i in indices]).transpose(0, 3, 1, 2)
-
-
-@torch.no_grad()
-def float_layers(model: DarknetModel, x: torch.Tensor) -> list[torch.Tensor]:
-    """Every layer's float output for images x (N, C, H, W in [0, 1]), in Darknet's layer order."""
-    outputs: list[torch.Tensor] = []
-    for layer in model.layers:
-        x = layer(outputs) if isinstance(layer, (RouteLayer, ShortcutLayer)) else layer(x)
-        outputs.append(x)
-    return outputs

@@ -213,15 +213,17 @@ class DarknetModel(nn.Module):
         return write_cfg(self.sections)
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        outputs = self.layer_outputs(x)
+        return [out for layer, out in zip(self.layers, outputs) if isinstance(layer, YoloLayer)]
+
+    def layer_outputs(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """Every layer's output, in Darknet's layer order (what forward's heads are taken from)."""
         outputs: list[torch.Tensor] = []
-        heads = []
         for layer in self.layers:
             # x is always outputs[-1]; route and shortcut read any earlier output.
             x = layer(outputs) if isinstance(layer, (RouteLayer, ShortcutLayer)) else layer(x)
-            if isinstance(layer, YoloLayer):
-                heads.append(x)
             outputs.append(x)
-        return heads
+        return outputs
 
     def conv_layers(self) -> list[tuple[int, ConvLayer]]:
         return [(i, m) for i, m in enumerate(self.layers) if isinstance(m, ConvLayer)]

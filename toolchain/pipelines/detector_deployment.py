@@ -58,10 +58,6 @@ def yolo_heads(graph: IntegerGraph) -> list[YoloHead]:
         raise UserError(f"the exported graph's heads cannot be decoded ({exc})") from None
 
 
-def _float_images(images, indices) -> torch.Tensor:
-    return images.batch(indices)[0]
-
-
 class Deployment:
     """The YOLO detector's adapter (see the module text)."""
 
@@ -209,7 +205,8 @@ def layer_sqnr(model, graph: IntegerGraph, images, indices) -> tuple[list[dict],
     layers = [row for row in graph.meta["layers"] if row["op"]]
     result = engine.run(graph, {"image": darknet_accelerator.image_words(images, indices)},
                         keep=[row["tensor"] for row in layers])
-    floats = darknet_accelerator.float_layers(model, _float_images(images, indices))
+    with torch.no_grad():
+        floats = model.layer_outputs(images.batch(indices)[0])
     for row in layers:
         fmt = graph.tensors[row["tensor"]].format
         reference = floats[row["index"]].double().numpy()
