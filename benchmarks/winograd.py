@@ -19,21 +19,11 @@ from pathlib import Path
 
 
 from toolchain import recipe as recipes
-from toolchain.fixedpoint import engine, winograd
-from toolchain.hw import darknet_accelerator
+from toolchain.fixedpoint import engine
+from toolchain.hw import accelerator_cost, darknet_accelerator
 from toolchain.pipelines import SCHEMAS
 from toolchain.pipelines.detector_deployment import calibration_words, quantized_graph
 from toolchain.pipelines.detector_folder import evaluation_set, images_of, load_model
-
-
-def multiplications(graph, op, algorithm: str) -> int:
-    """Multiplications of one image through the conv: direct K*K per output word and input
-    channel; Winograd 16 per 2x2 output tile and input channel (tiles past the edge count)."""
-    cout, cin, k, _ = graph.param(op, "weight").words.shape
-    _, h, w = graph.tensors[op.output].shape
-    if algorithm == "winograd":
-        return cout * cin * 16 * (-(-h // 2)) * (-(-w // 2))
-    return cout * cin * k * k * h * w
 
 
 def main() -> None:
@@ -74,20 +64,22 @@ def main() -> None:
     print(f"{args.recipe}: {len(images)} test images")
     print(f"{'layer':>12} {'form':>9} {'U V M bits':>11} {'words':>12} {'mismatches':>10} {'direct mult':>12} "
           f"{'winograd':>12} {'saving':>7}")
+    # the multiplications per image of each form, as the export's cost table counts them
+    costs = {row["op"]: row for row in accelerator_cost.layer_costs(fast, tuple(recipe.export.tiles),
+                                                                    recipe.export.bytes_per_cycle)}
     total = {"direct": 0, "deployed": 0}
     for op in convs:
         form = op.attrs.get("algorithm", "direct")
         bits = " ".join(str(op.attrs[k]) for k in ("u_bits", "v_bits", "m_bits")) if form == "winograd" else "-"
-        d, f = multiplications(fast, op, "direct"), multiplications(fast, op, form)
+        d, f = costs[op.name]["direct_multiplications"], costs[op.name]["multiplications"]
         total["direct"] += d
         total["deployed"] += f
         print(f"{op.name:>12} {form:>9} {bits:>11} {words[op.output]:>12,} {mismatches[op.output]:>10} {d:>12,} "
               f"{f:>12,} {d / f:>6.2f}x")
     print(f"mismatching accumulator words over all layers: {sum(mismatches.values())} of {sum(words.values()):,}")
     print(f"multiplications per image: direct {total['direct']:,}, with Winograd {total['deployed']:,} "
-          f"({total['direct'] / total['deployed']:.2f}x fewer; {36 / 16:.2f}x on the 3x3 stride-1 layers' interiors)")
+          f"({total['direct'] / total['deployed']:.2f}x fewer; 36 / 16 = 2.25x on the 3x3 stride-1 layers' interiors)")
     print(f"engine: Winograd graph {fast_time:.1f} s, direct {direct_time:.1f} s: {fast_time / direct_time:.2f}x")
-    assert winograd.MULTIPLICATIONS["direct"] / winograd.MULTIPLICATIONS["winograd"] == 2.25
 
 
 if __name__ == "__main__":

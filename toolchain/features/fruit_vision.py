@@ -92,11 +92,6 @@ def objects(mask: np.ndarray, min_area: int) -> np.ndarray:
     return renumber[labels]
 
 
-def isqrt_array(values) -> np.ndarray:
-    """floor(sqrt(v)) of non-negative integers, exactly (what a hardware integer root gives)."""
-    return np.array([math.isqrt(int(v)) for v in np.asarray(values).ravel()], np.int64).reshape(np.shape(values))
-
-
 def crack_counts(labels: np.ndarray, count: int) -> np.ndarray:
     """Per label 1..count: the pixel edges between it and anything else (image border included)."""
     padded = np.pad(labels, 1)

@@ -35,7 +35,6 @@ from toolchain.fixedpoint.format import Fixed
 G2 = np.array([[2, 0, 0], [1, 1, 1], [1, -1, 1], [0, 0, 2]], np.int64)
 BT = np.array([[1, 0, -1, 0], [0, 1, 1, 0], [0, -1, 1, 0], [0, 1, 0, -1]], np.int64)
 AT = np.array([[1, 1, 1, 0], [0, 1, -1, -1]], np.int64)
-MULTIPLICATIONS = {"direct": 36, "winograd": 16}      # per 2x2 output tile and input channel
 
 
 def applies(weight_shape: tuple, stride: int) -> bool:

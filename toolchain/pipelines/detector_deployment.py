@@ -86,6 +86,7 @@ class Deployment:
         model, names = load_model(recipe, out)
         artifacts.write_text(folder / "model.cfg", model.cfg_text())
         extra = {"model.cfg": "the Darknet cfg of the deployed model: its [yolo] sections decode the heads"}
+        samples = []
         if recipe.export.test_vectors:
             samples = evaluation_set(recipe, out, names, None)[0][:recipe.export.test_vectors]
             images = images_of(recipe, samples, model)
@@ -107,7 +108,7 @@ class Deployment:
                    "cost": {"layers": rows, "total": total}}
         tco, tci = recipe.export.tiles
         line = (f"weights in {tco} x {tci} tiles, {len(roms)} of {len(manifest['roms'])} parameters also as memory "
-                f"images (at most {recipe.export.rom_max_bits:,} bits), {recipe.export.test_vectors} test images; "
+                f"images (at most {recipe.export.rom_max_bits:,} bits), {len(samples)} test images; "
                 f"{total['multiplications']:,} multiplications per image, estimated {total['fps']:.1f} FPS at "
                 f"{recipe.export.clock_mhz:g} MHz")
         return deployment.Exported(manifest, metrics, line)
