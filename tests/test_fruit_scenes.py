@@ -146,7 +146,14 @@ def test_shifted_differs_from_lab():
     def area(pairs):
         return np.mean([o["mask"].sum() for _, _, objects in pairs for o in objects])
 
-    assert platform(lab).mean() > 1.8 * platform(shifted).mean()     # pale board vs dark belt, dimmer light
+    assert platform(lab).mean() > 1.1 * platform(shifted).mean()     # dimmer light (gain 0.6-0.85)
+    # the same platform paint (part of the machine): the empty platform's chromaticity stays
+    # the lab board's up to the shifted light's tint (+-12% on R and B against G)
+    for b, _, _ in shifted:
+        mean = b.reshape(-1, 3).astype(np.float64).mean(axis=0)
+        board = np.float64(fs._STYLE["lab"].platform)
+        assert np.abs(mean / mean[1] - board / board[1]).max() < 0.16
+    assert fs._STYLE["shifted"].platform == fs._STYLE["lab"].platform
     assert noise(shifted) > 1.5 * noise(lab)
     assert area(shifted) > 1.2 * area(lab)                            # lower camera: larger fruit
 

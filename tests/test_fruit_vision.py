@@ -23,10 +23,47 @@ def test_luma_by_hand_and_against_opencv():
     assert np.abs(fv.luma(noise).astype(int) - cv2.cvtColor(noise, cv2.COLOR_RGB2GRAY).astype(int)).max() <= 1
 
 
-def test_foreground_is_the_thresholded_absolute_difference():
-    frame, background = np.array([[10, 200, 50, 0]], np.uint8), np.array([[30, 180, 50, 255]], np.uint8)
-    assert fv.foreground(frame, background, 20).tolist() == [[0, 0, 0, 1]]       # 20 is not above 20
-    assert fv.foreground(frame, background, 19).tolist() == [[1, 1, 0, 1]]
+def test_foreground_is_the_difference_relative_to_the_background_level():
+    # |d| * 256 > t * Y_b: t = 32 is 1/8 of the background's level
+    frame = np.array([[96, 112, 113, 75, 20, 0, 1, 255]], np.uint8)
+    background = np.array([[128, 128, 128, 64, 16, 0, 0, 200]], np.uint8)
+    # 32*256 > 32*128 yes; 16*256 = 4096 = 32*128 not above; 15 no; 11*256 = 2816 > 2048 yes;
+    # 4*256 = 1024 > 512 yes; 0 > 0 no; a black background: any difference; 55*256 > 6400 yes
+    assert fv.foreground(frame, background, 32).tolist() == [[1, 0, 0, 1, 1, 0, 1, 1]]
+    # at 64 (1/4): 4*256 = 1024 = 64*16 is not above; 55*256 = 14080 > 64*200 = 12800
+    assert fv.foreground(frame, background, 64).tolist() == [[0, 0, 0, 0, 0, 0, 1, 1]]
+
+
+def literal_box3(image):
+    h, w = image.shape[:2]
+    return np.array([[sum(image[yy, xx].astype(np.int64) for yy in range(y - 1, y + 2) for xx in range(x - 1, x + 2)
+                          if 0 <= yy < h and 0 <= xx < w) for x in range(w)] for y in range(h)])
+
+
+def test_chromatic_and_shadow_by_hand_and_literal():
+    background = np.full((3, 3, 3), [200, 200, 100], np.uint8)
+    frame = background.copy()
+    frame[:] = [100, 100, 50]                  # the same chromaticity at half the level: a shadow
+    y = lambda im: fv.luma(im)
+    assert fv.chromatic(frame, background, 1).sum() == 0
+    # Y 94 against 189: (189 - 94) * 256 = 24320 <= 129 * 189 = 24381, > 128 * 189 = 24192
+    assert (int(y(frame)[0, 0]), int(y(background)[0, 0])) == (94, 189)
+    assert fv.shadow(frame, background, y(frame), y(background), 129, 8).tolist() == [[1] * 3] * 3
+    assert fv.shadow(frame, background, y(frame), y(background), 128, 8).sum() == 0     # deeper than 128/256
+    frame[:] = [100, 100, 60]                  # blue's share 60/260 against 100/500: +15.4% of itself
+    # |F_b * sum(B) - B_b * sum(F)| * 256 = |540 * 4500 - 900 * 2340| * 256 = 324000 * 256 = 82944000,
+    # chroma * B_b * sum(F) = c * 900 * 2340 = c * 2106000: above for c <= 39
+    assert fv.chromatic(frame, background, 39).tolist() == [[1] * 3] * 3
+    assert fv.chromatic(frame, background, 40).sum() == 0
+    assert fv.shadow(frame, background, y(frame), y(background), 200, 39).sum() == 0
+    rng = np.random.default_rng(3)
+    a, b = rng.integers(0, 256, (6, 7, 3), dtype=np.uint8), rng.integers(0, 256, (6, 7, 3), dtype=np.uint8)
+    assert fv.box3(a).tolist() == literal_box3(a).tolist()
+    fa, fb = literal_box3(a), literal_box3(b)
+    expected = [[int(any(abs(int(fa[y_, x, c]) * int(fb[y_, x].sum()) - int(fb[y_, x, c]) * int(fa[y_, x].sum())) * 256
+                         > 30 * int(fb[y_, x, c]) * int(fa[y_, x].sum()) for c in range(3)))
+                 for x in range(7)] for y_ in range(6)]
+    assert fv.chromatic(a, b, 30).tolist() == expected
 
 
 def literal_morphology(mask, op):
@@ -170,3 +207,241 @@ def test_colour_features_are_the_mean_colours_hsv():
     (f,) = fv.features(labels, rgb)
     assert (f["hue"], f["saturation"], f["value"]) == fv.hue_saturation_value(210, 10, 0) == (3, 255, 210)
     assert (f["area"], f["cracks"], f["box"]) == (4, 8, [0, 0, 2, 2])
+
+
+def literal_grow(labels, mask, steps):
+    h, w = labels.shape
+    out = labels.copy()
+    for _ in range(steps):
+        before = out.copy()
+        for y in range(h):
+            for x in range(w):
+                if mask[y, x] and not before[y, x]:
+                    near = [before[yy, xx] for yy in range(y - 1, y + 2) for xx in range(x - 1, x + 2)
+                            if 0 <= yy < h and 0 <= xx < w and before[yy, xx]]
+                    out[y, x] = min(near) if near else 0
+    return out
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_grow_equals_the_literal_loop(seed):
+    rng = np.random.default_rng(seed)
+    mask = (rng.random((19, 24)) < 0.7).astype(np.uint8)
+    labels = np.where(rng.random(mask.shape) < 0.05, rng.integers(1, 6, mask.shape), 0) * mask
+    for steps in (0, 1, 3):
+        assert fv.grow(labels, mask, steps).tolist() == literal_grow(labels, mask, steps).tolist()
+
+
+def test_separate_two_touching_disks():
+    """Two disks of radius 6 whose edges meet in one column: one object without separation;
+    with it, two (the cores of 2 erosions do not meet), grown back to cover the disks, the
+    contact going to the lowest label, numbered in raster order."""
+    mask = np.zeros((17, 30), np.uint8)
+    cv2.circle(mask, (8, 8), 6, 1, -1)         # columns 2..14
+    cv2.circle(mask, (21, 8), 6, 1, -1)        # columns 15..27: 8-adjacent to the first
+    assert fv.objects(mask, 1).max() == 1
+    cores = fv.objects(fv.erode(mask, 2), 1)
+    assert cores.max() == 2 and (cores[:, :15] != 2).all() and (cores[:, 15:] != 1).all()
+    split = fv.separate(mask, 2, 1)
+    assert split.max() == 2
+    assert split.tolist() == literal_grow(cores, mask, 2).tolist()
+    assert ((split > 0) <= (mask > 0)).all()
+    left, right = split[:, :15], split[:, 15:]
+    assert set(np.unique(left)) <= {0, 1} and set(np.unique(right)) <= {0, 2}
+    assert (left == 1).sum() == (right == 2).sum()                          # mirror images
+    # the opening of each disk comes back: 2 erosions then 2 grown steps lose only the 4 tips
+    # of each disk's outline (a radius-6 digital disk's one-pixel caps)
+    assert 0 < mask.sum() - (split > 0).sum() <= 8
+    assert fv.separate(mask, 0, 1).tolist() == fv.objects(mask, 1).tolist()
+    assert fv.separate(mask, 2, (left == 1).sum() + 1).max() == 0            # min_area on the grown objects
+
+
+def slow_features(labels, rgb, background=None, platform=None):
+    """The per-object Python-int sums the fast path replaced (the colour part only)."""
+    count = int(labels.max())
+    out = []
+    for k in range(1, count + 1):
+        ys, xs = np.nonzero(labels == k)
+        s = len(ys)
+        frame = [sum(int(v) for v in rgb[ys, xs, c]) for c in range(3)]
+        if background is None:
+            mean = [(f + s // 2) // s for f in frame]
+        else:
+            under = [sum(int(v) for v in background[ys, xs, c]) for c in range(3)]
+            mean = [min(255, max(0, round(f * p / u))) if u else 255 for f, u, p in zip(frame, under, platform)]
+        out.append({"area": s, "rgb": mean, "box": [int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1],
+                    "sx": sum(int(x) for x in xs), "sxx": sum(int(x) * int(x) for x in xs)})
+    return out
+
+
+def test_features_fast_sums_equal_python_int_sums():
+    rng = np.random.default_rng(5)
+    mask = (rng.random((40, 60)) < 0.5).astype(np.uint8)
+    labels = fv.objects(fv.dilate(fv.erode(mask, 1), 1), 1)
+    rgb = rng.integers(0, 256, (40, 60, 3), dtype=np.uint8)
+    background = rng.integers(1, 256, (40, 60, 3), dtype=np.uint8)
+    for bg, platform in ((None, None), (background, (208, 204, 196))):
+        fast = fv.features(labels, rgb, 8, bg, platform)
+        slow = slow_features(labels, rgb, bg, platform)
+        assert len(fast) == len(slow) == labels.max()
+        for f, s in zip(fast, slow):
+            assert (f["area"], f["rgb"], f["box"]) == (s["area"], s["rgb"], s["box"])
+            assert (f["hue"], f["saturation"], f["value"]) == fv.hue_saturation_value(*s["rgb"])
+
+
+def test_light_correction_by_hand():
+    """Two pixels: frame (100, 50, 20) and (110, 60, 30) over a background of (150, 150, 100) and
+    (160, 140, 100): sums 210, 110, 50 over 310, 290, 200; times P = (208, 204, 196):
+    round(210 * 208 / 310) = round(140.9) = 141, round(110 * 204 / 290) = round(77.38) = 77,
+    round(50 * 196 / 200) = 49. A pixel of platform outside, frame 2% darker than the
+    background, corrects the drift: (102, 99, 98) over (104, 101, 100): 141 * 104 / 102 ..."""
+    labels = np.array([[1, 1, 0]], np.int32)
+    rgb = np.array([[[100, 50, 20], [110, 60, 30], [102, 99, 98]]], np.uint8)
+    background = np.array([[[150, 150, 100], [160, 140, 100], [104, 101, 100]]], np.uint8)
+    (f,) = fv.features(labels, rgb, 8, background, (208, 204, 196))
+    assert f["rgb"] == [141, 77, 49]
+    assert (f["hue"], f["saturation"], f["value"]) == fv.hue_saturation_value(141, 77, 49)
+    (raw,) = fv.features(labels, rgb)
+    assert raw["rgb"] == [105, 55, 25]
+    outside = np.array([[0, 0, 1]], bool)
+    (d,) = fv.features(labels, rgb, 8, background, (208, 204, 196), outside)
+    # round(210 * 208 * 104 / (310 * 102)) = round(143.6) = 144; round(110 * 204 * 101 / (290 * 99)) = round(78.94)
+    # = 79; round(50 * 196 * 100 / (200 * 98)) = 50
+    assert d["rgb"] == [144, 79, 50]
+    bright = fv.features(labels, np.full((1, 3, 3), 250, np.uint8), 8, np.full((1, 3, 3), 100, np.uint8), (208, 204, 196))
+    assert bright[0]["rgb"] == [255, 255, 255]                               # clamped
+
+
+def literal_markers(mask, depth, dynamic, shape="square"):
+    """The marker rule of the module text, written out: per level the components (literal raster
+    labels), each child's last level by walking down, the walk from each component of the mask."""
+    cross = [(0, -1), (-1, 0), (0, 0), (1, 0), (0, 1)]
+    square = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+    h, w = mask.shape
+    levels, level = [], (mask != 0).astype(np.uint8)
+    while level.any() and len(levels) <= depth:
+        levels.append(level)
+        kernel = cross if shape == "octagon" and len(levels) % 2 == 1 else square
+        level = np.array([[int(all(0 <= y + dy < h and 0 <= x + dx < w and level[y + dy, x + dx]
+                                   for dy, dx in kernel)) for x in range(w)] for y in range(h)], np.uint8)
+    comps = [literal_labels(lv, 1) for lv in levels]
+
+    def last(k, c):
+        if k + 1 == len(levels):
+            return k
+        kids = set(np.unique(comps[k + 1][comps[k] == c])) - {0}
+        return max([last(k + 1, d) for d in kids], default=k)
+    found = []
+
+    def walk(k, c):
+        kids = sorted(set(np.unique(comps[k + 1][comps[k] == c])) - {0}) if k + 1 < len(levels) else []
+        lasting = kids if len(kids) == 1 else [d for d in kids if last(k + 1, d) - k >= dynamic]
+        if len(lasting) >= 2:
+            for d in lasting:
+                walk(k + 1, d)
+        elif lasting:
+            walk(k + 1, lasting[0])
+        else:
+            found.append((k, c))
+    for c in range(1, int(comps[0].max()) + 1) if levels else []:
+        walk(0, c)
+    out = np.zeros((h, w), np.int32)
+    found.sort(key=lambda kc: int(np.flatnonzero((comps[kc[0]] == kc[1]).ravel())[0]))
+    for n, (k, c) in enumerate(found, start=1):
+        out[comps[k] == c] = n
+    return out, [k for k, _ in found]
+
+
+def literal_flood(seeds, seed_levels, mask, shape="square"):
+    """Deepest level first: place that level's markers, then literal 3x3 growth steps within the
+    level until nothing changes (the levels themselves are checked against literal erosions)."""
+    levels = fv.erosion_levels(mask, max(seed_levels, default=-1), shape)
+    out = np.zeros(mask.shape, np.int32)
+    for k in range(len(levels) - 1, -1, -1):
+        for n, lv in enumerate(seed_levels, start=1):
+            if lv == k:
+                out[seeds == n] = n
+        while True:
+            grown = literal_grow(out, levels[k], 1)
+            if (grown == out).all():
+                break
+            out = grown
+    return out
+
+
+def test_erosion_levels_are_repeated_literal_erosions():
+    mask = disk(9)
+    square = fv.erosion_levels(mask, 50)
+    assert len(square) == sum(fv.erode(mask, k).any() for k in range(12)) == 7    # a square fits 7 times
+    assert all(np.array_equal(a, fv.erode(mask, k)) for k, a in enumerate(square))
+    octagon = fv.erosion_levels(mask, 50, "octagon")
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    level = mask
+    for k, a in enumerate(octagon):
+        assert np.array_equal(a, level)
+        level = cv2.erode(level, cross if k % 2 == 0 else np.ones((3, 3), np.uint8), borderValue=0)
+    assert not level.any() and fv.erosion_levels(mask * 0, 5) == []
+    assert [a.tolist() for a in fv.erosion_levels(mask, 3)] == [a.tolist() for a in square[:4]]
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("shape", ["square", "octagon"])
+def test_markers_and_flood_equal_the_literal_rule(seed, shape):
+    rng = np.random.default_rng(seed)
+    mask = np.zeros((40, 48), np.uint8)
+    for _ in range(6):
+        cv2.circle(mask, tuple(int(v) for v in rng.integers(4, 44, 2)), int(rng.integers(2, 9)), 1, -1)
+    mask |= (rng.random(mask.shape) < 0.03).astype(np.uint8)
+    for depth, dynamic in ((6, 1), (10, 2), (3, 0)):
+        seeds, levels = fv.markers(mask, depth, dynamic, shape)
+        want_seeds, want_levels = literal_markers(mask, depth, dynamic, shape)
+        assert seeds.tolist() == want_seeds.tolist() and levels == want_levels
+        assert fv.flood(seeds, levels, mask, shape).tolist() == literal_flood(seeds, levels, mask, shape).tolist()
+
+
+@pytest.mark.parametrize("shape", ["square", "octagon"])
+def test_separation_by_dynamics_on_hand_made_shapes(shape):
+    """Two touching disks split (and the whole mask is covered); a disk with a small bump is not;
+    a small disk alone keeps its core; a small disk touching a big one is split off, the
+    boundary at the neck (the big one's flood does not eat into the small one)."""
+    two = np.zeros((40, 70), np.uint8)
+    cv2.circle(two, (17, 20), 14, 1, -1)
+    cv2.circle(two, (46, 20), 14, 1, -1)              # 8-adjacent at one column
+    assert fv.objects(two, 1).max() == 1
+    split = fv.separate_by_dynamics(two, 16, 2, 1, shape)
+    assert split.max() == 2 and ((split > 0) == (two > 0)).all()
+    assert set(np.unique(split[:, :32])) == {0, 1} and set(np.unique(split[:, 32:])) == {0, 2}
+    bump = np.zeros((44, 44), np.uint8)
+    cv2.circle(bump, (20, 22), 14, 1, -1)
+    cv2.circle(bump, (36, 22), 4, 1, -1)              # a lobe 9 pixels across on the disk's side
+    assert fv.objects(bump, 1).max() == 1
+    assert fv.separate_by_dynamics(bump, 16, 2, 1, shape).max() == 1
+    assert fv.separate_by_dynamics(bump, 16, 2, 1, shape).astype(bool).sum() == bump.sum()
+    small = np.zeros((20, 20), np.uint8)
+    cv2.circle(small, (10, 10), 5, 1, -1)
+    seeds, levels = fv.markers(small, 16, 3, shape)
+    assert seeds.max() == 1 and levels == [len(fv.erosion_levels(small, 16, shape)) - 1] and fv.separate_by_dynamics(small, 16, 3, 1, shape).sum() == small.sum()
+    pair = np.zeros((40, 64), np.uint8)
+    cv2.circle(pair, (18, 20), 15, 1, -1)            # columns 3..33
+    cv2.circle(pair, (41, 20), 7, 1, -1)             # columns 34..48
+    split = fv.separate_by_dynamics(pair, 16, 2, 1, shape)
+    assert split.max() == 2 and ((split > 0) == (pair > 0)).all()
+    assert (split[:, 36:] != 1).all() and (split[:, :32] != 2).all()
+    assert fv.separate_by_dynamics(pair, 0, 2, 1, shape).tolist() == fv.objects(pair, 1).tolist()
+
+
+def test_interior_takes_off_the_rim_and_keeps_tiny_objects():
+    labels = np.zeros((9, 12), np.int32)
+    labels[1:8, 1:6] = 1                  # 7 x 5: its interior after one ring is 5 x 3
+    labels[1:8, 6:11] = 2                 # touching 1: the pixels along the contact are rim too
+    labels[0, 11] = 3                     # one pixel: no interior, kept whole
+    inner = fv.interior(labels, 1)
+    assert (inner == 1).sum() == 5 * 3 and (inner == 2).sum() == 5 * 3 and inner[0, 11] == 3
+    assert ((inner == 1) <= (labels == 1)).all() and fv.interior(labels, 0).tolist() == labels.tolist()
+    rgb = np.zeros((9, 12, 3), np.uint8)
+    rgb[labels == 1] = 250
+    rgb[2:7, 2:5] = 100                   # the interior of object 1 is darker than its rim
+    rows = fv.features(labels, rgb, rim=1)
+    assert rows[0]["rgb"] == [100, 100, 100] and rows[0]["area"] == 35
+    assert fv.features(labels, rgb)[0]["rgb"] == [(15 * 100 + 20 * 250 + 17) // 35] * 3
+

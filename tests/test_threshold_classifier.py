@@ -67,5 +67,5 @@ def test_the_decision_equals_a_literal_loop(seed):
 def test_the_table_in_the_papers_form():
     fitted = tc.Intervals(["red_apple"], ["hue", "roundness"], np.array([[300, 189]]), np.array([[15, 205]]))
     lines = tc.table(fitted, {"roundness": 256})
-    assert lines[1].split() == ["red_apple", "0~15,", "300~359", "0.738281~0.800781"]
+    assert lines[1].split() == ["red_apple", "0~15,", "300~359", "0.738~0.801"]   # 189/256, 205/256
     assert fitted.to_dict()["intervals"]["red_apple"] == {"hue": [300, 15], "roundness": [189, 205]}

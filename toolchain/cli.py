@@ -59,7 +59,8 @@ def parser() -> argparse.ArgumentParser:
                              help="detector recipes: convert a Labelme folder or a COCO .json into a YOLO dataset")
         if name in ("eval", "verify"):
             sub.add_argument("--data", metavar="DIR", type=Path,
-                             help="a folder of labelled images (one sub-folder per class) instead of the test split")
+                             help="a labelled folder of the recipe's kind instead of the test split: class folders "
+                                  "(chaincode), a YOLO folder (detector), scene folders (fruit_sorter)")
     return top
 
 

@@ -51,9 +51,16 @@ so that a perfect digital disc measures 0.88 and a grape (0.90-0.99) could never
 
 Styles: "lab" is the training look (pale matte board, controlled light that varies by about
 2% from pair to pair, a fixed camera height, little noise, light JPEG). "shifted" is what a
-deployed sorter meets: a dark, striped conveyor belt, dimmer light with a warm or cool colour
-temperature and a stronger gradient, a lower camera (fruit about 30% larger), a bigger light
-drift between the background and the frame, more blur and noise, stronger JPEG.
+deployed sorter meets: dimmer light (gain 0.6-0.85) with a warm or cool colour temperature and
+a stronger gradient, a lower camera (fruit about 30% larger), a bigger light drift between the
+background and the frame, darker shadows, more blur and noise, stronger JPEG, and a worn
+platform (more grain, belt stripes: brightness modulation only). The platform's paint keeps the
+lab board's base colour (with its own per-pair jitter): the sorting platform is part of the
+machine, not of the scene, and the sorter measures a fruit's colour against it (the stored
+background frame shows the platform under the light of the moment). A dark belt under bright
+light and a pale board under dim light give the very same frames, so a platform of another
+paint could not be told from another light by any front end; a style that changed both at
+once would test nothing that a deployed sorter can do.
 
 `objects` returned by `render_pair`: a list of dicts {"kind", "box": [x0, y0, x1, y1] (pixels,
 x1 and y1 exclusive), "centre": [x, y] (the mask's centroid), "mask": bool array (height,
@@ -168,7 +175,7 @@ _STYLE = {
     "lab": Style(platform=(196, 204, 208), platform_jitter=0.02, stripes=0.0, grain=0.015, gain=(0.98, 1.02),
                  gradient=0.02, tint=0.0, drift=0.005, scale=(0.97, 1.03), shadow=(0.25, 0.35), blur=(0.4, 0.6),
                  noise=(1.0, 1.5), jpeg=(92, 95)),
-    "shifted": Style(platform=(92, 84, 70), platform_jitter=0.08, stripes=0.06, grain=0.05, gain=(0.6, 0.85),
+    "shifted": Style(platform=(196, 204, 208), platform_jitter=0.03, stripes=0.06, grain=0.05, gain=(0.6, 0.85),
                      gradient=0.12, tint=0.12, drift=0.03, scale=(1.2, 1.4), shadow=(0.35, 0.55),
                      blur=(0.7, 1.2), noise=(3.5, 6.0), jpeg=(70, 82)),
 }

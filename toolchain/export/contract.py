@@ -254,7 +254,7 @@ def arithmetic(graph: IntegerGraph) -> dict:
         "params": {name: {**full_format(p.format), "shape": list(p.words.shape)} for name, p in graph.params.items()},
         "ops": ops,
     }
-    for key in ("bus", "cycles"):
+    for key in ("bus", "cycles", "front_end"):
         if key in graph.meta:
             section[key] = graph.meta[key]
     return section
@@ -294,7 +294,9 @@ def constants(graph: IntegerGraph) -> list[tuple[str, int, str]]:
         elif op.kind == "argmax":
             rows.append((f"{prefix}_TIES_FIRST", int(described["ties"] == "first"), described["rule"]))
         elif op.kind == "interval_votes":
-            rows += [(f"{prefix}_CLASSES", described["classes"], ""), (f"{prefix}_FEATURES", described["features"], "")]
+            rows += [(f"{prefix}_CLASSES", described["classes"], ""), (f"{prefix}_FEATURES", described["features"], ""),
+                     (f"{prefix}_WRAP_MASK", sum(1 << i for i in described["wrap"]),
+                      "bit f set: feature f's interval with low > high runs through 0")]
         elif op.kind == "conv_pool":
             for part in described["parts"]:
                 rows += _cnn_rows(f"OP_{identifier(part['name'])}", part["op"], part)
@@ -305,6 +307,15 @@ def constants(graph: IntegerGraph) -> list[tuple[str, int, str]]:
         rows += [("BUS_WIDTH", bus["input"]["width"], "bits of an input bus word"),
                  ("BUS_CODE_BITS", bus["input"]["code_bits"][0] + 1, "the code sits in bits CODE_BITS-1..0"),
                  ("BUS_WORDS_PER_SAMPLE", bus["input"]["words_per_sample"], bus["input"]["word_order"])]
+    for kind, code in graph.meta.get("class_codes", {}).items():
+        rows.append((f"CLASS_{identifier(kind)}", code, "the class word that names this kind"))
+    settings = graph.meta.get("front_end", {}).get("settings", {})
+    for key, value in settings.items():
+        values = value if isinstance(value, list) else [value]
+        for i, item in enumerate(values):
+            if isinstance(item, int) and not isinstance(item, bool):
+                suffix = f"_{i}" if isinstance(value, list) else ""
+                rows.append((f"FRONT_END_{identifier(key)}{suffix}", item, "front end setting (manifest front_end)"))
     if "cycles" in graph.meta:
         rows.append(("CYCLES_TOTAL", graph.meta["cycles"]["total"], "clocks from word 0 taken to the class out"))
     return rows

@@ -1,8 +1,9 @@
 """Test vectors for an HDL test bench, as $readmemh files: what goes in, what must come out.
 
-The MLP core (`write`):
-`vectors_in.mem`: the input words exactly as they go on the 8-bit input bus, `parts` words
-per sample in the order they are sent (the code in the low bits, the rest 0).
+The MLP core and the fruit sorter's classifier (`write`):
+`vectors_in.mem`: the input words exactly as they go on the input bus, `parts` words per
+sample in the order they are sent (the MLP: a code in the low bits of the 8-bit bus; the
+classifier: its feature words).
 `vectors_out.mem`: one word per sample, the class code the core must answer (what the
 bit-true engine computes, which is what the hardware must match, not the label).
 
@@ -23,15 +24,16 @@ from toolchain.export import memory_files
 from toolchain.hw.mlp_core import BUS_BITS
 
 
-def write(folder: Path, codes: np.ndarray, expected: np.ndarray, class_bits: int) -> dict[str, str]:
+def write(folder: Path, codes: np.ndarray, expected: np.ndarray, class_bits: int,
+          bus_bits: int = BUS_BITS) -> dict[str, str]:
     count, parts = codes.shape
-    inputs = memory_files.Image("vectors_in", BUS_BITS, [int(c) for c in codes.ravel()],
+    inputs = memory_files.Image("vectors_in", bus_bits, [int(c) for c in codes.ravel()],
                                 f"{count} samples x {parts} bus words, sent in order")
     outputs = memory_files.Image("vectors_out", class_bits, [int(c) for c in expected],
                                  f"{count} expected class codes")
     memory_files.write(inputs, Path(folder) / "vectors_in.mem", "mem")
     memory_files.write(outputs, Path(folder) / "vectors_out.mem", "mem")
-    return {"vectors_in.mem": f"test bench input: {count} samples x {parts} words of the {BUS_BITS}-bit bus",
+    return {"vectors_in.mem": f"test bench input: {count} samples x {parts} words of the {bus_bits}-bit bus",
             "vectors_out.mem": f"test bench expected output: {count} class codes"}
 
 

@@ -1,37 +1,105 @@
 """A folder of sorting-platform scene pairs as labelled feature rows for the threshold classifier.
 
-Each scene folder holds `background.jpg`, `frame.jpg` and `labels.json` (the layout of
-`data.fruit_scenes.write_dataset`). `scene_features` runs the integer front end
-(`features.fruit_vision`) on one pair; `labelled_rows` runs it on every scene and gives each
-object found the label of the one labelled fruit whose centre it holds (the object under the
-centre, else the one box around it). An object
-with no such fruit, or with several (touching fruits the scan could not separate), is left
-unlabelled and counted; a labelled fruit no object holds is a miss (it counts as an error in
-the accuracy, as a fruit the sorter would not pick).
+Each scene folder holds `background.<ext>`, `frame.<ext>` and `labels.json` (the layout of
+`data.fruit_scenes.write_dataset`, which writes .jpg); <ext> is any of .jpg, .jpeg, .png or
+.bmp (any case; where a folder holds several, the first in that order). `scene_features` runs
+the integer front end (`features.fruit_vision`) on one pair; `labelled_rows` runs it on every
+scene and gives each object found the label of the one labelled fruit whose centre it holds
+(the object under the centre, else the one box around it).
+
+Scoring: every labelled fruit of a scene read either has a feature row or is a miss, so that
+accuracy = correct rows / (rows + misses), the fruits the sorter names right out of all of
+them. A miss is "scene: kind (no object)" (no object holds its centre: the sorter would not
+pick it) or "scene: kind (merged with N others)" (one object holds its centre and N other
+fruits': touching fruits the front end did not separate). An object holding no fruit's centre
+(a shadow, a fragment) is listed in `unlabelled` and not scored. A scene that cannot be read
+(a background or frame missing, unreadable or of different sizes, a labels.json that is not a
+labels file or names a kind not asked for) is listed in `skipped` as "path: reason" and left
+out.
 """
 
 from __future__ import annotations
 
 import json
+import numbers
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, read_image
 from toolchain.errors import UserError
 from toolchain.features import fruit_vision
+from toolchain.parallel import ordered_map
 
 FEATURES = ("hue", "saturation", "value", "roundness", "eccentricity", "ratio")
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
+LIGHTS = ("platform", "none")
+DRIFTS = ("outside", "none")
+SPLITS = ("dynamics", "depth")
+DISTANCES = ("octagon", "square")
 
 
 @dataclass(frozen=True)
 class FrontEnd:
-    threshold: int = 20           # |Y_frame - Y_background| above this is foreground
-    erosions: int = 1
-    dilations: int = 1
-    min_area: int = 60            # pixels; smaller objects are noise
+    """The front end's settings (recipe keys `features.<field>`, one to one)."""
+
+    # foreground where |Y_frame - Y_background| * 256 > threshold * Y_background: the
+    # threshold in 1/256 of the background's own level (25: about 10% of the platform's level)
+    threshold: int = 25
+    erosions: int = 2             # 3x3 erosions of the foreground mask (noise specks go)
+    dilations: int = 2            # then 3x3 dilations (the outline comes back)
+    min_area: int = 60            # pixels; smaller objects (after separation's growth) are noise
     fraction_bits: int = 8        # of ratio and eccentricity
+    # touching fruits: the deepest erosion level of `split` (for "dynamics" the most levels
+    # computed, for "depth" the one erosion depth); 0: the plain connected objects of the paper
+    separation: int = 16
+    # the colour: "platform" corrects each object's mean colour by the light measured on the
+    # stored background frame under it, "none" is the paper's raw mean colour of the frame
+    light: str = "platform"
+    # the platform's R, G, B under the reference light (the lab board as rendered), what
+    # "platform" light maps the background under each object to
+    platform: tuple = (208, 204, 196)
+    # "outside" also corrects the light change between the background and the frame exposures,
+    # measured on the platform pixels outside every object; "none" does not (only with "platform")
+    drift: str = "outside"
+    # shadows: a pixel darker than the background by at most shadow_depth / 256 of its level,
+    # with the chromaticity of the background (each channel's share of 3x3 sums within
+    # shadow_chroma / 256), is a shadow on the platform, not foreground (depth 0: none)
+    shadow_depth: int = 144
+    shadow_chroma: int = 16
+    # colour: foreground also where the chromaticity changes by more than colour / 256
+    # (`fruit_vision.chromatic`), however small the change of level (0: off)
+    colour: int = 48
+    # how touching fruits are split: "dynamics" erodes up to `separation` levels and keeps a core
+    # per branch of the erosion tree lasting `dynamic` levels, flooded back level by level
+    # (fruit_vision.separate_by_dynamics); "depth" keeps the cores of exactly `separation`
+    # erosions, grown back as many steps (fruit_vision.separate, the earlier front end)
+    split: str = "dynamics"
+    dynamic: int = 2              # levels a branch of the erosion tree must last to be a fruit of its own
+    # the erosion of split "dynamics": "octagon" (cross and square in turn) or "square" (3x3 only)
+    distance: str = "octagon"
+    smooth: int = 1               # 1: foreground and shadow tests on 3x3 sums of Y (0: per pixel)
+    rim: int = 3                  # outer pixel rings of each object left out of its colour sums
+
+    def __post_init__(self):
+        if self.light not in LIGHTS:
+            raise UserError(f"features.light: {self.light!r} is not one of {', '.join(LIGHTS)}")
+        if self.split not in SPLITS:
+            raise UserError(f"features.split: {self.split!r} is not one of {', '.join(SPLITS)}")
+        if self.distance not in DISTANCES:
+            raise UserError(f"features.distance: {self.distance!r} is not one of {', '.join(DISTANCES)}")
+        if self.smooth not in (0, 1):
+            raise UserError(f"features.smooth: 0 or 1, not {self.smooth!r}")
+        if self.drift not in DRIFTS:
+            raise UserError(f"features.drift: {self.drift!r} is not one of {', '.join(DRIFTS)}")
+        if len(tuple(self.platform)) != 3 or not all(isinstance(v, int) and 0 < v <= 255 for v in self.platform):
+            raise UserError(f"features.platform: three integers 1..255 (R, G, B), not {self.platform!r}")
+        for name in ("threshold", "erosions", "dilations", "min_area", "fraction_bits", "separation", "shadow_depth",
+                     "shadow_chroma", "colour", "dynamic", "rim"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 0:
+                raise UserError(f"features.{name}: a whole number >= 0, not {getattr(self, name)!r}")
 
 
 @dataclass
@@ -39,8 +107,11 @@ class Rows:
     values: np.ndarray                       # (N, len(FEATURES)) int64
     labels: np.ndarray                       # (N,) class indices
     scenes: list[str]                        # the scene of each row
-    misses: list[str] = field(default_factory=list)       # "scene: kind" of fruits no object holds
-    unlabelled: list[str] = field(default_factory=list)   # "scene: box" of objects with 0 or 2+ fruits
+    misses: list[str] = field(default_factory=list)       # "scene: kind (no object)" / "(merged with N others)"
+    unlabelled: list[str] = field(default_factory=list)   # "scene: box" of objects holding no fruit's centre
+    skipped: list[str] = field(default_factory=list)      # "path: reason" of scenes that could not be read
+    missed_labels: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))   # the kind of each miss
+    scenes_read: int = 0
 
 
 def _read(path: Path) -> np.ndarray:
@@ -55,11 +126,27 @@ def scene_objects(background_bgr: np.ndarray, frame_bgr: np.ndarray, front: Fron
     if background_bgr.shape != frame_bgr.shape:
         raise UserError(f"background {background_bgr.shape[:2]} and frame {frame_bgr.shape[:2]} differ in size")
     rgb = np.ascontiguousarray(frame_bgr[:, :, ::-1])
-    mask = fruit_vision.foreground(fruit_vision.luma(rgb), fruit_vision.luma(background_bgr[:, :, ::-1]),
-                                   front.threshold)
-    mask = fruit_vision.dilate(fruit_vision.erode(mask, front.erosions), front.dilations)
-    labels = fruit_vision.objects(mask, front.min_area)
-    return labels, fruit_vision.features(labels, rgb, front.fraction_bits)
+    background = np.ascontiguousarray(background_bgr[:, :, ::-1])
+    y_frame, y_background = fruit_vision.luma(rgb), fruit_vision.luma(background)
+    if front.smooth:
+        y_frame, y_background = fruit_vision.box3(y_frame), fruit_vision.box3(y_background)
+    found = fruit_vision.foreground(y_frame, y_background, front.threshold)
+    if front.shadow_depth:
+        found &= 1 - fruit_vision.shadow(rgb, background, y_frame, y_background, front.shadow_depth,
+                                         front.shadow_chroma)
+    if front.colour:
+        found |= fruit_vision.chromatic(rgb, background, front.colour)
+    mask = fruit_vision.dilate(fruit_vision.erode(found, front.erosions), front.dilations)
+    if front.split == "depth":
+        labels = fruit_vision.separate(mask, front.separation, front.min_area)
+    else:
+        labels = fruit_vision.separate_by_dynamics(mask, front.separation, front.dynamic, front.min_area,
+                                                     front.distance)
+    if front.light == "none":
+        return labels, fruit_vision.features(labels, rgb, front.fraction_bits, rim=front.rim)
+    outside = (found == 0) & (mask == 0) if front.drift == "outside" else None
+    return labels, fruit_vision.features(labels, rgb, front.fraction_bits, background, tuple(front.platform), outside,
+                                         front.rim)
 
 
 def scene_features(background_bgr: np.ndarray, frame_bgr: np.ndarray, front: FrontEnd) -> list[dict]:
@@ -77,30 +164,114 @@ def _owner(labels: np.ndarray, rows: list[dict], centre) -> int:
     return around[0] if len(around) == 1 else 0
 
 
-def labelled_rows(root: Path, kinds: list[str], front: FrontEnd, scenes: list[str] | None = None) -> Rows:
-    """Feature rows of every (or each named) scene under `root`, labelled from labels.json."""
-    root = Path(root)
-    names = scenes if scenes is not None else sorted(p.name for p in root.iterdir() if (p / "labels.json").is_file())
-    values, labels, where, misses, unlabelled = [], [], [], [], []
-    for name in names:
-        folder = root / name
-        try:
-            truth = json.loads((folder / "labels.json").read_text())["objects"]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise UserError(f"{folder / 'labels.json'}: not a labels file ({exc})") from None
-        image, found = scene_objects(_read(folder / "background.jpg"), _read(folder / "frame.jpg"), front)
-        owners = [_owner(image, found, t["centre"]) for t in truth]
-        held = set()
-        for row in found:
-            inside = [i for i, owner in enumerate(owners) if owner == row["label"]]
-            if len(inside) != 1 or truth[inside[0]]["kind"] not in kinds:
-                unlabelled.append(f"{name}: {row['box']}")
-                held.update(inside)
-                continue
-            held.add(inside[0])
+def _image(folder: Path, stem: str) -> Path:
+    """The folder's `stem`.<jpg|jpeg|png|bmp> (any case), the first of those suffixes present."""
+    present = {p.suffix.lower(): p for p in sorted(folder.iterdir()) if p.stem == stem and p.is_file()}
+    for suffix in IMAGE_SUFFIXES:
+        if suffix in present:
+            return present[suffix]
+    raise UserError(f"no {stem} image ({', '.join(stem + s for s in IMAGE_SUFFIXES)})")
+
+
+def _truth(folder: Path, kinds: list[str]) -> list[dict]:
+    """The labelled fruits of labels.json, checked: each {"kind" in kinds, "centre": [x, y]}."""
+    try:
+        objects = json.loads((folder / "labels.json").read_text())["objects"]
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
+        raise UserError(f"not a labels file ({type(exc).__name__}: {exc})") from None
+    if not isinstance(objects, list):
+        raise UserError("not a labels file (objects is not a list)")
+    for i, o in enumerate(objects):
+        centre = o.get("centre") if isinstance(o, dict) else None
+        if not (isinstance(centre, list) and len(centre) == 2
+                and all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in centre)):
+            raise UserError(f"not a labels file (object {i} has no centre [x, y])")
+        if o.get("kind") not in kinds:
+            raise UserError(f"object {i}'s kind {o.get('kind')!r} is not one of the kinds asked for")
+    return objects
+
+
+def _is_scene(folder: Path) -> bool:
+    return folder.is_dir() and any((p.name == "labels.json" or p.stem in ("background", "frame"))
+                                   for p in folder.iterdir())
+
+
+def read_scene(folder: Path, kinds: list[str], max_pixels: int = DEFAULT_MAX_PIXELS):
+    """(labelled fruits, background BGR, frame BGR) of one scene folder; UserError (without the
+    folder's name) when it cannot be used. Each image's header is read first (`limits.image_pixels`)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise UserError("not a folder")
+    truth = _truth(folder, kinds)
+    pair = []
+    for stem in ("background", "frame"):
+        image, problem = read_image(_image(folder, stem), max_pixels)
+        if problem:
+            raise UserError(problem.replace(f"{folder}/", "", 1))
+        pair.append(image)
+    if pair[0].shape != pair[1].shape:
+        raise UserError(f"background {pair[0].shape[1]} x {pair[0].shape[0]} and frame {pair[1].shape[1]} x "
+                        f"{pair[1].shape[0]} pixels differ in size")
+    return truth, pair[0], pair[1]
+
+
+def scene_problem(folder: Path, kinds: list[str], max_pixels: int = DEFAULT_MAX_PIXELS) -> str | None:
+    """"path: reason" when a scene folder cannot be used, else None."""
+    try:
+        read_scene(folder, kinds, max_pixels)
+    except (UserError, OSError) as exc:
+        return f"{folder}: {exc}"
+    return None
+
+
+def _scene_rows(job) -> dict:
+    """One scene's rows, misses and unlabelled objects, or the reason it was skipped."""
+    folder, name, kinds, front, max_pixels = job
+    try:
+        truth, background, frame = read_scene(folder, kinds, max_pixels)
+        image, found = scene_objects(background, frame, front)
+    except (UserError, OSError) as exc:
+        return {"skipped": f"{folder}: {exc}"}
+    values, labels, misses, missed, unlabelled = [], [], [], [], []
+    owners = [_owner(image, found, t["centre"]) for t in truth]
+    for row in found:
+        inside = [i for i, owner in enumerate(owners) if owner == row["label"]]
+        if len(inside) == 1:
             values.append([row[f] for f in FEATURES])
             labels.append(kinds.index(truth[inside[0]]["kind"]))
-            where.append(name)
-        misses += [f"{name}: {t['kind']}" for i, t in enumerate(truth) if i not in held]
-    return Rows(np.asarray(values, np.int64).reshape(-1, len(FEATURES)), np.asarray(labels, np.int64), where,
-                misses, unlabelled)
+        elif not inside:
+            unlabelled.append(f"{name}: {row['box']}")
+        else:
+            misses += [f"{name}: {truth[i]['kind']} (merged with {len(inside) - 1} others)" for i in inside]
+            missed += [kinds.index(truth[i]["kind"]) for i in inside]
+    lost = [t for t, owner in zip(truth, owners) if owner == 0]
+    misses += [f"{name}: {t['kind']} (no object)" for t in lost]
+    missed += [kinds.index(t["kind"]) for t in lost]
+    return {"values": values, "labels": labels, "misses": misses, "missed": missed, "unlabelled": unlabelled}
+
+
+def labelled_rows(root: Path, kinds: list[str], front: FrontEnd, scenes: list[str] | None = None,
+                  max_pixels: int = DEFAULT_MAX_PIXELS, workers: int = 1) -> Rows:
+    """Feature rows of every (or each named) scene under `root`, labelled from labels.json;
+    misses, unlabelled objects and skipped scenes as the module text says. `workers`
+    processes share the scenes (0: one per CPU core); the rows come in scene order."""
+    root = Path(root)
+    names = scenes if scenes is not None else sorted(p.name for p in root.iterdir() if _is_scene(p))
+    jobs = [(root / name, name, list(kinds), front, max_pixels) for name in names]
+    rows = Rows(np.zeros((0, len(FEATURES)), np.int64), np.zeros(0, np.int64), [])
+    values, labels, missed = [], [], []
+    for name, done in zip(names, ordered_map(_scene_rows, jobs, workers, "fruit front end")):
+        if "skipped" in done:
+            rows.skipped.append(done["skipped"])
+            continue
+        values += done["values"]
+        labels += done["labels"]
+        rows.scenes += [name] * len(done["labels"])
+        rows.misses += done["misses"]
+        rows.unlabelled += done["unlabelled"]
+        missed += done["missed"]
+    rows.values = np.asarray(values, np.int64).reshape(-1, len(FEATURES))
+    rows.labels = np.asarray(labels, np.int64)
+    rows.missed_labels = np.asarray(missed, np.int64)
+    rows.scenes_read = len(names) - len(rows.skipped)
+    return rows

@@ -38,7 +38,7 @@ from toolchain.models.mlp import MLP, build
 from toolchain.parallel import ordered_map
 from toolchain.pipelines import deployment
 from toolchain.pipelines.chaincode_schema import SCHEMA
-from toolchain.pipelines.timing import timed
+from toolchain.pipelines.timing import run_in_order
 from toolchain.train import checkpoint
 from toolchain.train.device import checked_device
 from toolchain.train.classifier import fit, loss_fn
@@ -378,10 +378,8 @@ quantize, export, verify = (deployment.commands(DEPLOYMENT)[name] for name in ("
 
 def run(recipe, out: Path) -> str:
     """The whole flow: data (unless data.path), train, eval, quantize, export, verify."""
-    stages = [train, evaluate, quantize, export] if recipe.data.path else [data, train, evaluate, quantize, export]
-    for stage in stages:
-        print(timed(stage, recipe, out))
-    return verify(recipe, out)
+    return run_in_order(recipe, out, ([] if recipe.data.path else [data]) + [train, evaluate, quantize, export],
+                        verify)
 
 
 COMMANDS = {"data": data, "train": train, "eval": evaluate, "quantize": quantize, "export": export,

@@ -48,7 +48,7 @@ from toolchain.pipelines.detector_deployment import DEPLOYMENT
 from toolchain.pipelines.detector_folder import (STAGES, dataset_root, evaluation_set, images_of, load_model,
                                                 model_limits, model_stage, prunes, read_split)
 from toolchain.pipelines.detector_schema import SCHEMA
-from toolchain.pipelines.timing import timed
+from toolchain.pipelines.timing import run_in_order
 from toolchain.train import checkpoint
 from toolchain.train.device import checked_device
 from toolchain.train.detector import init_head_priors, train_detector
@@ -336,10 +336,8 @@ quantize, export, verify = (deployment.commands(DEPLOYMENT)[name] for name in ("
 
 def run(recipe, out: Path) -> str:
     """The whole flow: data (unless data.path), train, prune (if the recipe prunes), eval, quantize, export, verify."""
-    for stage in ([] if recipe.data.path else [data]) + [train] + ([prune] if prunes(recipe) else []) + [
-            evaluate, quantize, export]:
-        print(timed(stage, recipe, out))
-    return verify(recipe, out)
+    return run_in_order(recipe, out, ([] if recipe.data.path else [data]) + [train] + ([prune] if prunes(recipe) else [])
+                        + [evaluate, quantize, export], verify)
 
 
 COMMANDS = {"data": data, "anchors": anchors, "train": train, "prune": prune, "eval": evaluate, "quantize": quantize,

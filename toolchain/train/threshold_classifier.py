@@ -35,6 +35,15 @@ class Intervals:
                 "intervals": {c: {f: [int(self.low[i, j]), int(self.high[i, j])] for j, f in enumerate(self.features)}
                               for i, c in enumerate(self.classes)}}
 
+    @classmethod
+    def from_dict(cls, saved: dict) -> "Intervals":
+        """The inverse of `to_dict` (KeyError, TypeError or ValueError when it is not one)."""
+        classes, features = list(saved["classes"]), list(saved["features"])
+        bounds = np.array([[saved["intervals"][c][f] for f in features] for c in classes], np.int64)
+        if bounds.shape != (len(classes), len(features), 2):
+            raise ValueError("each interval must be [low, high]")
+        return cls(classes, features, bounds[..., 0], bounds[..., 1])
+
 
 def _linear(values: np.ndarray, trim: float, margin: float) -> tuple[int, int]:
     low, high = np.quantile(values, [trim, 1 - trim], method="inverted_cdf")
@@ -92,7 +101,8 @@ def predict(values: np.ndarray, intervals: Intervals) -> np.ndarray:
 
 def table(intervals: Intervals, scale: dict[str, float] | None = None) -> list[str]:
     """The intervals as the paper's tables print them: one line per class, `low~high` per
-    feature (a wrapping hue as `0~high, low~359`), values divided by `scale[feature]`."""
+    feature (a wrapping hue as `0~high, low~359`), values divided by `scale[feature]` (then to
+    3 decimals, as the paper prints them)."""
     scale = scale or {}
     header = f"{'class':<14}" + " ".join(f"{f:>16}" for f in intervals.features)
     lines = [header]
@@ -102,7 +112,7 @@ def table(intervals: Intervals, scale: dict[str, float] | None = None) -> list[s
             lo, hi = intervals.low[i, j], intervals.high[i, j]
             s = scale.get(feature, 1)
             text = (f"0~{hi}, {lo}~359" if feature == HUE and lo > hi else
-                    f"{lo / s:g}~{hi / s:g}" if s != 1 else f"{lo}~{hi}")
+                    f"{lo / s:.3f}~{hi / s:.3f}" if s != 1 else f"{lo}~{hi}")
             cells.append(f"{text:>16}")
         lines.append(f"{name:<14}" + " ".join(cells))
     return lines

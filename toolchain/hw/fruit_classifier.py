@@ -1,0 +1,119 @@
+"""Seed 002's threshold classifier as the integer graph the FPGA runs, and its feature bus.
+
+    features   F unsigned words of `feature_bits` bits, exponent 0, on the bus in the order
+               of `features.fruit_dataset.FEATURES` (hue in degrees, saturation and value
+               0..255, roundness 1..256, eccentricity and body ratio in `fraction_bits`)
+    vote       interval_votes: per kind, how many features lie in its trained interval;
+               the bounds are the threshold ROMs `threshold_low` and `threshold_high`,
+               (kinds, F) words of the feature format; hue's interval may wrap through 0
+    class      argmax of the votes, ties to the lowest kind (a priority encoder)
+
+The trained intervals are integers already, so quantizing loses nothing: a bound below 0
+becomes 0 and one above the largest word becomes the largest word, and a feature value
+above the largest word is sent as the largest word (`feature_words`). The graph then
+decides exactly as `train.threshold_classifier.predict` on every value the bus can carry.
+
+The front end's settings and constants (luma weights, threshold rule, erosion counts,
+perimeter constant, light normalisation) go into the graph's `front_end` description, so
+the exported manifest and headers tell the hardware engineer everything between the camera
+and the feature bus, not only the classifier.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from toolchain.features import fruit_vision
+from toolchain.features.fruit_dataset import FEATURES, FrontEnd
+from toolchain.fixedpoint.format import Fixed
+from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
+from toolchain.train.threshold_classifier import HUE, Intervals
+
+_FOREGROUND = ("Y' = Y, or with smooth 1 the 3x3 sum of Y (zero outside the frame), for frame and background alike; "
+               "difference: |Y'_f - Y'_b| * 256 > threshold * Y'_b; shadow (shadow_depth > 0): Y'_f < Y'_b, "
+               "(Y'_b - Y'_f) * 256 <= shadow_depth * Y'_b and not chromatic at shadow_chroma; chromatic at t: on 3x3 "
+               "sums F, B of R, G, B some channel c has |F_c sum(B) - B_c sum(F)| * 256 > t * B_c sum(F); foreground = "
+               "(difference and not shadow) or (colour > 0 and chromatic at colour)")
+_SEPARATION = {
+    "dynamics": ("erode the cleaned mask level by level up to `separation` levels (distance octagon: the 4-neighbour "
+                 "cross and the 3x3 square in turn; square: 3x3 only); the 8-connected components of the levels form a "
+                 "tree; an only child is followed, and where a component splits each child lasting at least `dynamic` "
+                 "more levels is a fruit of its own; a component with no such child is a marker (numbered in raster "
+                 "order). Markers are flooded back from the deepest level down: at each level its markers are placed and "
+                 "every label grows within that level's mask by 3x3 steps (an unlabelled pixel takes the lowest label "
+                 "among its 8 neighbours) until nothing changes"),
+    "depth": ("erode the cleaned mask `separation` times, label the cores, grow each core back `separation` 3x3 steps "
+              "inside the cleaned mask (a pixel takes a labelled 8-neighbour's label; of several, the lowest)"),
+}
+_COLOUR = ("per object the sums of R, G, B of the frame and of the background over its interior (its pixels less "
+           "`rim` outer rings; all of them when nothing is left); light platform: c = clamp(round(sum_frame_c * "
+           "platform_c * Bo_c / (sum_background_c * Fo_c)), 0, 255) with Bo, Fo the sums of background and frame "
+           "over the pixels neither foreground nor in the cleaned mask (drift outside; 1 with drift none); light none: c = (sum_frame_c "
+           "+ n / 2) / n over the n interior pixels")
+
+
+def feature_format(bits: int) -> Fixed:
+    return Fixed(bits, 0, signed=False, rounding="floor", overflow="saturate")
+
+
+def feature_words(values: np.ndarray, bits: int) -> np.ndarray:
+    """Feature values (N, F) as bus words: clamped to 0 .. 2^bits - 1."""
+    return np.clip(np.asarray(values, np.int64), 0, (1 << bits) - 1)
+
+
+def front_end(front: FrontEnd) -> dict:
+    """Everything the FPGA computes from the two frames to the feature bus, as numbers and rules."""
+    fields = {name: (list(value) if isinstance(value, tuple) else value) for name, value in vars(front).items()}
+    return {
+        "settings": fields,
+        "luma": "Y = (77 R + 150 G + 29 B + 128) >> 8",
+        "foreground": _FOREGROUND,
+        "morphology": "3x3 erosion `erosions` times, then 3x3 dilation `dilations` times (outside the frame is "
+                      "background)",
+        "separation": _SEPARATION[front.split] if front.separation else "none: the plain objects",
+        "objects": "8-connected regions numbered in raster order of their first pixel; fewer than min_area pixels "
+                   "dropped",
+        "perimeter": f"L = cracks * {fruit_vision.PI_OVER_4} (pi/4 in 8 fraction bits; cracks = pixel edges "
+                     f"between the object and anything else)",
+        "roundness": f"O = clamp(({fruit_vision.FOUR_PI} * S * 65536 + L^2 / 2) / L^2, 1, 256)   (4 pi in 8 "
+                     f"fraction bits; 256 = 1.0)",
+        "axes": "H, W = isqrt(8 l * 4^f / S^2), l = S^2-scaled central second moments' eigenvalues (module "
+                "features.fruit_vision)",
+        "ratio": "f = (H * 2^f + W / 2) / W",
+        "eccentricity": "e = (isqrt(H^2 - W^2) * 2^f + H / 2) / H",
+        "colour": _COLOUR,
+        "hsv": "max, min, delta = max - min; V = max; S = (255 delta + max/2) / max; H = 60 (G-B)/delta (max R), "
+               "120 + 60 (B-R)/delta (max G), 240 + 60 (R-G)/delta (max B), rounded half up, mod 360",
+        "bus": [f"word {i}: {name}" for i, name in enumerate(FEATURES)],
+    }
+
+
+def build_graph(intervals: Intervals, front: FrontEnd, feature_bits: int) -> IntegerGraph:
+    """The classifier's graph: feature words -> interval votes -> priority-encoded kind."""
+    if list(intervals.features) != list(FEATURES):
+        raise ValueError(f"intervals over {intervals.features}, the bus carries {list(FEATURES)}")
+    fmt = feature_format(feature_bits)
+    kinds, count = len(intervals.classes), len(FEATURES)
+    low = feature_words(intervals.low, feature_bits)
+    high = feature_words(intervals.high, feature_bits)
+    vote_bits = max(1, int(count).bit_length())
+    class_bits = max(1, int(kinds - 1).bit_length())
+    small = lambda bits: Fixed(bits, 0, signed=False, rounding="floor", overflow="saturate")  # noqa: E731
+    tensors = {"features": Tensor(fmt, (count,)), "votes": Tensor(small(vote_bits), (kinds,)),
+               "class": Tensor(small(class_bits), ())}
+    params = {"threshold_low": Param(fmt, low), "threshold_high": Param(fmt, high)}
+    ops = [Op("vote", "interval_votes", ["features"], "votes",
+              {"low": "threshold_low", "high": "threshold_high"}, {"wrap": [FEATURES.index(HUE)]}),
+           Op("decide", "argmax", ["votes"], "class", attrs={"ties": "first"})]
+    meta = {
+        "family": "fruit_sorter", "classes": list(intervals.classes), "features": list(FEATURES),
+        "class_codes": {kind: i for i, kind in enumerate(intervals.classes)},
+        "param_notes": {"threshold_low": "lowest value of each kind's interval, row = kind, field = feature",
+                        "threshold_high": "highest value of each kind's interval (hue: below low = through 0)"},
+        "front_end": front_end(front),
+    }
+    graph = IntegerGraph(["features"], ["class"], tensors, params, ops, meta)
+    problem = graph.check()
+    if problem:
+        raise ValueError(problem)
+    return graph

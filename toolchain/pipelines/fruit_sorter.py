@@ -1,0 +1,351 @@
+"""The fruit sorter of seed 002, one function per CLI command.
+
+    data      render sorting-platform scene pairs (or check the user's folder)  -> <out>/data/
+    train     the integer front end on every scene (features/), the threshold classifier's
+              intervals from the training split, its table (the paper's Tables 2 and 3),
+              confusion and per-kind accuracy (Table 5), the cv2.ml baselines  -> <out>/train/
+    eval      the trained classifier on the test split or --data DIR           -> <out>/eval[-DIR]/
+    quantize  the intervals as threshold ROMs in the classifier's integer graph -> <out>/quantize/
+    export    ROM images (COE/MEM/MIF), C header, VHDL package, test vectors,
+              the manifest with the front end's arithmetic                    -> <out>/export/
+    verify    the classifier rebuilt from the exported files, bit-true beside the
+              trained one on the test split or --data DIR; then the gate       -> <out>/verify[-DIR]/
+    run       all of them in order
+
+quantize, export and verify are the shared deployment stages (`pipelines/deployment.py`);
+`Deployment` below is this family's adapter to them. Accuracy is over every labelled fruit:
+a fruit the front end finds in no object, or merges with another into one object, counts
+as an error (the sorter would not pick it right).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from toolchain import artifacts, plots, provenance
+from toolchain.data import fruit_scenes
+from toolchain.data.image_folder import split_order
+from toolchain.errors import UserError
+from toolchain.export import hardware_files, test_vectors
+from toolchain.features import fruit_dataset
+from toolchain.features.fruit_dataset import FEATURES, FrontEnd
+from toolchain.fixedpoint import engine
+from toolchain.fixedpoint.graph import IntegerGraph
+from toolchain.hw import fruit_classifier
+from toolchain.metrics.classification import MISS, classification_report
+from toolchain.pipelines import deployment
+from toolchain.pipelines.fruit_schema import SCHEMA
+from toolchain.pipelines.timing import run_in_order
+from toolchain.train import threshold_classifier as tc
+from toolchain.train.feature_baselines import DecisionTree, NearestNeighbours
+
+__all__ = ["SCHEMA", "COMMANDS"]
+
+_DATA = ("seed", "data.path", "data.kinds", "data.scenes")
+_TRAIN = _DATA + ("data.split", "features", "train")
+_QUANTIZE = _TRAIN + ("quantize",)
+STAGES = provenance.Stages({
+    "data": _DATA, "train": _TRAIN, "eval": _TRAIN, "quantize": _QUANTIZE,
+    "export": _QUANTIZE + ("export",), "verify": _QUANTIZE + ("export", "verify", "gate"),
+})
+
+# The paper's Table 5: fruits recognised of 100 per kind (its robustness test).
+PAPER_TABLE5 = {"red_apple": 0.99, "green_apple": 1.00, "banana": 0.99, "yellow_mango": 0.98, "green_mango": 0.97,
+                "green_pear": 0.98, "yellow_pear": 0.93, "orange": 1.00, "dragon_fruit": 0.98, "grape": 0.96,
+                "kiwifruit": 0.98, "fig": 0.96, "mangosteen": 0.97}
+PAPER_ACCURACY = 0.9769
+# Features printed as fractions in the table (their words carry features.fraction_bits).
+_FRACTIONS = ("roundness", "eccentricity", "ratio")
+
+
+def dataset_root(recipe, out: Path) -> Path:
+    return Path(recipe.data.path) if recipe.data.path else out / "data" / "scenes"
+
+
+def front_end(recipe) -> FrontEnd:
+    return FrontEnd(**{k: tuple(v) if isinstance(v, list) else v for k, v in recipe.features.to_dict().items()})
+
+
+def scene_names(root: Path) -> list[str]:
+    """The scene folders under `root` (those holding a labels.json), sorted by name."""
+    root = Path(root)
+    if not root.is_dir():
+        raise UserError(f"{root}: no such folder of scenes")
+    names = sorted(p.name for p in root.iterdir() if p.is_dir() and (p / "labels.json").is_file())
+    if not names:
+        raise UserError(f"{root}: no scene folders (each needs background, frame and labels.json; "
+                        f"see datasets/README.md)")
+    return names
+
+
+def split_scenes(recipe, root: Path) -> dict[str, list[str]]:
+    """train / val / test scene names: the scenes shuffled by the seed, cut by data.split."""
+    names = scene_names(root)
+    order = np.random.default_rng(recipe.seed).permutation(len(names))
+    return {split: sorted(names[i] for i in index) for split, index in split_order(order, recipe.data.split).items()}
+
+
+def _rows(recipe, root: Path, scenes: list[str] | None = None) -> fruit_dataset.Rows:
+    """The integer front end on `scenes` (default: every scene) of `root`; skipped scenes printed."""
+    rows = fruit_dataset.labelled_rows(root, list(recipe.data.kinds), front_end(recipe), scenes,
+                                       max_pixels=recipe.limits.image_pixels, workers=recipe.workers)
+    for line in rows.skipped:
+        print(f"skipped {line}")
+    return rows
+
+
+def _scored(rows: fruit_dataset.Rows, predicted: np.ndarray, kinds: list[str]) -> dict:
+    """The classification report over every labelled fruit: a row's class, or a miss for each
+    fruit that has no row of its own (found in no object, or merged with another)."""
+    labels = np.concatenate([rows.labels, rows.missed_labels])
+    answers = np.concatenate([np.asarray(predicted, np.int64), np.full(len(rows.missed_labels), MISS)])
+    return classification_report(labels, answers, kinds)
+
+
+def _front_end_counts(rows: fruit_dataset.Rows) -> dict:
+    return {"scenes": rows.scenes_read, "objects_scored": int(len(rows.labels)),
+            "missed_fruits": len(rows.misses), "unlabelled_objects": len(rows.unlabelled),
+            "skipped_scenes": len(rows.skipped), "missed": rows.misses[:50], "skipped": rows.skipped[:50]}
+
+
+def data(recipe, out: Path) -> str:
+    folder = out / "data"
+    outputs = ()
+    kinds = list(recipe.data.kinds)
+    if recipe.data.path:
+        root = Path(recipe.data.path)
+        problems, per_kind = [], Counter()
+        for name in scene_names(root):
+            try:
+                truth, _, _ = fruit_dataset.read_scene(root / name, kinds, recipe.limits.image_pixels)
+            except (UserError, OSError) as exc:
+                problems.append(f"{root / name}: {exc}")
+                continue
+            per_kind.update(t["kind"] for t in truth)
+        for line in problems:
+            print(f"skipped {line}")
+        metrics = {"source": str(root), "scenes": len(scene_names(root)) - len(problems), "skipped": len(problems),
+                   "problems": problems[:200], "objects": {k: per_kind.get(k, 0) for k in kinds}}
+    else:
+        s = recipe.data.scenes
+        root = folder / "scenes"
+        card = fruit_scenes.write_dataset(root, s.count, recipe.seed, s.width, s.height, s.style, kinds,
+                                          tuple(s.per_scene), s.touching, recipe.workers)
+        metrics = {"source": str(root), "scenes": s.count, "skipped": 0, "objects": card["objects"], "card": card}
+        outputs = provenance.dataset_records(folder, "scenes")
+    STAGES.record(folder, "data", recipe, metrics, {}, outputs)
+    skipped = f" ({metrics['skipped']} skipped, listed above)" if metrics["skipped"] else ""
+    return (f"data: {metrics['scenes']} scene pairs, {sum(metrics['objects'].values())} fruits of {len(kinds)} "
+            f"kinds at {root}{skipped}")
+
+
+def _table(intervals: tc.Intervals, fraction_bits: int) -> list[str]:
+    return tc.table(intervals, {f: 1 << fraction_bits for f in _FRACTIONS})
+
+
+def train(recipe, out: Path) -> str:
+    folder = out / "train"
+    inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe))
+    STAGES.writable(folder, "classifier.json", "features.npz", "confusion.png")
+    root = dataset_root(recipe, out)
+    kinds = list(recipe.data.kinds)
+    split = split_scenes(recipe, root)
+    rows = {name: _rows(recipe, root, scenes) for name, scenes in split.items()}
+    train_rows = rows["train"]
+    empty = [k for i, k in enumerate(kinds) if not np.any(train_rows.labels == i)]
+    if empty:
+        raise UserError(f"{root}: the training split ({len(split['train'])} scenes) has no fruit of "
+                        f"{', '.join(empty)} that the front end finds alone; add scenes or change data.kinds")
+    fitted = tc.fit(train_rows.values, train_rows.labels, kinds, list(FEATURES), recipe.train.trim,
+                    recipe.train.margin)
+    classifier = {"kinds": kinds, "features": list(FEATURES), "fraction_bits": recipe.features.fraction_bits,
+                  "front_end": fruit_classifier.front_end(front_end(recipe))["settings"], **fitted.to_dict()}
+    artifacts.write_json(folder / "classifier.json", classifier)
+    artifacts.write_with(folder / "features.npz", lambda path: np.savez(
+        path, **{f"{name}_{part}": getattr(r, part) for name, r in rows.items()
+                 for part in ("values", "labels", "missed_labels")}))
+
+    test = rows["test"]
+    report = _scored(test, tc.predict(test.values, fitted), kinds)
+    table = _table(fitted, recipe.features.fraction_bits)
+    report.update({
+        "split_accuracy": {name: _scored(r, tc.predict(r.values, fitted), kinds)["accuracy"] if len(r.labels) or
+                           len(r.missed_labels) else None for name, r in rows.items()},
+        "table": table, "intervals": fitted.to_dict()["intervals"],
+        "table5": {k: {"toolchain": report["per_class"][k]["accuracy"], "paper": PAPER_TABLE5.get(k)} for k in kinds},
+        "paper_accuracy": PAPER_ACCURACY,
+        "front_end": {name: _front_end_counts(r) for name, r in rows.items()},
+    })
+    if recipe.train.baselines:
+        report["baselines"] = _baselines(recipe, train_rows, test, kinds)
+    for line in table:
+        print(line)
+    plots.confusion_matrix(report["confusion"], kinds, f"test split: accuracy {report['accuracy']:.3f}",
+                           folder / "confusion.png")
+    STAGES.record(folder, "train", recipe, report, inputs, ("classifier.json", "features.npz"),
+                  provenance.user_folders(recipe))
+    base = report.get("baselines", {})
+    beside = (f"; decision tree {base['decision_tree']['accuracy']:.4f}, kNN {base['knn']['accuracy']:.4f}"
+              if base else "")
+    missed = test.misses
+    return (f"train: test accuracy {report['accuracy']:.4f} ({report['correct']}/{report['count']} fruits, "
+            f"{len(missed)} missed or merged){beside}; paper {PAPER_ACCURACY} -> {folder}")
+
+
+def _baselines(recipe, train_rows, test, kinds) -> dict:
+    found = {}
+    for name, model in (("decision_tree", DecisionTree(train_rows.values, train_rows.labels, recipe.train.tree_depth)),
+                        ("knn", NearestNeighbours(train_rows.values, train_rows.labels, recipe.train.neighbours))):
+        predicted = model.predict(test.values) if len(test.values) else np.zeros(0, np.int64)
+        r = _scored(test, predicted, kinds)
+        found[name] = {"accuracy": r["accuracy"], "per_class": {k: v["accuracy"] for k, v in r["per_class"].items()}}
+    return found
+
+
+def load_classifier(recipe, out: Path) -> tc.Intervals:
+    """The trained intervals; `STAGES.require(out, recipe, "train")` has checked that they fit the recipe."""
+    path = out / "train" / "classifier.json"
+    saved = artifacts.read_json(path)
+    try:
+        return tc.Intervals.from_dict(saved)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise UserError(f"{path}: not a trained classifier ({exc}); re-run `toolchain train`") from None
+
+
+def saved_rows(out: Path, split: str) -> tuple[np.ndarray, np.ndarray]:
+    """The feature rows and labels of one split as train computed them (train/features.npz)."""
+    with np.load(out / "train" / "features.npz") as saved:
+        return saved[f"{split}_values"], saved[f"{split}_labels"]
+
+
+def _evaluation_set(recipe, out: Path, data_dir: Path | None) -> tuple[fruit_dataset.Rows, str, str]:
+    """The test split's scenes, or every scene of `data_dir`: (rows, folder suffix, what)."""
+    if data_dir is not None:
+        return _rows(recipe, Path(data_dir), scene_names(Path(data_dir))), f"-{Path(data_dir).resolve().name}", \
+            str(data_dir)
+    root = dataset_root(recipe, out)
+    return _rows(recipe, root, split_scenes(recipe, root)["test"]), "", "test split"
+
+
+def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
+    inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe, data_dir), "train")
+    intervals = load_classifier(recipe, out)
+    rows, suffix, what = _evaluation_set(recipe, out, data_dir)
+    folder = out / f"eval{suffix}"
+    report = _scored(rows, tc.predict(rows.values, intervals), intervals.classes)
+    report.update({"data": what, "front_end": _front_end_counts(rows)})
+    plots.confusion_matrix(report["confusion"], intervals.classes, f"{what}: accuracy {report['accuracy']:.3f}",
+                           folder / "confusion.png")
+    STAGES.record(folder, "eval", recipe, report, inputs)
+    return (f"eval: {what} accuracy {report['accuracy']:.4f} ({report['correct']}/{report['count']} fruits, "
+            f"{len(rows.misses)} missed or merged{_skipped(rows)}) -> {folder}")
+
+
+def _skipped(rows) -> str:
+    return f", {len(rows.skipped)} scenes skipped" if rows.skipped else ""
+
+
+class Deployment:
+    """The fruit sorter's adapter to the deployment stages (`pipelines/deployment.py`)."""
+
+    stages = STAGES
+
+    def model_stage(self, recipe) -> str:
+        return "train"
+
+    def quantize(self, recipe, out: Path) -> deployment.Quantized:
+        """The intervals as threshold ROM words; checked against the trained rule on the training rows."""
+        intervals = load_classifier(recipe, out)
+        bits = recipe.quantize.feature_bits
+        graph = fruit_classifier.build_graph(intervals, front_end(recipe), bits)
+        values, _ = saved_rows(out, "train")
+        deployed = engine.run(graph, {"features": fruit_classifier.feature_words(values, bits)})
+        agreement = float((deployed.words("class") == tc.predict(values, intervals)).mean()) if len(values) else 1.0
+        top = (1 << bits) - 1
+        clamped = int((intervals.low < 0).sum() + (intervals.high > top).sum())
+        metrics = {"formats": {name: str(t.format) for name, t in graph.tensors.items()}
+                   | {name: str(p.format) for name, p in graph.params.items()},
+                   "clamped_bounds": clamped, "features_above_range": int((values > top).sum()),
+                   "calibration": {"samples": int(len(values)), "agreement_with_trained": agreement}}
+        line = (f"features {graph.tensors['features'].format} x {len(FEATURES)}, threshold ROMs "
+                f"{len(intervals.classes)} x {len(FEATURES)} ({clamped} bounds clamped to the word); "
+                f"train-split agreement with the trained classifier {agreement:.4f}")
+        return deployment.Quantized(graph, metrics, line)
+
+    def export(self, recipe, out: Path, graph: IntegerGraph, folder: Path) -> deployment.Exported:
+        """Threshold ROM images, headers and test vectors of test-split fruits."""
+        extra = {}
+        bits = graph.tensors["features"].format.bits
+        vectors = 0
+        if recipe.export.test_vectors:
+            values, _ = saved_rows(out, "test")
+            words = fruit_classifier.feature_words(values[:recipe.export.test_vectors], bits)
+            if len(words):
+                expected = engine.run(graph, {"features": words}).words("class")
+                extra |= test_vectors.write(folder, words, expected, graph.tensors["class"].format.bits, bits)
+                vectors = len(words)
+        manifest = hardware_files.write(graph, folder, f"{recipe.name}_classifier", recipe.export.layout,
+                                        recipe.export.formats, recipe.to_dict(), extra)
+        metrics = {"layout": recipe.export.layout, "test_vectors": vectors,
+                   "roms": {name: {k: rom[k] for k in ("depth", "width", "format", "layout")}
+                            for name, rom in manifest["roms"].items()}}
+        return deployment.Exported(manifest, metrics, f"{recipe.export.layout} layout, {vectors} test vectors")
+
+    def read_export(self, recipe, folder: Path) -> IntegerGraph:
+        return hardware_files.read(folder, recipe.verify.source)
+
+    def score(self, recipe, out: Path, graph: IntegerGraph, folder_of, data_dir: Path | None) -> deployment.Scored:
+        """The exported classifier's kinds beside the trained classifier's, fruit for fruit."""
+        intervals = load_classifier(recipe, out)
+        kinds = graph.meta["classes"]
+        if kinds != intervals.classes:
+            raise UserError(f"{out / 'export'}: the exported classifier names {kinds}, the trained one "
+                            f"{intervals.classes}; re-run `toolchain export`")
+        rows, suffix, what = _evaluation_set(recipe, out, data_dir)
+        bits = graph.tensors["features"].format.bits
+        run_ = engine.run(graph, {"features": fruit_classifier.feature_words(rows.values, bits)})
+        deployed = run_.words("class").astype(np.int64)
+        trained = tc.predict(rows.values, intervals)
+        agreement = float((deployed == trained).mean()) if len(trained) else 1.0
+        deployed_report = _scored(rows, deployed, kinds)
+        trained_report = _scored(rows, trained, kinds)
+        report = {
+            "data": what, "source": recipe.verify.source,
+            "trained_accuracy": trained_report["accuracy"], "deployed_accuracy": deployed_report["accuracy"],
+            "difference": deployed_report["accuracy"] - trained_report["accuracy"], "agreement": agreement,
+            "disagreements": int((deployed != trained).sum()), "fruits_classified": int(len(trained)),
+            "per_class": deployed_report["per_class"], "confusion": deployed_report["confusion"],
+            "table5": {k: {"deployed": deployed_report["per_class"][k]["accuracy"], "paper": PAPER_TABLE5.get(k)}
+                       for k in kinds},
+            "classes": kinds, "count": deployed_report["count"], "saturated": run_.saturated,
+            "front_end": _front_end_counts(rows),
+        }
+        failure = None
+        if agreement < recipe.gate.min_agreement:
+            failure = (f"the exported classifier answered {report['disagreements']} of {len(trained)} fruits unlike "
+                       f"the trained one (agreement {agreement:.4f} < gate.min_agreement {recipe.gate.min_agreement})")
+        plots.confusion_matrix(report["confusion"], kinds, f"deployed, {what}: accuracy "
+                               f"{report['deployed_accuracy']:.3f}", folder_of(suffix) / "confusion.png")
+        figure = deployment.Gate("deployed accuracy", report["deployed_accuracy"], report["trained_accuracy"],
+                                 recipe.gate.min_deployed_accuracy, "gate.min_deployed_accuracy", recipe.gate.max_drop)
+        line = (f"{what} deployed accuracy {report['deployed_accuracy']:.4f} (trained "
+                f"{report['trained_accuracy']:.4f}), agreement {agreement:.4f} on {len(trained)} fruits, "
+                f"{len(rows.misses)} missed or merged{_skipped(rows)}, read from {recipe.verify.source}")
+        return deployment.Scored(report, suffix, figure, failure, line)
+
+
+DEPLOYMENT = Deployment()
+quantize, export, verify = (deployment.commands(DEPLOYMENT)[name] for name in ("quantize", "export", "verify"))
+
+
+def run(recipe, out: Path) -> str:
+    """The whole flow: data (unless data.path), train, eval, quantize, export, verify."""
+    return run_in_order(recipe, out, ([] if recipe.data.path else [data]) + [train, evaluate, quantize, export],
+                        verify)
+
+
+COMMANDS = {"data": data, "train": train, "eval": evaluate, "quantize": quantize, "export": export,
+            "verify": verify, "run": run}
