@@ -92,7 +92,7 @@ def main() -> None:
     print(f"shifted ({args.shifted} scenes, seed 1): deployed accuracy {moved['deployed_accuracy']:.4f} over "
           f"{moved['count']} fruits (agreement {moved['agreement']:.4f}, "
           f"{moved['front_end']['missed_fruits']} missed or merged)")
-    print(f"{'kind':<14}{'test':>7}{'shifted':>9}{'paper':>7}{'tree':>7}{'kNN':>7}")
+    print(f"{'kind':<14}{'test':>7}{'shifted':>9}{'paper':>7}  tree, kNN (test split)")
     for kind, paper in fruit_sorter.PAPER_TABLE5.items():
         cell = lambda v: f"{v:.2f}" if v is not None else "  -"          # noqa: E731
         print(f"{kind:<14}{cell(test['per_class'][kind]['accuracy']):>7}{cell(moved['per_class'][kind]['accuracy']):>9}"

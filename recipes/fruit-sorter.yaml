@@ -59,6 +59,7 @@ features:
   drift: outside           # also correct the light change between background and frame (outside) or not (none)
   shadow_depth: 144        # darker by at most this / 256 with the background's chromaticity: shadow; 0 = off
   shadow_chroma: 16        # how far (in 1/256) a shadow's chromaticity may move
+  shadow_radius: 1         # window of the shadow test's chromaticity: 1 = 3x3 sums, 2 = 5x5
   smooth: 1                # 1: foreground and shadow tests on 3x3 sums of Y; 0: per pixel
   rim: 3                   # outer pixel rings of each object left out of its colour sums
   colour: 48               # foreground also where the chromaticity changes by more than this / 256; 0 = off

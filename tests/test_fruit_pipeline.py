@@ -182,3 +182,24 @@ def test_mistakes_are_refused_with_one_line(run_folder, tmp_path, capsys):
     coe.write_text(coe.read_text().replace(",", ";", 1))
     assert main(["verify", SMOKE, "--out", str(out)]) == 2
     assert "threshold_low.coe" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(shutil.which("ghdl") is None, reason="GHDL is not installed")
+def test_ghdl_analyses_the_package_and_reads_the_thresholds(run_folder, tmp_path):
+    package = next((run_folder / "export").glob("*_classifier_pkg.vhd"))
+    name = package.name[:-len("_pkg.vhd")]
+    shutil.copy(package, tmp_path / package.name)
+    (tmp_path / "read_back.vhd").write_text(
+        f"library work;\nuse work.{name}.all;\nentity read_back is end entity;\n"
+        "architecture a of read_back is begin\n  process begin\n"
+        "    report \"low=\" & integer'image(THRESHOLD_LOW(0)) & \" high_last=\" & "
+        "integer'image(THRESHOLD_HIGH(THRESHOLD_HIGH'high)) & \" banana=\" & integer'image(CLASS_BANANA) & "
+        "\" threshold=\" & integer'image(FRONT_END_THRESHOLD);\n    wait;\n  end process;\nend architecture;\n")
+    for step in (["-a", package.name], ["-a", "read_back.vhd"], ["-e", "read_back"]):
+        subprocess.run(["ghdl", *step[:1], "--std=08", *step[1:]], cwd=tmp_path, check=True, capture_output=True)
+    out = subprocess.run(["ghdl", "-r", "--std=08", "read_back"], cwd=tmp_path, capture_output=True, text=True,
+                         check=True).stdout
+    graph = hardware_files.read(run_folder / "export", "coe")
+    low, high = graph.params["threshold_low"].words, graph.params["threshold_high"].words
+    threshold = recipes.load(Path(SMOKE), [], SCHEMAS).features.threshold
+    assert f"low={low[0, 0]} high_last={high[-1, -1]} banana=2 threshold={threshold}" in out

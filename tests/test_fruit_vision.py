@@ -66,6 +66,36 @@ def test_chromatic_and_shadow_by_hand_and_literal():
     assert fv.chromatic(a, b, 30).tolist() == expected
 
 
+def test_box_sums_and_the_wider_chromatic_window_equal_literal_loops():
+    rng = np.random.default_rng(5)
+    a, b = rng.integers(0, 256, (7, 8, 3), dtype=np.uint8), rng.integers(0, 256, (7, 8, 3), dtype=np.uint8)
+    h, w = a.shape[:2]
+
+    def literal_box(image, r):
+        return np.array([[sum(image[yy, xx].astype(np.int64) for yy in range(y - r, y + r + 1)
+                              for xx in range(x - r, x + r + 1) if 0 <= yy < h and 0 <= xx < w)
+                          for x in range(w)] for y in range(h)])
+
+    assert fv.box(a, 1).tolist() == fv.box3(a).tolist()
+    assert fv.box(a, 2).tolist() == literal_box(a, 2).tolist()
+    assert fv.box(a[..., 0], 2).tolist() == literal_box(a[..., 0], 2).tolist()
+    assert int(fv.box(np.full((5, 5), 255, np.uint8), 2)[2, 2]) == 25 * 255      # 5x5 window, no overflow
+    fa, fb = literal_box(a, 2), literal_box(b, 2)
+    expected = [[int(any(abs(int(fa[y, x, c]) * int(fb[y, x].sum()) - int(fb[y, x, c]) * int(fa[y, x].sum())) * 256
+                         > 30 * int(fb[y, x, c]) * int(fa[y, x].sum()) for c in range(3)))
+                 for x in range(w)] for y in range(h)]
+    assert fv.chromatic(a, b, 30, 2).tolist() == expected
+    ya, yb = fv.luma(a), fv.luma(b)
+    dark = (ya.astype(int) < yb) & ((yb.astype(int) - ya) * 256 <= 100 * yb.astype(int))
+    assert fv.shadow(a, b, ya, yb, 100, 30, 2).tolist() == (dark & (np.array(expected) == 0)).astype(int).tolist()
+    # a shadow whose one noisy pixel moves the 3x3 chromaticity past `chroma` is still neutral on 5x5 sums
+    background = np.full((7, 7, 3), [200, 200, 100], np.uint8)
+    frame = np.full((7, 7, 3), [100, 100, 50], np.uint8)
+    frame[3, 3] = [100, 100, 150]
+    assert fv.chromatic(frame, background, 30, 1)[3, 3] == 1
+    assert fv.chromatic(frame, background, 30, 2)[3, 3] == 0
+
+
 def literal_morphology(mask, op):
     h, w = mask.shape
     out = np.zeros_like(mask)

@@ -82,6 +82,9 @@ class FrontEnd:
     distance: str = "octagon"
     smooth: int = 1               # 1: foreground and shadow tests on 3x3 sums of Y (0: per pixel)
     rim: int = 3                  # outer pixel rings of each object left out of its colour sums
+    # the shadow test's chromaticity on (2 r + 1)^2 sums: 1 the 3x3 sums, 2 the 5x5 sums (less noise,
+    # keeps more of a pale fruit but lets more real shadow bridge touching fruits; not the default)
+    shadow_radius: int = 1
 
     def __post_init__(self):
         if self.light not in LIGHTS:
@@ -97,9 +100,11 @@ class FrontEnd:
         if len(tuple(self.platform)) != 3 or not all(isinstance(v, int) and 0 < v <= 255 for v in self.platform):
             raise UserError(f"features.platform: three integers 1..255 (R, G, B), not {self.platform!r}")
         for name in ("threshold", "erosions", "dilations", "min_area", "fraction_bits", "separation", "shadow_depth",
-                     "shadow_chroma", "colour", "dynamic", "rim"):
+                     "shadow_chroma", "colour", "dynamic", "rim", "shadow_radius"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 0:
                 raise UserError(f"features.{name}: a whole number >= 0, not {getattr(self, name)!r}")
+        if self.shadow_radius not in (1, 2):
+            raise UserError(f"features.shadow_radius: 1 or 2, not {self.shadow_radius!r}")
 
 
 @dataclass
@@ -133,7 +138,7 @@ def scene_objects(background_bgr: np.ndarray, frame_bgr: np.ndarray, front: Fron
     found = fruit_vision.foreground(y_frame, y_background, front.threshold)
     if front.shadow_depth:
         found &= 1 - fruit_vision.shadow(rgb, background, y_frame, y_background, front.shadow_depth,
-                                         front.shadow_chroma)
+                                         front.shadow_chroma, front.shadow_radius)
     if front.colour:
         found |= fruit_vision.chromatic(rgb, background, front.colour)
     mask = fruit_vision.dilate(fruit_vision.erode(found, front.erosions), front.dilations)

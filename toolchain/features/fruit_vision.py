@@ -6,6 +6,9 @@
                   (with the front end's `smooth`, Y taken as 3x3 sums of Y, `box3`, for the
                   difference and the shadow test alike: the sensor noise averages out, the
                   outline comes out smoother)
+    shadow        not foreground where darker than the background by at most `shadow_depth` / 256
+                  and not `chromatic` at `shadow_chroma` on (2 r + 1)^2 sums of R, G, B (`box`,
+                  r = the front end's `shadow_radius`: 1 the 3x3 sums, the default; 2 the 5x5 sums)
                   (the threshold in 1/256 of the background's own level: under dim light the
                   difference a fruit makes shrinks with the light, and so does the threshold;
                   one multiplier and one comparator, no division)
@@ -99,12 +102,19 @@ def box3(image: np.ndarray) -> np.ndarray:
     return sum(padded[j:j + h, i:i + w] for j in range(3) for i in range(3))
 
 
-def chromatic(rgb_frame: np.ndarray, rgb_background: np.ndarray, chroma: int) -> np.ndarray:
+def box(image: np.ndarray, radius: int) -> np.ndarray:
+    """(2 radius + 1)^2 sums (zero outside the image), int32, per channel (radius 1: `box3`)."""
+    padded = np.pad(image.astype(np.int32), ((radius, radius), (radius, radius)) + ((0, 0),) * (image.ndim - 2))
+    h, w, n = image.shape[0], image.shape[1], 2 * radius + 1
+    return sum(padded[j:j + h, i:i + w] for j in range(n) for i in range(n))
+
+
+def chromatic(rgb_frame: np.ndarray, rgb_background: np.ndarray, chroma: int, radius: int = 1) -> np.ndarray:
     """1 where the frame's chromaticity differs from the background's (uint8 0/1): on 3x3 sums
     F, B of each channel c (noise averages out), some channel's share of the sum changes by
     more than chroma / 256 of itself, |F_c * sum(B) - B_c * sum(F)| * 256 > chroma * B_c * sum(F).
     A shadow or a change of the light's level keeps the chromaticity; a fruit changes it."""
-    f, b = box3(rgb_frame).astype(np.int64), box3(rgb_background).astype(np.int64)
+    f, b = box(rgb_frame, radius).astype(np.int64), box(rgb_background, radius).astype(np.int64)
     total_f, total_b = f.sum(axis=2), b.sum(axis=2)
     out = np.zeros(rgb_frame.shape[:2], bool)
     for c in range(3):
@@ -113,12 +123,12 @@ def chromatic(rgb_frame: np.ndarray, rgb_background: np.ndarray, chroma: int) ->
 
 
 def shadow(rgb_frame: np.ndarray, rgb_background: np.ndarray, y_frame: np.ndarray, y_background: np.ndarray,
-           depth: int, chroma: int) -> np.ndarray:
+           depth: int, chroma: int, radius: int = 1) -> np.ndarray:
     """1 where the frame is the background in a shadow (uint8 0/1): darker, by at most `depth`
-    (Y_b - Y_f) * 256 <= depth * Y_b, and not `chromatic` at `chroma`."""
+    (Y_b - Y_f) * 256 <= depth * Y_b, and not `chromatic` at `chroma` (on sums of `radius`)."""
     yf, yb = y_frame.astype(np.int32), y_background.astype(np.int32)
     dark = (yf < yb) & ((yb - yf) * 256 <= depth * yb)
-    return (dark & (chromatic(rgb_frame, rgb_background, chroma) == 0)).astype(np.uint8)
+    return (dark & (chromatic(rgb_frame, rgb_background, chroma, radius) == 0)).astype(np.uint8)
 
 
 def erode(mask: np.ndarray, times: int) -> np.ndarray:

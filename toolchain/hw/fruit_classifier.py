@@ -31,8 +31,8 @@ from toolchain.train.threshold_classifier import HUE, Intervals
 
 _FOREGROUND = ("Y' = Y, or with smooth 1 the 3x3 sum of Y (zero outside the frame), for frame and background alike; "
                "difference: |Y'_f - Y'_b| * 256 > threshold * Y'_b; shadow (shadow_depth > 0): Y'_f < Y'_b, "
-               "(Y'_b - Y'_f) * 256 <= shadow_depth * Y'_b and not chromatic at shadow_chroma; chromatic at t: on 3x3 "
-               "sums F, B of R, G, B some channel c has |F_c sum(B) - B_c sum(F)| * 256 > t * B_c sum(F); foreground = "
+               "(Y'_b - Y'_f) * 256 <= shadow_depth * Y'_b and not chromatic at shadow_chroma on (2 shadow_radius + 1)^2 "
+               "sums; chromatic at t: on 3x3 sums (zero outside the frame) F, B of R, G, B some channel c has |F_c sum(B) - B_c sum(F)| * 256 > t * B_c sum(F); foreground = "
                "(difference and not shadow) or (colour > 0 and chromatic at colour)")
 _SEPARATION = {
     "dynamics": ("erode the cleaned mask level by level up to `separation` levels (distance octagon: the 4-neighbour "

@@ -97,6 +97,8 @@ SCHEMA = Section(
                          high=256),
         shadow_chroma=Key(int, _FRONT.shadow_chroma, "how far (in 1/256) a shadow's chromaticity may move",
                           low=0, high=256),
+        shadow_radius=Key(int, _FRONT.shadow_radius, "window of the shadow test's chromaticity: 1 = 3x3 sums, 2 = 5x5",
+                          low=1, high=2),
         smooth=Key(int, _FRONT.smooth, "1: the foreground and shadow tests on 3x3 sums of Y (noise averages "
                    "out); 0: per pixel", low=0, high=1),
         rim=Key(int, _FRONT.rim, "outer pixel rings of each object left out of its colour sums (blur mixes them "
