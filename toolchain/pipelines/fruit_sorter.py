@@ -155,6 +155,9 @@ def train(recipe, out: Path) -> str:
     split = split_scenes(recipe, root)
     rows = {name: _rows(recipe, root, scenes) for name, scenes in split.items()}
     train_rows = rows["train"]
+    if not train_rows.scenes_read:
+        raise UserError(f"{root}: no usable scene in the training split ({len(train_rows.skipped)} skipped, listed "
+                        f"above)")
     empty = [k for i, k in enumerate(kinds) if not np.any(train_rows.labels == i)]
     if empty:
         raise UserError(f"{root}: the training split ({len(split['train'])} scenes) has no fruit of "
