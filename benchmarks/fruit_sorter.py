@@ -54,8 +54,7 @@ def _frames_per_second(recipe, out: Path) -> tuple[float, int]:
     started = time.perf_counter()
     fruits = 0
     for name in scenes:
-        background = cv2.imread(str(root / name / "background.jpg"))
-        frame = cv2.imread(str(root / name / "frame.jpg"))
+        _, background, frame = fruit_dataset.read_scene(root / name, list(recipe.data.kinds))
         rows = fruit_dataset.scene_features(background, frame, front)
         if rows:
             values = np.array([[r[f] for f in fruit_dataset.FEATURES] for r in rows])

@@ -25,6 +25,7 @@ from toolchain.artifacts import read_json
 from toolchain.cli import main
 from toolchain.export import hardware_files, memory_files
 from toolchain.features.fruit_dataset import FEATURES
+from toolchain.fixedpoint.format import Fixed
 from toolchain.pipelines import SCHEMAS
 from toolchain.train import threshold_classifier as tc
 
@@ -43,12 +44,11 @@ def _intervals(out: Path) -> tc.Intervals:
 
 
 def _vectors(out: Path) -> tuple[np.ndarray, np.ndarray]:
-    manifest = read_json(out / "export" / "manifest.json")
-    bits = manifest["graph"]["tensors"]["features"]["format"]
-    width = int(bits.split("<")[1].split(",")[0])
+    tensors = read_json(out / "export" / "manifest.json")["graph"]["tensors"]
+    width, class_bits = (Fixed.parse(tensors[name]["format"]).bits for name in ("features", "class"))
     count = read_json(out / "export" / "metrics.json")["test_vectors"]
     words = memory_files.read(out / "export" / "vectors_in.mem", "mem", width, count * len(FEATURES))
-    classes = memory_files.read(out / "export" / "vectors_out.mem", "mem", 4, count)
+    classes = memory_files.read(out / "export" / "vectors_out.mem", "mem", class_bits, count)
     return np.asarray(words, np.int64).reshape(count, len(FEATURES)), np.asarray(classes, np.int64)
 
 
@@ -65,10 +65,16 @@ def test_train_reports_the_papers_tables_and_the_baselines(run_folder):
         assert (cell in metrics["table"][1 + i]) == (kind in wrapping)
     assert set(metrics["baselines"]) == {"decision_tree", "knn"}
     assert metrics["table5"]["yellow_pear"]["paper"] == 0.93
-    count = metrics["count"]
+    # every labelled fruit of the test scenes is scored: a row of its own, or a miss
+    from toolchain.pipelines import fruit_sorter
+
+    recipe = recipes.load(Path(SMOKE), [], SCHEMAS)
+    root = run_folder / "data" / "scenes"
+    labelled = sum(len(read_json(root / name / "labels.json")["objects"])
+                   for name in fruit_sorter.split_scenes(recipe, root)["test"])
     scored = metrics["front_end"]["test"]
-    assert count == scored["objects_scored"] + scored["missed_fruits"]   # every labelled fruit is scored
-    assert metrics["accuracy"] == metrics["correct"] / count
+    assert metrics["count"] == labelled == scored["objects_scored"] + scored["missed_fruits"]
+    assert np.asarray(metrics["confusion"]).sum() + metrics["misses"] == labelled
     assert (run_folder / "train" / "confusion.png").stat().st_size > 1000
 
 

@@ -201,6 +201,19 @@ def _is_scene(folder: Path) -> bool:
                                    for p in folder.iterdir())
 
 
+def scene_names(root: Path) -> list[str]:
+    """The scene folders under `root`, sorted by name: every folder holding a labels.json, a
+    background or a frame (one missing the others is then reported as skipped, not ignored)."""
+    root = Path(root)
+    if not root.is_dir():
+        raise UserError(f"{root}: no such folder of scenes")
+    names = sorted(p.name for p in root.iterdir() if _is_scene(p))
+    if not names:
+        raise UserError(f"{root}: no scene folders (each needs background, frame and labels.json; "
+                        f"see datasets/README.md)")
+    return names
+
+
 def read_scene(folder: Path, kinds: list[str], max_pixels: int = DEFAULT_MAX_PIXELS):
     """(labelled fruits, background BGR, frame BGR) of one scene folder; UserError (without the
     folder's name) when it cannot be used. Each image's header is read first (`limits.image_pixels`)."""
@@ -261,7 +274,7 @@ def labelled_rows(root: Path, kinds: list[str], front: FrontEnd, scenes: list[st
     misses, unlabelled objects and skipped scenes as the module text says. `workers`
     processes share the scenes (0: one per CPU core); the rows come in scene order."""
     root = Path(root)
-    names = scenes if scenes is not None else sorted(p.name for p in root.iterdir() if _is_scene(p))
+    names = scenes if scenes is not None else scene_names(root)
     jobs = [(root / name, name, list(kinds), front, max_pixels) for name in names]
     rows = Rows(np.zeros((0, len(FEATURES)), np.int64), np.zeros(0, np.int64), [])
     values, labels, missed = [], [], []

@@ -53,6 +53,7 @@ _COLOUR = ("per object the sums of R, G, B of the frame and of the background ov
 
 
 def feature_format(bits: int) -> Fixed:
+    """The classifier's words: unsigned integers (exponent 0), saturating."""
     return Fixed(bits, 0, signed=False, rounding="floor", overflow="saturate")
 
 
@@ -98,9 +99,8 @@ def build_graph(intervals: Intervals, front: FrontEnd, feature_bits: int) -> Int
     high = feature_words(intervals.high, feature_bits)
     vote_bits = max(1, int(count).bit_length())
     class_bits = max(1, int(kinds - 1).bit_length())
-    small = lambda bits: Fixed(bits, 0, signed=False, rounding="floor", overflow="saturate")  # noqa: E731
-    tensors = {"features": Tensor(fmt, (count,)), "votes": Tensor(small(vote_bits), (kinds,)),
-               "class": Tensor(small(class_bits), ())}
+    tensors = {"features": Tensor(fmt, (count,)), "votes": Tensor(feature_format(vote_bits), (kinds,)),
+               "class": Tensor(feature_format(class_bits), ())}
     params = {"threshold_low": Param(fmt, low), "threshold_high": Param(fmt, high)}
     ops = [Op("vote", "interval_votes", ["features"], "votes",
               {"low": "threshold_low", "high": "threshold_high"}, {"wrap": [FEATURES.index(HUE)]}),

@@ -69,21 +69,9 @@ def front_end(recipe) -> FrontEnd:
     return FrontEnd(**{k: tuple(v) if isinstance(v, list) else v for k, v in recipe.features.to_dict().items()})
 
 
-def scene_names(root: Path) -> list[str]:
-    """The scene folders under `root` (those holding a labels.json), sorted by name."""
-    root = Path(root)
-    if not root.is_dir():
-        raise UserError(f"{root}: no such folder of scenes")
-    names = sorted(p.name for p in root.iterdir() if p.is_dir() and (p / "labels.json").is_file())
-    if not names:
-        raise UserError(f"{root}: no scene folders (each needs background, frame and labels.json; "
-                        f"see datasets/README.md)")
-    return names
-
-
 def split_scenes(recipe, root: Path) -> dict[str, list[str]]:
     """train / val / test scene names: the scenes shuffled by the seed, cut by data.split."""
-    names = scene_names(root)
+    names = fruit_dataset.scene_names(root)
     order = np.random.default_rng(recipe.seed).permutation(len(names))
     return {split: sorted(names[i] for i in index) for split, index in split_order(order, recipe.data.split).items()}
 
@@ -118,7 +106,8 @@ def data(recipe, out: Path) -> str:
     if recipe.data.path:
         root = Path(recipe.data.path)
         problems, per_kind = [], Counter()
-        for name in scene_names(root):
+        names = fruit_dataset.scene_names(root)
+        for name in names:
             try:
                 truth, _, _ = fruit_dataset.read_scene(root / name, kinds, recipe.limits.image_pixels)
             except (UserError, OSError) as exc:
@@ -127,7 +116,7 @@ def data(recipe, out: Path) -> str:
             per_kind.update(t["kind"] for t in truth)
         for line in problems:
             print(f"skipped {line}")
-        metrics = {"source": str(root), "scenes": len(scene_names(root)) - len(problems), "skipped": len(problems),
+        metrics = {"source": str(root), "scenes": len(names) - len(problems), "skipped": len(problems),
                    "problems": problems[:200], "objects": {k: per_kind.get(k, 0) for k in kinds}}
     else:
         s = recipe.data.scenes
@@ -164,7 +153,7 @@ def train(recipe, out: Path) -> str:
                         f"{', '.join(empty)} that the front end finds alone; add scenes or change data.kinds")
     fitted = tc.fit(train_rows.values, train_rows.labels, kinds, list(FEATURES), recipe.train.trim,
                     recipe.train.margin)
-    classifier = {"kinds": kinds, "features": list(FEATURES), "fraction_bits": recipe.features.fraction_bits,
+    classifier = {"fraction_bits": recipe.features.fraction_bits,
                   "front_end": fruit_classifier.front_end(front_end(recipe))["settings"], **fitted.to_dict()}
     artifacts.write_json(folder / "classifier.json", classifier)
     artifacts.write_with(folder / "features.npz", lambda path: np.savez(
@@ -227,8 +216,8 @@ def saved_rows(out: Path, split: str) -> tuple[np.ndarray, np.ndarray]:
 def _evaluation_set(recipe, out: Path, data_dir: Path | None) -> tuple[fruit_dataset.Rows, str, str]:
     """The test split's scenes, or every scene of `data_dir`: (rows, folder suffix, what)."""
     if data_dir is not None:
-        return _rows(recipe, Path(data_dir), scene_names(Path(data_dir))), f"-{Path(data_dir).resolve().name}", \
-            str(data_dir)
+        root = Path(data_dir)
+        return _rows(recipe, root, fruit_dataset.scene_names(root)), f"-{root.resolve().name}", str(data_dir)
     root = dataset_root(recipe, out)
     return _rows(recipe, root, split_scenes(recipe, root)["test"]), "", "test split"
 
