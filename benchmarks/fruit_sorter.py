@@ -3,10 +3,11 @@ shifted accuracy from the exported files, per kind beside the paper's Table 5, t
 baselines, and the recognition pipeline's frames per second on the CPU.
 
     python benchmarks/fruit_sorter.py [--recipe recipes/fruit-sorter.yaml] [--out /tmp/fruit-run]
-                                      [--shifted 200] [KEY=VALUE ...]
+                                      [--shifted 200] [--shifted-seed 1] [KEY=VALUE ...]
 
 Runs `toolchain run RECIPE --out OUT` (timed, from a clean folder), renders --shifted scene
-pairs in the shifted style with seed 1 (`toolchain data ... data.scenes.style=shifted`) and
+pairs in the shifted style with seed --shifted-seed (`toolchain data ... data.scenes.style=shifted`,
+kept in OUT-shifted, or OUT-shifted<seed> for a seed other than 1) and
 runs `toolchain verify RECIPE --data <them>`; then times the pipeline one scene pair after
 another on one process (decode both JPEGs, the integer front end, the classifier's graph in
 the engine) over the test split's scenes. KEY=VALUE overrides go to every command.
@@ -68,15 +69,16 @@ def main() -> None:
     parser.add_argument("--recipe", default="recipes/fruit-sorter.yaml")
     parser.add_argument("--out", type=Path, default=Path("/tmp/fruit-run"))
     parser.add_argument("--shifted", type=int, default=200)
+    parser.add_argument("--shifted-seed", type=int, default=1)
     parser.add_argument("overrides", nargs="*")
     args = parser.parse_args()
     if args.out.exists():
         shutil.rmtree(args.out)
     seconds = _toolchain("run", args.recipe, *args.overrides, "--out", str(args.out))
-    shifted = args.out.parent / (args.out.name + "-shifted")
+    shifted = args.out.parent / (args.out.name + "-shifted" + ("" if args.shifted_seed == 1 else str(args.shifted_seed)))
     if not (shifted / "data" / "stage.json").exists():
         _toolchain("data", args.recipe, *args.overrides, "data.scenes.style=shifted", f"data.scenes.count={args.shifted}",
-                   "seed=1", "--out", str(shifted))
+                   f"seed={args.shifted_seed}", "--out", str(shifted))
     _toolchain("verify", args.recipe, *args.overrides, "--data", str(shifted / "data" / "scenes"), "--out", str(args.out))
     recipe = recipes.load(Path(args.recipe), list(args.overrides), SCHEMAS)
     trained = json.loads((args.out / "train" / "metrics.json").read_text())
@@ -88,7 +90,7 @@ def main() -> None:
           f"(trained {test['trained_accuracy']:.4f}, agreement {test['agreement']:.4f}); decision tree "
           f"{trained['baselines']['decision_tree']['accuracy']:.4f}, kNN {trained['baselines']['knn']['accuracy']:.4f}; "
           f"paper {fruit_sorter.PAPER_ACCURACY}")
-    print(f"shifted ({args.shifted} scenes, seed 1): deployed accuracy {moved['deployed_accuracy']:.4f} over "
+    print(f"shifted ({args.shifted} scenes, seed {args.shifted_seed}): deployed accuracy {moved['deployed_accuracy']:.4f} over "
           f"{moved['count']} fruits (agreement {moved['agreement']:.4f}, "
           f"{moved['front_end']['missed_fruits']} missed or merged)")
     print(f"{'kind':<14}{'test':>7}{'shifted':>9}{'paper':>7}  tree, kNN (test split)")

@@ -60,6 +60,7 @@ features:
   shadow_depth: 144        # darker by at most this / 256 with the background's chromaticity: shadow; 0 = off
   shadow_chroma: 16        # how far (in 1/256) a shadow's chromaticity may move
   shadow_radius: 1         # window of the shadow test's chromaticity: 1 = 3x3 sums, 2 = 5x5
+  reclaim: 6               # steps around each object where a "shadow" pixel nearer the object's chromaticity joins it; 0 = off
   smooth: 1                # 1: foreground and shadow tests on 3x3 sums of Y; 0: per pixel
   rim: 3                   # outer pixel rings of each object left out of its colour sums
   colour: 48               # foreground also where the chromaticity changes by more than this / 256; 0 = off

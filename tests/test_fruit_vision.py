@@ -262,6 +262,98 @@ def test_grow_equals_the_literal_loop(seed):
         assert fv.grow(labels, mask, steps).tolist() == literal_grow(labels, mask, steps).tolist()
 
 
+def test_chromaticity_shift_by_hand():
+    labels = np.array([[1, 1, 0, 3]])
+    frame = np.array([[[150, 100, 50], [150, 100, 50], [9, 9, 9], [100, 100, 100]]], np.uint8)
+    background = np.full((1, 4, 3), 100, np.uint8)
+    # label 1: F = (300, 200, 100), B = (200, 200, 200), both summing to 600:
+    # v = round(4096 * (F_c * 600 - B_c * 600) / 360000) = round(4096 * (100, 0, -100) / 600) = (683, 0, -683)
+    assert fv.chromaticity_shift(labels, frame, background).tolist() == [[0, 0, 0], [683, 0, -683], [0, 0, 0], [0, 0, 0]]
+
+
+def _reclaim_row(candidate_colour):
+    """A 5 x 12 grey platform (120 each); a yellow object (180, 150, 60) on columns 0-2 is label
+    1; columns 3-11 hold `candidate_colour` and are the candidates."""
+    background = np.full((5, 12, 3), 120, np.uint8)
+    frame = background.copy()
+    frame[:, :3] = [180, 150, 60]
+    frame[:, 3:] = candidate_colour
+    labels = np.zeros((5, 12), np.int32)
+    labels[:, :3] = 1
+    candidates = np.zeros((5, 12), np.uint8)
+    candidates[:, 3:] = 1
+    return labels, frame, background, candidates
+
+
+def test_reclaim_takes_a_pale_part_and_leaves_a_shadow():
+    # the object's shift from the grey (1/3 each): (180, 150, 60) / 390 - 1/3 = (0.128, 0.051, -0.179)
+    # a pale part (140, 130, 80) / 350 - 1/3 = (0.067, 0.038, -0.105): along the object's 0.57 of
+    # its length (past half), so it is nearer the object's chromaticity: taken, one column a step
+    labels, frame, background, candidates = _reclaim_row([140, 130, 80])
+    out = fv.reclaim(labels, frame, background, candidates, 4)
+    assert (out[:, :7] == 1).all() and (out[:, 7:] == 0).all()
+    assert (fv.reclaim(labels, frame, background, candidates, 20)[:, 3:] == 1).all()
+    # a shadow (60, 60, 60) keeps the grey chromaticity: only column 3, whose 3x3 window still
+    # holds a column of the object, (3 * (180, 150, 60) + 6 * 60) / 2250 - 1/3 = (0.067, 0.027, -0.093),
+    # 0.52 along: the one ring where the window sees the object
+    labels, frame, background, candidates = _reclaim_row([60, 60, 60])
+    out = fv.reclaim(labels, frame, background, candidates, 20)
+    assert (out[:, :4] == 1).all() and (out[:, 4:] == 0).all()
+    # an object of the background's own chromaticity has no direction: nothing is taken
+    frame[:, :3] = 200
+    assert (fv.reclaim(labels, frame, background, candidates, 20)[:, 3:] == 0).all()
+
+
+def literal_reclaim(labels, frame, background, candidates, steps):
+    h, w = labels.shape
+    shift = {}
+    for label in set(labels.ravel().tolist()) - {0}:
+        ys, xs = np.nonzero(labels == label)
+        f = [sum(int(frame[y, x, c]) for y, x in zip(ys, xs)) for c in range(3)]
+        b = [sum(int(background[y, x, c]) for y, x in zip(ys, xs)) for c in range(3)]
+        d = sum(f) * sum(b)
+        shift[label] = [(2 * 4096 * (f[c] * sum(b) - b[c] * sum(f)) + d) // (2 * d) if d else 0 for c in range(3)]
+    fs, bs = literal_box3(frame), literal_box3(background)
+    out = labels.astype(np.int64).copy()
+    for _ in range(steps):
+        before = out.copy()
+        for y in range(h):
+            for x in range(w):
+                if not candidates[y, x] or before[y, x]:
+                    continue
+                near = [before[yy, xx] for yy in range(y - 1, y + 2) for xx in range(x - 1, x + 2)
+                        if 0 <= yy < h and 0 <= xx < w and before[yy, xx]]
+                if not near:
+                    continue
+                v = shift[min(near)]
+                f, b = [int(c) for c in fs[y, x]], [int(c) for c in bs[y, x]]
+                along = sum(v[c] * (f[c] * sum(b) - b[c] * sum(f)) for c in range(3))
+                if any(v) and 8192 * along >= sum(c * c for c in v) * sum(f) * sum(b):
+                    out[y, x] = min(near)
+    return out
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_reclaim_equals_the_literal_rule(seed):
+    rng = np.random.default_rng(seed)
+    h, w = 14, 17
+    background = rng.integers(90, 140, (h, w, 3)).astype(np.uint8)
+    frame = (background * rng.uniform(0.5, 1.0, (h, w, 1))).astype(np.uint8)
+    labels = np.zeros((h, w), np.int32)
+    for label, (y, x, colour) in enumerate([(3, 4, (200, 150, 40)), (9, 12, (40, 120, 60)), (10, 3, (150, 140, 120))], 1):
+        labels[y - 2:y + 2, x - 2:x + 2] = label
+        frame[y - 2:y + 2, x - 2:x + 2] = colour
+    pale = rng.random((h, w)) < 0.4
+    frame[pale] = (frame[pale] * [1.1, 1.0, 0.8]).clip(0, 255).astype(np.uint8)
+    candidates = ((rng.random((h, w)) < 0.8) & (labels == 0)).astype(np.uint8)
+    taken = []
+    for steps in (1, 3, 8):
+        out = fv.reclaim(labels, frame, background, candidates, steps)
+        assert out.tolist() == literal_reclaim(labels, frame, background, candidates, steps).tolist()
+        taken.append(int((out != labels).sum()))
+    assert 0 < taken[0] <= taken[2] < candidates.sum()       # the rule takes some candidates, not all
+
+
 def test_separate_two_touching_disks():
     """Two disks of radius 6 whose edges meet in one column: one object without separation;
     with it, two (the cores of 2 erosions do not meet), grown back to cover the disks, the

@@ -11,6 +11,7 @@ its Tables 2 and 3 names the fruit. This module renders such pairs, deterministi
 that pipeline (written elsewhere) can be built and tested without the lab:
 
 * `render_pair(rng, kinds, width, height, style, touching)` -> (background, frame, objects).
+* `scene_pair(index, seed, ...)` -> scene `index` of a dataset with `seed`, with its fruits' masks.
 * `write_dataset(folder, count, seed, ...)` writes `<folder>/<scene>/background.jpg`,
   `frame.jpg`, `labels.json` and `<folder>/card.yaml`; scene i is drawn from the generator
   seeded by (seed, i), so the bytes do not depend on the order or the number of workers.
@@ -521,14 +522,23 @@ def render_pair(rng: np.random.Generator, kinds_in_scene, width: int = 320, heig
 
 # ---- the dataset ------------------------------------------------------------------------------
 
-def _render_scene(job):
-    index, seed, width, height, style, kinds, per_scene, touching = job
+def scene_pair(index: int, seed: int, width: int = 320, height: int = 240, style: str = "lab", kinds=KINDS,
+               per_scene=(1, 4), touching: float = 0.2):
+    """Scene `index` of `write_dataset(..., seed, ...)` before its JPEG encoding: (background,
+    frame, objects with their masks as `render_pair` gives them, whether they touch, the JPEG
+    quality it is stored at)."""
     rng = np.random.default_rng([seed, index])
     count = int(rng.integers(per_scene[0], per_scene[1] + 1))
     chosen = [kinds[int(k)] for k in rng.integers(0, len(kinds), count)]
     touch = bool(rng.random() < touching) and count > 1
     quality = int(rng.integers(_STYLE[style].jpeg[0], _STYLE[style].jpeg[1] + 1))
     background, frame, objects = render_pair(rng, chosen, width, height, style, touch)
+    return background, frame, objects, touch, quality
+
+
+def _render_scene(job):
+    index, seed, width, height, style, kinds, per_scene, touching = job
+    background, frame, objects, touch, quality = scene_pair(index, seed, width, height, style, kinds, per_scene, touching)
     encode = [cv2.IMWRITE_JPEG_QUALITY, quality]
     labels = {"scene": f"{index:06d}", "style": style, "size": [width, height], "touching": touch,
               "jpeg_quality": quality,

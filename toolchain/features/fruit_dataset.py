@@ -85,6 +85,10 @@ class FrontEnd:
     # the shadow test's chromaticity on (2 r + 1)^2 sums: 1 the 3x3 sums, 2 the 5x5 sums (less noise,
     # keeps more of a pale fruit but lets more real shadow bridge touching fruits; not the default)
     shadow_radius: int = 1
+    # a pale fruit's outer part the shadow test took for shadow: up to `reclaim` 3x3 steps around
+    # each object of the cleaned mask, a pixel of the difference test's foreground joins the object when
+    # its chromaticity is nearer the object's than the background's (`fruit_vision.reclaim`; 0: off)
+    reclaim: int = 6
 
     def __post_init__(self):
         if self.light not in LIGHTS:
@@ -100,7 +104,7 @@ class FrontEnd:
         if len(tuple(self.platform)) != 3 or not all(isinstance(v, int) and 0 < v <= 255 for v in self.platform):
             raise UserError(f"features.platform: three integers 1..255 (R, G, B), not {self.platform!r}")
         for name in ("threshold", "erosions", "dilations", "min_area", "fraction_bits", "separation", "shadow_depth",
-                     "shadow_chroma", "colour", "dynamic", "rim", "shadow_radius"):
+                     "shadow_chroma", "colour", "dynamic", "rim", "shadow_radius", "reclaim"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 0:
                 raise UserError(f"features.{name}: a whole number >= 0, not {getattr(self, name)!r}")
         if self.shadow_radius not in (1, 2):
@@ -135,13 +139,18 @@ def scene_objects(background_bgr: np.ndarray, frame_bgr: np.ndarray, front: Fron
     y_frame, y_background = fruit_vision.luma(rgb), fruit_vision.luma(background)
     if front.smooth:
         y_frame, y_background = fruit_vision.box3(y_frame), fruit_vision.box3(y_background)
-    found = fruit_vision.foreground(y_frame, y_background, front.threshold)
+    difference = fruit_vision.foreground(y_frame, y_background, front.threshold)
+    found = difference.copy()
     if front.shadow_depth:
         found &= 1 - fruit_vision.shadow(rgb, background, y_frame, y_background, front.shadow_depth,
                                          front.shadow_chroma, front.shadow_radius)
     if front.colour:
         found |= fruit_vision.chromatic(rgb, background, front.colour)
     mask = fruit_vision.dilate(fruit_vision.erode(found, front.erosions), front.dilations)
+    if front.reclaim:
+        grown = fruit_vision.reclaim(fruit_vision.objects(mask, 1), rgb, background, difference & (mask == 0),
+                                     front.reclaim)
+        mask = (grown > 0).astype(np.uint8)
     if front.split == "depth":
         labels = fruit_vision.separate(mask, front.separation, front.min_area)
     else:

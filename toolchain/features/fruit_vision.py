@@ -14,6 +14,13 @@
                   one multiplier and one comparator, no division)
     erode, dilate 3x3 squares, `erosions` then `dilations` times (outside the image counts
                   as background for erosion, so an object at the border shrinks there too)
+    reclaim       a pale fruit's outer part, which the shadow test takes for shadow (as dark, nearly
+                  the platform's chromaticity), back: each region of the cleaned mask measures the
+                  shift of its chromaticity from the background's (`chromaticity_shift`, sums over
+                  it), and up to `steps` 3x3 steps around it a candidate pixel (foreground by the
+                  difference, not in the mask) joins it when its own chromaticity (3x3 sums) is
+                  nearer the region's than the background's: a shadow only darkens, it does not
+                  move the chromaticity, so it stays out
     separate      touching fruits, by dynamics (`separate_by_dynamics`, the hardware form of the
                   h-maxima of a distance transform): the mask is eroded level by level, up to
                   `depth` levels ("square": 3x3 squares, the chessboard distance; "octagon": the
@@ -177,6 +184,71 @@ def grow(labels: np.ndarray, mask: np.ndarray, steps: int) -> np.ndarray:
             break
         out[take] = lowest[take]
         free &= ~take
+    return out
+
+
+SHIFT_BITS = 12                   # fraction bits of an object's chromaticity shift (`chromaticity_shift`)
+
+
+def chromaticity_shift(labels: np.ndarray, rgb_frame: np.ndarray, rgb_background: np.ndarray) -> np.ndarray:
+    """(n + 1, 3) int64, row L for label L (row 0 and labels without pixels: zeros): how far the
+    object's chromaticity (each channel's share of R + G + B) moves from the background's under
+    it, over all its pixels, in SHIFT_BITS fraction bits: with F_c, B_c the frame's and the
+    background's sums of channel c over the object, v_c = round(2^12 (F_c sum(B) - B_c sum(F)) /
+    (sum(F) sum(B))) (halves up)."""
+    ids = np.asarray(labels).ravel()
+    count = int(ids.max(initial=0)) + 1
+    # float64 sums of 8-bit values are exact below 2^53 (any frame of under 3.5e13 pixels)
+    sums = [np.bincount(ids, image[..., c].ravel().astype(np.float64), count).astype(np.int64)
+            for image in (rgb_frame, rgb_background) for c in range(3)]
+    out = np.zeros((count, 3), np.int64)
+    for label in range(1, count):
+        f, b = [int(sums[c][label]) for c in range(3)], [int(sums[3 + c][label]) for c in range(3)]
+        denominator = sum(f) * sum(b)
+        if denominator:
+            out[label] = [(((f[c] * sum(b) - b[c] * sum(f)) << (SHIFT_BITS + 1)) + denominator) // (2 * denominator)
+                          for c in range(3)]
+    return out
+
+
+def reclaim(labels: np.ndarray, rgb_frame: np.ndarray, rgb_background: np.ndarray, candidates: np.ndarray,
+            steps: int) -> np.ndarray:
+    """`steps` 3x3 growth steps of `labels` (int, 0 = none) into the `candidates` (0/1) whose colour
+    says they belong to the object beside them (a pale fruit's outer part the shadow test took for
+    shadow): per step, every candidate pixel without a label, with L the lowest label among its 8
+    neighbours (as they were before the step), takes L when its chromaticity is nearer L's than
+    the background's, that is, when its shift from the background, on 3x3 sums f, b (zero outside
+    the image), points past half of L's (`chromaticity_shift` v_L):
+        2^13 sum_c v_L,c (f_c sum(b) - b_c sum(f)) >= |v_L|^2 sum(f) sum(b),  v_L not zero.
+    A shadow darkens without moving the chromaticity, so it is never nearer the object's. int32."""
+    out = np.asarray(labels).astype(np.int32)
+    count = int(out.max(initial=0))
+    if count >= 65535:
+        raise ValueError(f"reclaim: {count} labels, at most 65534")
+    free = np.flatnonzero(np.asarray(candidates).astype(bool) & (out == 0))
+    if not steps or not count or not len(free):
+        return out
+    shift = chromaticity_shift(out, rgb_frame, rgb_background)
+    length = (shift * shift).sum(axis=1)
+    # the 3x3 sums at the candidate pixels only (the rest never join)
+    f = box3(rgb_frame).reshape(-1, 3)[free].astype(np.int64)
+    b = box3(rgb_background).reshape(-1, 3)[free].astype(np.int64)
+    total_f, total_b = f.sum(axis=1), b.sum(axis=1)
+    moved = f * total_b[:, None] - b * total_f[:, None]
+    scale = total_f * total_b
+    flat = out.reshape(-1)
+    kernel = np.ones((3, 3), np.uint8)
+    for _ in range(steps):
+        key = np.where(out > 0, out, 65535).astype(np.uint16)
+        lowest = cv2.erode(key, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=65535).reshape(-1)[free]
+        label = np.where(lowest != 65535, lowest, 0).astype(np.int64)
+        along = (shift[label] * moved).sum(axis=1)
+        take = (length[label] > 0) & ((along << (SHIFT_BITS + 1)) >= length[label] * scale)
+        if not take.any():
+            break
+        flat[free[take]] = label[take]
+        keep = ~take
+        free, moved, scale = free[keep], moved[keep], scale[keep]
     return out
 
 

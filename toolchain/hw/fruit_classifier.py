@@ -34,6 +34,13 @@ _FOREGROUND = ("Y' = Y, or with smooth 1 the 3x3 sum of Y (zero outside the fram
                "(Y'_b - Y'_f) * 256 <= shadow_depth * Y'_b and not chromatic at shadow_chroma on (2 shadow_radius + 1)^2 "
                "sums; chromatic at t: on 3x3 sums (zero outside the frame) F, B of R, G, B some channel c has |F_c sum(B) - B_c sum(F)| * 256 > t * B_c sum(F); foreground = "
                "(difference and not shadow) or (colour > 0 and chromatic at colour)")
+_RECLAIM = ("with reclaim > 0, before the separation: label the cleaned mask's 8-connected regions (raster order), "
+            "and per region L its chromaticity shift v_L,c = round(4096 (F_c sum(B) - B_c sum(F)) / (sum(F) sum(B))) "
+            "(halves up; F, B the frame's and background's sums of R, G, B over the region); then `reclaim` steps: a "
+            "pixel of the difference test's foreground outside the mask and without a label, with L the lowest label "
+            "among its 8 neighbours before the step, takes L when 8192 sum_c v_L,c (f_c sum(b) - b_c sum(f)) >= "
+            "|v_L|^2 sum(f) sum(b) and v_L is not zero (f, b its 3x3 sums of R, G, B, zero outside the frame: its "
+            "chromaticity nearer the region's than the background's); the cleaned mask is then every labelled pixel")
 _SEPARATION = {
     "dynamics": ("erode the cleaned mask level by level up to `separation` levels (distance octagon: the 4-neighbour "
                  "cross and the 3x3 square in turn; square: 3x3 only); the 8-connected components of the levels form a "
@@ -71,6 +78,7 @@ def front_end(front: FrontEnd) -> dict:
         "foreground": _FOREGROUND,
         "morphology": "3x3 erosion `erosions` times, then 3x3 dilation `dilations` times (outside the frame is "
                       "background)",
+        "reclaim": _RECLAIM if front.reclaim else "none",
         "separation": _SEPARATION[front.split] if front.separation else "none: the plain objects",
         "objects": "8-connected regions numbered in raster order of their first pixel; fewer than min_area pixels "
                    "dropped",

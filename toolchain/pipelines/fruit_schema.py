@@ -99,6 +99,9 @@ SCHEMA = Section(
                           low=0, high=256),
         shadow_radius=Key(int, _FRONT.shadow_radius, "window of the shadow test's chromaticity: 1 = 3x3 sums, 2 = 5x5",
                           low=1, high=2),
+        reclaim=Key(int, _FRONT.reclaim, "3x3 steps around each object in which a pixel the shadow test took "
+                    "joins the object when its chromaticity is nearer the object's than the background's (a pale "
+                    "fruit's outer part); 0 = off", low=0, high=64),
         smooth=Key(int, _FRONT.smooth, "1: the foreground and shadow tests on 3x3 sums of Y (noise averages "
                    "out); 0: per pixel", low=0, high=1),
         rim=Key(int, _FRONT.rim, "outer pixel rings of each object left out of its colour sums (blur mixes them "
