@@ -32,13 +32,19 @@ PERCENTILES = (5, 10, 25, 50, 75, 90, 95, 99)
 
 def _shift(frame: np.ndarray, background: np.ndarray) -> np.ndarray:
     """Per pixel and channel the relative change of the channel's share, x 256, on 3x3 sums."""
-    f, b = fv.box3(frame).astype(np.float64), fv.box3(background).astype(np.float64)
-    return (f * b.sum(2, keepdims=True) - b * f.sum(2, keepdims=True)) * 256 / (b * f.sum(2, keepdims=True))
+    f, b = fv.box3(frame).astype(np.int64), fv.box3(background).astype(np.int64)
+    return fv.share_moves(f, b) * 256 / (b * f.sum(axis=2, keepdims=True))
 
 
 def _decoded(image: np.ndarray, quality: int) -> np.ndarray:
     encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])[1]
     return np.ascontiguousarray(cv2.imdecode(encoded, cv2.IMREAD_COLOR)[:, :, ::-1])
+
+
+def _line(name: str, values: list, spec: str) -> str:
+    if not values:
+        return f"  {name:<22} no such pixels in these scenes"
+    return f"  {name:<22} {len(values):>8} pixels  " + " ".join(format(v, spec) for v in np.percentile(values, PERCENTILES))
 
 
 def main() -> None:
@@ -47,6 +53,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--style", default="shifted", choices=fruit_scenes.STYLES)
     args = parser.parse_args()
+    if args.scenes < 1:
+        parser.error("--scenes: at least 1")
     front = FrontEnd()
     square = np.ones((3, 3), np.uint8)
     measure = {k: [] for k in ("banana core", "banana outer rings", "shadow near a banana", "shadow near others")}
@@ -83,10 +91,10 @@ def main() -> None:
     print("largest relative change of a channel's share (1/256; the shadow test's shadow_chroma is "
           f"{front.shadow_chroma}):")
     for name, values in measure.items():
-        print(f"  {name:<22} {len(values):>8} pixels  " + " ".join(f"{v:6.1f}" for v in np.percentile(values, PERCENTILES)))
+        print(_line(name, values, "6.1f"))
     print("shift along the fruit's own mean shift, as a fraction of its length (reclaim takes past 0.5):")
     for name, values in along.items():
-        print(f"  {name:<22} {len(values):>8} pixels  " + " ".join(f"{v:6.2f}" for v in np.percentile(values, PERCENTILES)))
+        print(_line(name, values, "6.2f"))
 
 
 if __name__ == "__main__":

@@ -92,6 +92,31 @@ def test_every_labelled_fruit_is_a_row_or_a_miss(tmp_path):
     assert merged(FrontEnd()) < merged(FrontEnd(separation=0, shadow_depth=0))   # separation splits touching fruits
 
 
+def test_reclaim_gives_a_pale_fruit_its_outer_part_and_leaves_a_shadow_out():
+    """A hand-made pair on a grey board (200 each): an ellipse (semi-axes 30 and 20, 1,881
+    pixels) of a pale yellow (159, 155, 137), its channels' shares +5.8%, +3.1%, -8.9% of the
+    board's (past shadow_chroma 16/256 = 6.25%: not shadow), in a ring (out to 1.6 in the
+    ellipse's radius squared, 3,021 pixels in all) of a darker, paler (135, 132, 124), shares
+    +3.6%, +1.3%, -4.9% (within 6.25% and 35% darker: shadow to the shadow test, but 0.56 of the
+    way to the fruit's chromaticity), and apart from it a neutral shadow band (120 each)."""
+    background = np.full((120, 160, 3), 200, np.uint8)
+    yy, xx = np.mgrid[:120, :160]
+    radius = ((xx - 60) / 30.0) ** 2 + ((yy - 60) / 20.0) ** 2
+    frame = background.copy()
+    frame[radius <= 1.6] = (135, 132, 124)
+    frame[radius <= 1.0] = (159, 155, 137)
+    frame[(xx >= 115) & (xx < 135) & (yy >= 30) & (yy < 90)] = 120
+    assert ((radius <= 1.0).sum(), (radius <= 1.6).sum()) == (1881, 3021)
+    bgr = lambda image: np.ascontiguousarray(image[:, :, ::-1])                  # noqa: E731
+    (without,) = scene_features(bgr(background), bgr(frame), FrontEnd(reclaim=0))
+    (reclaimed,) = scene_features(bgr(background), bgr(frame), FrontEnd(reclaim=6))
+    # without: the core and the one ring whose 3x3 window still holds it
+    assert without["area"] == 1989 and without["box"] == [30, 40, 91, 81]
+    # with 6 steps: most of the ring (its ends along the long axis are 8 steps deep), no shadow
+    assert reclaimed["area"] == 2773 and reclaimed["box"] == [24, 36, 97, 85]
+    assert reclaimed["box"][2] < 115                                             # the band stays out
+
+
 def test_front_end_settings_are_checked():
     with pytest.raises(UserError, match="light"):
         FrontEnd(light="sun")

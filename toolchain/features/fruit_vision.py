@@ -116,17 +116,20 @@ def box(image: np.ndarray, radius: int) -> np.ndarray:
     return sum(padded[j:j + h, i:i + w] for j in range(n) for i in range(n))
 
 
+def share_moves(f: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """F_c * sum(B) - B_c * sum(F) per channel c (the last axis) of int64 sums F, B of the frame
+    and the background: the move of each channel's share of the sum, times sum(F) sum(B)."""
+    return f * b.sum(axis=-1, keepdims=True) - b * f.sum(axis=-1, keepdims=True)
+
+
 def chromatic(rgb_frame: np.ndarray, rgb_background: np.ndarray, chroma: int, radius: int = 1) -> np.ndarray:
     """1 where the frame's chromaticity differs from the background's (uint8 0/1): on 3x3 sums
     F, B of each channel c (noise averages out), some channel's share of the sum changes by
     more than chroma / 256 of itself, |F_c * sum(B) - B_c * sum(F)| * 256 > chroma * B_c * sum(F).
     A shadow or a change of the light's level keeps the chromaticity; a fruit changes it."""
     f, b = box(rgb_frame, radius).astype(np.int64), box(rgb_background, radius).astype(np.int64)
-    total_f, total_b = f.sum(axis=2), b.sum(axis=2)
-    out = np.zeros(rgb_frame.shape[:2], bool)
-    for c in range(3):
-        out |= np.abs(f[..., c] * total_b - b[..., c] * total_f) * 256 > chroma * b[..., c] * total_f
-    return out.astype(np.uint8)
+    moved = np.abs(share_moves(f, b)) * 256 > chroma * b * f.sum(axis=2, keepdims=True)
+    return moved.any(axis=2).astype(np.uint8)
 
 
 def shadow(rgb_frame: np.ndarray, rgb_background: np.ndarray, y_frame: np.ndarray, y_background: np.ndarray,
@@ -166,20 +169,33 @@ def objects(mask: np.ndarray, min_area: int) -> np.ndarray:
     return _raster_order(labels, count, min_area)
 
 
+NO_LABEL = 65535                  # "no labelled neighbour" in `_lowest_neighbours` (labels are uint16)
+
+
+def _labels16(labels, what: str) -> np.ndarray:
+    """`labels` as int32, refused when they do not fit the uint16 images of the 3x3 label steps."""
+    out = np.asarray(labels).astype(np.int32)
+    count = int(out.max(initial=0))
+    if count >= NO_LABEL:
+        raise ValueError(f"{what}: {count} labels, at most {NO_LABEL - 1}")
+    return out
+
+
+def _lowest_neighbours(labels: np.ndarray) -> np.ndarray:
+    """Per pixel the lowest label among its 3x3 neighbourhood (0 = none), NO_LABEL where none (uint16)."""
+    key = np.where(labels > 0, labels, NO_LABEL).astype(np.uint16)
+    return cv2.erode(key, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=NO_LABEL)
+
+
 def grow(labels: np.ndarray, mask: np.ndarray, steps: int) -> np.ndarray:
     """`steps` 3x3 growth steps of `labels` (int, 0 = none) within `mask`: per step, every pixel
     of the mask without a label takes the lowest label among its 8 neighbours' (as they were
     before the step), if any. Labelled pixels keep theirs. int32."""
-    out = np.asarray(labels).astype(np.int32)
-    count = int(out.max(initial=0))
-    if count >= 65535:
-        raise ValueError(f"grow: {count} labels, at most 65534")
+    out = _labels16(labels, "grow")
     free = mask.astype(bool) & (out == 0)
-    kernel = np.ones((3, 3), np.uint8)
     for _ in range(steps):
-        key = np.where(out > 0, out, 65535).astype(np.uint16)
-        lowest = cv2.erode(key, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=65535)   # 3x3 minimum
-        take = free & (lowest != 65535)
+        lowest = _lowest_neighbours(out)
+        take = free & (lowest != NO_LABEL)
         if not take.any():
             break
         out[take] = lowest[take]
@@ -221,27 +237,21 @@ def reclaim(labels: np.ndarray, rgb_frame: np.ndarray, rgb_background: np.ndarra
     the image), points past half of L's (`chromaticity_shift` v_L):
         2^13 sum_c v_L,c (f_c sum(b) - b_c sum(f)) >= |v_L|^2 sum(f) sum(b),  v_L not zero.
     A shadow darkens without moving the chromaticity, so it is never nearer the object's. int32."""
-    out = np.asarray(labels).astype(np.int32)
-    count = int(out.max(initial=0))
-    if count >= 65535:
-        raise ValueError(f"reclaim: {count} labels, at most 65534")
+    out = _labels16(labels, "reclaim")
     free = np.flatnonzero(np.asarray(candidates).astype(bool) & (out == 0))
-    if not steps or not count or not len(free):
+    if not steps or not out.any() or not len(free):
         return out
     shift = chromaticity_shift(out, rgb_frame, rgb_background)
     length = (shift * shift).sum(axis=1)
     # the 3x3 sums at the candidate pixels only (the rest never join)
     f = box3(rgb_frame).reshape(-1, 3)[free].astype(np.int64)
     b = box3(rgb_background).reshape(-1, 3)[free].astype(np.int64)
-    total_f, total_b = f.sum(axis=1), b.sum(axis=1)
-    moved = f * total_b[:, None] - b * total_f[:, None]
-    scale = total_f * total_b
+    moved = share_moves(f, b)
+    scale = f.sum(axis=1) * b.sum(axis=1)
     flat = out.reshape(-1)
-    kernel = np.ones((3, 3), np.uint8)
     for _ in range(steps):
-        key = np.where(out > 0, out, 65535).astype(np.uint16)
-        lowest = cv2.erode(key, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=65535).reshape(-1)[free]
-        label = np.where(lowest != 65535, lowest, 0).astype(np.int64)
+        lowest = _lowest_neighbours(out).reshape(-1)[free]
+        label = np.where(lowest != NO_LABEL, lowest, 0).astype(np.int64)
         along = (shift[label] * moved).sum(axis=1)
         take = (length[label] > 0) & ((along << (SHIFT_BITS + 1)) >= length[label] * scale)
         if not take.any():
@@ -434,8 +444,7 @@ def interior(labels: np.ndarray, rim: int) -> np.ndarray:
     count = int(labels.max(initial=0))
     if rim <= 0 or count == 0:
         return labels
-    if count >= 65535:
-        raise ValueError(f"interior: {count} labels, at most 65534")
+    _labels16(labels, "interior")
     kernel = np.ones((3, 3), np.uint8)
     out = labels.astype(np.uint16)
     for _ in range(rim):
