@@ -1,12 +1,15 @@
 """Shared by tests: the paper's MLP core as recipes/chaincode-mlp.yaml sets it, MLP-core graphs
 built from formats and words (and random ones), the literal rounding of a shift, and Darknet
-models with random weights and batch-norm statistics."""
+models with random weights and batch-norm statistics, and each family's smoke run, made once per
+session and copied for each test that changes it."""
 
+import shutil
 from fractions import Fraction
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 import torch
 
 from toolchain import recipe as recipes
@@ -91,3 +94,63 @@ def random_core(rng) -> IntegerGraph:
     rom2, bias2 = param((hidden, outputs), int(rng.integers(2, 10))), param((outputs,), int(rng.integers(2, 18)))
     acc2 = Fixed(int(rng.integers(4, 26)), rom3.format.exp + rom2.format.exp, signed(), **mode())
     return core_graph(codes_bits, x, rom1, bias1, acc1, address, rom3, rom2, bias2, acc2, outputs)
+
+
+# ---- smoke runs shared by the whole session ---------------------------------------------------
+
+SMOKE_RECIPES = {"chaincode": "chaincode-mlp-smoke.yaml", "fruit": "fruit-sorter-smoke.yaml",
+                 "tydet": "tydet-smoke.yaml"}
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+
+
+@pytest.fixture(scope="session")
+def smoke_runs(tmp_path_factory):
+    """`smoke_runs(family)`: that family's smoke recipe run once (data to verify) for the session."""
+    from toolchain.cli import main
+
+    made = {}
+
+    def made_run(family: str) -> Path:
+        if family not in made:
+            out = tmp_path_factory.mktemp(f"smoke-{family}") / "run"
+            assert main(["run", str(RECIPES / SMOKE_RECIPES[family]), "--out", str(out)]) == 0
+            made[family] = out
+        return made[family]
+
+    return made_run
+
+
+@pytest.fixture
+def smoke_copy(smoke_runs, tmp_path):
+    """`smoke_copy(family)`: a private copy of that family's shared smoke run, free to damage."""
+    def copy(family: str) -> Path:
+        target = tmp_path / family
+        shutil.copytree(smoke_runs(family), target, symlinks=True)
+        return target
+
+    return copy
+
+
+def smoke_recipe(family: str) -> Path:
+    return RECIPES / SMOKE_RECIPES[family]
+
+
+def run_cli(capsys, *args):
+    """(exit code, stdout, stderr) of `toolchain ARGS` run in this process."""
+    from toolchain.cli import main
+
+    code = main([str(a) for a in args])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def error_lines(err: str) -> list[str]:
+    """The CLI's one-line problems in `err` (`error: ...` and `failed: ...`)."""
+    return [text for text in err.splitlines() if text.startswith(("error:", "failed:"))]
+
+
+def copy_scenes(run: Path, folder: Path, count: int = 3) -> Path:
+    """The first `count` rendered scene folders of a fruit run, copied into `folder` (a user's folder)."""
+    for name in sorted(p.name for p in (run / "data" / "scenes").iterdir() if p.is_dir())[:count]:
+        shutil.copytree(run / "data" / "scenes" / name, folder / name)
+    return folder

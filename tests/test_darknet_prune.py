@@ -320,6 +320,22 @@ def test_kept_counts_round_up_to_the_multiple_but_never_above_the_layer():
     assert select_channels(model, "ab", min_channels=1, multiple=1)[1].sum() == 13
 
 
+def test_a_network_with_a_grouped_conv_prunes_its_other_convs_exactly():
+    # 0 conv 3x3 (feeds the grouped conv: kept whole), 1 grouped conv (groups=2: never pruned, and
+    # copied whole with its in/groups-wide kernel), 2 conv 1x1 (pruned), head conv, yolo
+    grouped = conv(16, 3).replace("stride=1\n", "stride=1\ngroups=2\n")
+    model = build(conv(16, 3), grouped, conv(16, 1), head_conv(), HEAD)
+    assert model.layers[1].conv.groups == 2
+    removed = {2: [0, 5, 6]}
+    zero_gamma(model, removed, np.random.default_rng(3))
+    assert sorted(select_channels(model, "gamma", percentile=10)) == [2]
+    pruned = prune_channels(model, {2: mask(16, removed[2])})
+    assert [s.get_int("filters") for s in pruned.sections[1:5]] == [16, 16, 13, 18]
+    torch.testing.assert_close(pruned.layers[1].conv.weight, model.layers[1].conv.weight)
+    x = images(model)
+    np.testing.assert_allclose(outputs(pruned, x)[0], outputs(model, x)[0], atol=2e-5)
+
+
 def test_yolo_feeding_shortcut_and_protected_convs_are_never_pruned():
     # 0 conv, 1 conv, 2 shortcut(1 + 0), 3 conv, 4 head conv WITH batch norm, 5 yolo
     model = build(conv(16, 3), conv(16, 3), "[shortcut]\nfrom=-2\nactivation=linear\n", conv(16, 1),

@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from toolchain import artifacts, recipe as recipes
+from conftest import error_lines as errors, run_cli as cli
 from toolchain.cli import main
 from toolchain.errors import UserError
 from toolchain.pipelines import SCHEMAS
@@ -29,16 +30,6 @@ DETECTOR = "recipes/yolov3-tiny-smoke.yaml"
 CLASSES = recipes.load(Path(RECIPE), [], SCHEMAS).data.classes
 SMALL = ["data.scenes.per_class=24", "data.scenes.width=200", "data.scenes.height=150", "train.epochs=300",
          "train.optimizer=adam", "train.lr=0.01", "workers=1", "export.test_vectors=10"]
-
-
-def cli(capsys, *args):
-    code = main([str(a) for a in args])
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
-
-
-def errors(err: str) -> list[str]:
-    return [line for line in err.splitlines() if line.startswith(("error:", "failed:"))]
 
 
 @pytest.fixture(scope="module")
@@ -201,7 +192,9 @@ def test_deep_nesting_and_nul_paths_are_one_line(tmp_path, capsys, text, message
 
 
 def test_torchrun_runs_only_a_detectors_training(capsys, monkeypatch, tmp_path):
-    monkeypatch.setenv("WORLD_SIZE", "2")
+    for name, value in dict(WORLD_SIZE="2", RANK="0", LOCAL_RANK="0", MASTER_ADDR="127.0.0.1",
+                            MASTER_PORT="29500").items():
+        monkeypatch.setenv(name, value)
     code, out, err = cli(capsys, "data", RECIPE, "--out", tmp_path)
     assert code == 2 and "under torchrun only a detector's train and prune run" in err
 
@@ -270,6 +263,7 @@ def test_a_full_disk_is_one_line_and_leaves_the_old_files(run, tmp_path, capsys)
                 pass
         code, out, err = cli(capsys, "export", RECIPE, *SMALL, "export.layout=flat", "--out", full / "run")
         assert code == 1 and len(errors(err)) == 1 and errors(err)[0].endswith("No space left on device")
+        assert errors(err)[0].startswith(f"failed: {full / 'run' / 'export'}/"), "the file that did not fit is named"
         assert tree(full / "run") == before, "the old export is whole and nothing half written is left"
 
 

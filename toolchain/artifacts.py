@@ -9,7 +9,9 @@ Ownership: every folder the toolchain writes into holds a record, `.written-by-t
 of the files it wrote there (name -> sha256). A file may be replaced only while the record
 lists it with its present content; anything else (a user's own file, or one of ours the user
 edited) is kept: writing over it is refused with one line, and a folder replaced whole keeps
-the user's files (they move into the new folder). A non-empty folder without a record is not
+the user's files (they move into the new folder). Inside the run folder of a command
+(`confined`, set by the run lock) nothing is written through a link: a `<out>/train` planted
+as a link to another place is refused, not followed. A non-empty folder without a record is not
 ours and is never replaced. Each stage writes into its own sub-folder of the run
 (`<out>/train`, ...) the resolved recipe it ran with (`recipe.yaml`), its figures
 (`metrics.json`) and what it was made from (`stage.json`, see `toolchain.provenance`).
@@ -19,11 +21,15 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import shutil
 import tempfile
+import zipfile
+import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
+from contextvars import ContextVar
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +37,33 @@ import numpy as np
 from toolchain.errors import UserError
 
 RECORD = ".written-by-toolchain.json"
+_RUN_FOLDER: ContextVar[Path | None] = ContextVar("run_folder", default=None)
+
+
+@contextmanager
+def confined(run_folder: Path) -> Iterator[None]:
+    """While the block runs, every write under `run_folder` is refused where a folder on its way is a link."""
+    token = _RUN_FOLDER.set(Path(os.path.abspath(run_folder)))
+    try:
+        yield
+    finally:
+        _RUN_FOLDER.reset(token)
+
+
+def refuse_links(path: Path) -> None:
+    """UserError when a folder between the run folder and `path` is a link (the run folder itself may be one)."""
+    root = _RUN_FOLDER.get()
+    if root is None:
+        return
+    target = Path(os.path.abspath(path))
+    if not target.is_relative_to(root):
+        return
+    step = root
+    for part in target.relative_to(root).parts[:-1]:
+        step = step / part
+        if step.is_symlink():
+            raise UserError(f"{step}: a link inside the run folder {root}; the toolchain does not write through "
+                            f"links: remove it, or choose another --out")
 
 
 def write_bytes(path: Path, data: bytes) -> None:
@@ -39,8 +72,9 @@ def write_bytes(path: Path, data: bytes) -> None:
     tmp = _temporary_file(path)
     digest = hashlib.sha256(data).hexdigest()
     try:
-        with open(tmp, "wb") as f:
-            f.write(data)
+        with _naming(path):
+            with open(tmp, "wb") as f:
+                f.write(data)
         _accept(path, digest)
         os.replace(tmp, path)
     except BaseException:
@@ -54,7 +88,8 @@ def write_text(path: Path, text: str) -> None:
 
 
 def write_json(path: Path, value) -> None:
-    write_text(path, json.dumps(plain(value), indent=2) + "\n")
+    """Strict JSON: a figure that is not a number (NaN, infinity) is written as null."""
+    write_text(path, json.dumps(plain(value), indent=2, allow_nan=False) + "\n")
 
 
 def write_with(path: Path, save) -> None:
@@ -63,7 +98,8 @@ def write_with(path: Path, save) -> None:
     _check_replaceable(path)
     tmp = _temporary_file(path, keep_suffix=True)
     try:
-        save(tmp)
+        with _naming(path):
+            save(tmp)
         digest = sha256(tmp)
         _accept(path, digest)
         os.replace(tmp, path)
@@ -81,6 +117,7 @@ def staged_folder(final: Path) -> Iterator[Path]:
     user's in `final` move into the new folder (one of the new files of the same name is refused).
     """
     final = Path(final)
+    refuse_links(final)
     refuse_foreign(final)
     final.parent.mkdir(parents=True, exist_ok=True)
     _recover(final)
@@ -89,7 +126,8 @@ def staged_folder(final: Path) -> Iterator[Path]:
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.tmp-", dir=final.parent))
     os.chmod(tmp, 0o777 & ~_umask())
     try:
-        yield tmp
+        with _naming(final, staging=tmp):
+            yield tmp
         _swap_in(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -163,6 +201,37 @@ def read_json(path: Path) -> dict:
         raise UserError(f"{path}: not valid JSON (not UTF-8 text)") from None
 
 
+def read_arrays(path: Path) -> dict[str, np.ndarray]:
+    """Every array of an `.npz` file the toolchain wrote, refusing one that is not plain numbers.
+
+    Each member's header is read first and its size compared with the member's bytes, so an
+    edited header claiming terabytes is refused before anything is allocated; object arrays
+    (pickles) are never loaded; a truncated or corrupt file is one line naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: not found; run the stage that writes it first")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            for member in archive.infolist():
+                with archive.open(member) as f:
+                    version = np.lib.format.read_magic(f)
+                    header = {(1, 0): np.lib.format.read_array_header_1_0,
+                              (2, 0): np.lib.format.read_array_header_2_0}.get(version)
+                    if header is None:
+                        raise ValueError(f"{member.filename} is .npy version {version}, not one numpy.savez writes")
+                    shape, _, dtype = header(f)
+                    if dtype.hasobject or dtype.kind not in "biuf":
+                        raise ValueError(f"{member.filename} holds {dtype} data, not plain numbers")
+                    if math.prod(shape) * dtype.itemsize > member.file_size:
+                        raise ValueError(f"{member.filename} claims {list(shape)} words, more than its "
+                                         f"{member.file_size} bytes")
+        with np.load(path, allow_pickle=False) as npz:
+            return {name: npz[name] for name in npz.files}
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as exc:
+        raise UserError(f"{path}: not a readable array file ({str(exc)[:200]}); re-run the stage that "
+                        f"writes it") from None
+
+
 def record_stage(folder: Path, recipe, metrics: dict) -> None:
     """Write the resolved recipe and the stage's metrics into its folder."""
     write_text(Path(folder) / "recipe.yaml", recipe.to_yaml())
@@ -172,6 +241,7 @@ def record_stage(folder: Path, recipe, metrics: dict) -> None:
 # ---- ownership records ------------------------------------------------------------------------
 
 def _check_replaceable(path: Path) -> None:
+    refuse_links(path)
     if path.is_dir() and not path.is_symlink():
         raise UserError(f"{path}: is a folder; refusing to replace it with a file")
     if (path.exists() or path.is_symlink()) and not owned(path):
@@ -228,7 +298,8 @@ def _write_record(folder: Path, record: dict, folders: list[str] | None = None) 
                        "folders": sorted(folders)}, indent=1) + "\n"
     tmp = _temporary_file(folder / RECORD)
     try:
-        tmp.write_text(text, encoding="utf-8")
+        with _naming(folder / RECORD):
+            tmp.write_text(text, encoding="utf-8")
         os.replace(tmp, folder / RECORD)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -287,10 +358,26 @@ def _recover(final: Path) -> None:
         os.replace(old, final)
 
 
+@contextmanager
+def _naming(path: Path, staging: Path | None = None) -> Iterator[None]:
+    """An I/O error of a write call carries no file name ("No space left on device"): give it `path`'s.
+    One that names a file in the `staging` folder of `path` names it where it was going to be."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.filename is None and exc.errno is not None:
+            raise OSError(exc.errno, exc.strerror or os.strerror(exc.errno), str(path)) from None
+        inside = str(staging) + os.sep if staging is not None else None
+        if inside and isinstance(exc.filename, str) and exc.filename.startswith(inside):
+            raise OSError(exc.errno, exc.strerror, str(Path(path) / exc.filename[len(inside):])) from None
+        raise
+
+
 # ---- temporary names ------------------------------------------------------------------------
 
 def _temporary_file(path: Path, keep_suffix: bool = False) -> Path:
     """A new, unique, empty file beside `path` with the permissions a plain open() would give it."""
+    refuse_links(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=(".tmp" + path.suffix) if keep_suffix else ".tmp",
                                dir=path.parent)
@@ -315,7 +402,7 @@ def sha256(path: Path) -> str:
 
 
 def plain(value):
-    """JSON-ready copy: NumPy scalars and arrays become Python numbers and lists."""
+    """JSON-ready copy: NumPy scalars and arrays become Python numbers and lists, NaN and infinity null."""
     if isinstance(value, dict):
         return {str(k): plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -323,7 +410,9 @@ def plain(value):
     if isinstance(value, np.ndarray):
         return plain(value.tolist())
     if isinstance(value, np.generic):
-        return value.item()
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
     if isinstance(value, Path):
         return str(value)
     return value

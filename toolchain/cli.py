@@ -17,6 +17,7 @@ from pathlib import Path
 
 from toolchain import __version__, recipe as recipes, run_lock
 from toolchain.errors import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, RunFailure, UserError
+from toolchain.messages import say
 from toolchain.train import stop_request
 
 COMMANDS = {
@@ -36,8 +37,15 @@ COMMANDS = {
 class _Parser(argparse.ArgumentParser):
     def error(self, message):             # usage errors: one line and exit 2, as argparse does
         self.print_usage(sys.stderr)
-        print(f"error: {message}", file=sys.stderr)
+        say(f"error: {message}", file=sys.stderr)
         sys.exit(EXIT_USAGE)
+
+
+def _folder(text: str) -> Path:
+    # An empty --out would be the current folder (Path("") is "."): never what was meant.
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path; name a folder")
+    return Path(text)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -51,14 +59,14 @@ def parser() -> argparse.ArgumentParser:
         sub.add_argument("overrides", metavar="key.sub=value", nargs="*", default=[],
                          help="override a recipe key, for example train.lr=0.01")
         if name != "validate":
-            sub.add_argument("--out", metavar="DIR", type=Path,
+            sub.add_argument("--out", metavar="DIR", type=_folder,
                              help="run folder (default: exports/<recipe name>)")
             sub.add_argument("--device", metavar="DEV", help="torch device, shorthand for device=DEV")
         if name == "data":
-            sub.add_argument("--convert", metavar="SRC", type=Path,
+            sub.add_argument("--convert", metavar="SRC", type=_folder,
                              help="detector recipes: convert a Labelme folder or a COCO .json into a YOLO dataset")
         if name in ("eval", "verify"):
-            sub.add_argument("--data", metavar="DIR", type=Path,
+            sub.add_argument("--data", metavar="DIR", type=_folder,
                              help="a labelled folder of the recipe's kind instead of the test split: class folders "
                                   "(chaincode), a YOLO folder (detector), scene folders (fruit_sorter)")
     return top
@@ -80,21 +88,21 @@ def main(argv: list[str] | None = None) -> int:
         return _dispatch(args)
     except UserError as exc:
         for line in exc.problems or [str(exc)]:
-            print(f"error: {line}", file=sys.stderr)
+            say(f"error: {line}", file=sys.stderr)
         return EXIT_USAGE
     except RunFailure as exc:
-        print(f"failed: {exc}", file=sys.stderr)
+        say(f"failed: {exc}", file=sys.stderr)
         return EXIT_FAILURE
     except KeyboardInterrupt:
         stop_request.absorb_repeats()      # a second Ctrl-C now would turn this one line into a traceback
-        print("interrupted", file=sys.stderr)
+        say("interrupted", file=sys.stderr)
         return EXIT_FAILURE
     except RecursionError:               # a user's YAML or JSON nested thousands deep
-        print("error: an input file is nested too deeply to read (thousands of levels); refusing it",
-              file=sys.stderr)
+        say("error: an input file is nested too deeply to read (thousands of levels); refusing it",
+            file=sys.stderr)
         return EXIT_USAGE
     except OSError as exc:               # a full disk, a read-only file system, a folder we may not create
-        print(f"failed: {_os_problem(exc)}", file=sys.stderr)
+        say(f"failed: {_os_problem(exc)}", file=sys.stderr)
         return EXIT_FAILURE
 
 
@@ -113,7 +121,7 @@ def _dispatch(args) -> int:
     recipe = recipes.load(args.recipe, overrides, SCHEMAS)
     if args.command == "validate":
         given = sum(1 for path in recipes.key_paths(SCHEMAS[recipe.task]))
-        print(f"ok: {args.recipe} is a valid {recipe.task} recipe ({given} keys)")
+        say(f"ok: {args.recipe} is a valid {recipe.task} recipe ({given} keys)")
         return EXIT_OK
 
     pipeline = PIPELINES[recipe.task]
@@ -130,11 +138,32 @@ def _dispatch(args) -> int:
         if key not in accepted:
             flag = {"data_dir": "--data", "convert": "--convert"}[key]
             raise UserError(f"{args.recipe}: {args.command} of a {recipe.task} recipe takes no {flag}")
-    distributed = os.environ.get("WORLD_SIZE", "1").strip() not in ("", "0", "1")
+    distributed = _world_size() > 1
     if distributed and not (recipe.task == "detector" and args.command in ("train", "prune")):
         raise UserError(f"{args.command}: under torchrun only a detector's train and prune run (they train on "
                         f"every process); run the other commands as one process")
     with run_lock.locked(out, args.command):
         headline = stage(recipe, out, **extra)
-    print(f"{headline}  [{time.perf_counter() - started:.1f} s{' in all' if args.command == 'run' else ''}]")
+    say(f"{headline}  [{time.perf_counter() - started:.1f} s{' in all' if args.command == 'run' else ''}]")
     return EXIT_OK
+
+
+# What torchrun sets for every process besides WORLD_SIZE; without them a process group cannot form.
+TORCHRUN_VARIABLES = ("RANK", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT")
+
+
+def _world_size() -> int:
+    """WORLD_SIZE, checked with the rest of torchrun's variables before any stage starts.
+
+    A WORLD_SIZE left in a shell (or set by hand) without torchrun would otherwise end in
+    torch's own traceback deep inside training."""
+    text = os.environ.get("WORLD_SIZE", "1").strip() or "1"
+    if not text.isdigit():
+        raise UserError(f"environment: WORLD_SIZE={text[:20]!r} is not a number of processes; "
+                        f"start distributed runs with torchrun, or unset it")
+    size = int(text)
+    missing = [name for name in TORCHRUN_VARIABLES if not os.environ.get(name, "").strip()]
+    if size > 1 and missing:
+        raise UserError(f"environment: WORLD_SIZE={size} but {', '.join(missing)} not set: start distributed runs "
+                        f"with torchrun (torchrun --nproc_per_node={size} -m toolchain ...), or unset WORLD_SIZE")
+    return size

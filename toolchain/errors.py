@@ -3,7 +3,8 @@
 A `UserError` is the user's to fix (a bad recipe, a missing file, a malformed input file):
 the CLI prints its message on one line per problem and exits 2, without a traceback.
 A `RunFailure` is the run's own failure (a failed accuracy gate, an interrupted training):
-the CLI prints it and exits 1. Anything else is a bug and keeps its traceback.
+the CLI prints it and exits 1; so is a figure that would count nothing (`require_measured`).
+Anything else is a bug and keeps its traceback.
 """
 
 EXIT_OK = 0
@@ -21,3 +22,10 @@ class UserError(Exception):
 
 class RunFailure(Exception):
     """The run itself failed (for example an accuracy gate); the message is one line."""
+
+
+def require_measured(count: int, what: str) -> None:
+    """A figure over nothing (accuracy 0/0, mAP without boxes) is no figure: a RunFailure when
+    `count` is 0, saying in `what` what there was nothing of and why."""
+    if count == 0:
+        raise RunFailure(f"nothing measured: {what}")

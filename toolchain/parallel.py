@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 from typing import Callable, Sequence
 
 from tqdm import tqdm
@@ -33,13 +34,16 @@ def ordered_map(fn: Callable, items: Sequence, workers: int, desc: str) -> list:
     # Not plain fork: a child forked from a parent whose OpenCV or torch thread pools are
     # running can deadlock. The fork server is a fresh process that only imports `fn`'s module.
     context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload([fn.__module__])
+    context.set_forkserver_preload(["toolchain.worker_signals", fn.__module__])
     chunk = max(1, min(32, len(items) // (workers * 8) or 1))
-    with context.Pool(workers, initializer=_single_threaded) as pool:
+    # Leaving the `with` on any exception (Ctrl-C included) terminates the workers at once.
+    with context.Pool(workers, initializer=_worker_start) as pool:
         return list(tqdm(pool.imap(fn, items, chunksize=chunk), **bar))
 
 
-def _single_threaded() -> None:
+def _worker_start() -> None:
+    # Again here for a fork server that was already running: see worker_signals.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     # A forked child must not use thread pools inherited from its parent; one thread each.
     import cv2
 

@@ -292,11 +292,13 @@ def _route_part(mask: np.ndarray, constant: np.ndarray, route: RouteLayer, index
 def _copy_conv(old: ConvLayer, new: ConvLayer, out_mask, in_mask, in_constant) -> None:
     out = torch.from_numpy(np.flatnonzero(out_mask))
     weight = old.conv.weight.detach().cpu().double()
-    removed = torch.from_numpy(~in_mask)
     # Each removed input channel is a constant map: its share of output o is the constant
-    # times the kernel's sum, the same at every interior pixel.
-    shift = weight[:, removed].sum(dim=(2, 3)) @ torch.from_numpy(in_constant[~in_mask])
-    if removed.any():
+    # times the kernel's sum, the same at every interior pixel. (A grouped conv's weight holds
+    # in/groups input channels; it never loses inputs, see `_channel_flow`.)
+    shift = torch.zeros(weight.shape[0], dtype=weight.dtype)
+    if not in_mask.all():
+        removed = torch.from_numpy(~in_mask)
+        shift = weight[:, removed].sum(dim=(2, 3)) @ torch.from_numpy(in_constant[~in_mask])
         weight = weight[:, torch.from_numpy(in_mask)]
     new.conv.weight.copy_(weight[out])
     if old.bn is None:

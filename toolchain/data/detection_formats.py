@@ -31,6 +31,7 @@ import math
 import os
 import re
 import shutil
+from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path, PureWindowsPath
@@ -41,6 +42,7 @@ import yaml
 from toolchain.artifacts import staged_folder
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, IMAGE_SUFFIXES, read_image
 from toolchain.errors import UserError
+from toolchain.messages import quote
 from toolchain.parallel import ordered_map
 
 TOLERANCE = 0.01      # how far a box may overhang the image, fraction of its width / height, before it is an error
@@ -141,15 +143,22 @@ def _sizes(paths: list, check_images: bool, workers: int, max_pixels: int) -> li
 
 # ---- YOLO -----------------------------------------------------------------------------------
 
-def _yaml_key_lines(text: str) -> dict:
-    """Line of each top-level key of a YAML mapping (composed, not constructed: nothing runs)."""
+# libyaml's loader where PyYAML has it (the same safe constructor, about 20 times faster: a
+# data.yaml listing a hundred thousand names is read in a second, not a minute).
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def _load_with_lines(text: str) -> tuple[object, dict]:
+    """(contents, line of each top-level key) of YAML text, parsed once with the safe loader."""
+    loader = _SAFE_LOADER(text)
     try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-    except yaml.YAMLError:
-        return {}
+        node = loader.get_single_node()
+        config = loader.construct_document(node) if node is not None else None
+    finally:
+        loader.dispose()
     if not isinstance(node, yaml.MappingNode):
-        return {}
-    return {key.value: key.start_mark.line + 1 for key, _ in node.value if isinstance(key, yaml.ScalarNode)}
+        return config, {}
+    return config, {key.value: key.start_mark.line + 1 for key, _ in node.value if isinstance(key, yaml.ScalarNode)}
 
 
 def _data_yaml(root: Path) -> tuple[Path, Path, dict, dict]:
@@ -160,7 +169,7 @@ def _data_yaml(root: Path) -> tuple[Path, Path, dict, dict]:
         raise UserError(f"{yaml_path}: no such file (a YOLO dataset folder holds a data.yaml with names and splits)")
     try:
         text = yaml_path.read_text(encoding="utf-8-sig")
-        config = yaml.safe_load(text)
+        config, lines = _load_with_lines(text)
     except UnicodeDecodeError:
         raise UserError(f"{yaml_path}: not UTF-8 text") from None
     except yaml.YAMLError as exc:
@@ -169,7 +178,6 @@ def _data_yaml(root: Path) -> tuple[Path, Path, dict, dict]:
         raise UserError(f"{yaml_path}{line}: not valid YAML: {getattr(exc, 'problem', exc)}") from None
     if not isinstance(config, dict):
         raise UserError(f"{yaml_path}: expected a mapping with names and train / val / test entries")
-    lines = _yaml_key_lines(text)
     folder = yaml_path.parent.resolve()
     if config.get("path"):
         # `path:` names the dataset folder, relative to data.yaml's folder; it is the user's configuration.
@@ -199,7 +207,7 @@ def _names(config: dict, yaml_path: Path, lines: dict) -> list[str]:
     if not isinstance(names, list) or not names or not all(isinstance(n, (str, int)) for n in names):
         raise UserError(f"{where}: expected a list of class names or an {{id: name}} mapping")
     names = [str(n) for n in names]
-    repeated = sorted({n for n in names if names.count(n) > 1})
+    repeated = sorted(n for n, count in Counter(names).items() if count > 1)
     if repeated:
         raise UserError(f"{where}: {', '.join(map(repr, repeated))[:80]} listed twice; class names must differ")
     if "nc" in config and config["nc"] != len(names):
@@ -266,9 +274,9 @@ def _yolo_rows(label: Path, count: int, folder: Path) -> list:
         try:
             values = [float(v) for v in fields]
         except ValueError:
-            raise _Bad(f"{where}: {_excerpt(line)} is not all numbers") from None
+            raise _Bad(f"{where}: {quote(line.strip())} is not all numbers") from None
         if not all(math.isfinite(v) for v in values):
-            raise _Bad(f"{where}: {_excerpt(line)} holds a value that is not finite")
+            raise _Bad(f"{where}: {quote(line.strip())} holds a value that is not finite")
         if not values[0].is_integer():
             raise _Bad(f"{where}: class id {fields[0]!r} is not a whole number")
         cls = int(values[0])
@@ -285,11 +293,6 @@ def _yolo_rows(label: Path, count: int, folder: Path) -> list:
         except _Bad as bad:
             raise _Bad(f"{bad} (YOLO coordinates are fractions of the image size, 0..1)") from None
     return rows
-
-
-def _excerpt(line: str, most: int = 60) -> str:
-    line = line.strip()
-    return repr(line if len(line) <= most else line[:most] + "...")
 
 
 def read_yolo(root: Path, split: str, check_images: bool = True, workers: int = 1,
@@ -430,7 +433,7 @@ def _shape_corners(where: str, shape: dict) -> tuple:
     return float(x0), float(y0), float(x1), float(y1)
 
 
-def _labelme_file(path: Path, folder: Path, names: list) -> tuple:
+def _labelme_file(path: Path, folder: Path, names: dict[str, int]) -> tuple:
     """(image, declared width, height, [class, x0, y0, x1, y1, where] rows) of one Labelme JSON file."""
     data = _json_file(path)
     if not isinstance(data, dict) or not isinstance(data.get("shapes"), list):
@@ -443,10 +446,11 @@ def _labelme_file(path: Path, folder: Path, names: list) -> tuple:
         if not isinstance(shape, dict):
             raise _Bad(f"{where}: not a shape object")
         label = shape.get("label")
-        if label not in names:
-            raise _Bad(f"{where}: unknown label {label!r} (not one of {', '.join(names)})")
-        where = f"{where} {label!r}"
-        rows.append([names.index(label), *_shape_corners(where, shape), where])
+        if not isinstance(label, str) or label not in names:
+            known = ", ".join(list(names)[:10]) + (f" and {len(names) - 10} more" if len(names) > 10 else "")
+            raise _Bad(f"{where}: unknown label {quote(label)} (not one of {known})")
+        where = f"{where} {quote(label)}"
+        rows.append([names[label], *_shape_corners(where, shape), where])
     return image, width, height, rows
 
 
@@ -480,6 +484,7 @@ def read_labelme(folder: Path, names: list, check_images: bool = True, workers: 
     if not folder.is_dir():
         raise UserError(f"{folder}: no such folder of Labelme annotations")
     names = [str(n) for n in names]
+    ids = {name: i for i, name in enumerate(names)}
     parsed, problems, claimed = [], [], set()
     jsons = sorted(folder.rglob("*.json"))
     annotated = {(path.parent.resolve(), path.stem) for path in jsons}   # Labelme saves a.json beside a.jpg
@@ -487,7 +492,7 @@ def read_labelme(folder: Path, names: list, check_images: bool = True, workers: 
         try:
             if not path.resolve().is_relative_to(folder):
                 raise _Bad(f"{path}: a link that leads outside the dataset folder {folder}; refused")
-            image, width, height, rows = _labelme_file(path, folder, names)
+            image, width, height, rows = _labelme_file(path, folder, ids)
         except _Bad as bad:
             problems.append(f"{bad}{SKIPPED}")
             continue

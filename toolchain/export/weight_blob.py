@@ -25,6 +25,8 @@ inclusive; "ends at byte N" means the file holds bytes 0..N-1.
 from __future__ import annotations
 
 import hashlib
+import os
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -75,7 +77,7 @@ def _encode(name: str, words: np.ndarray, bits: int, signed: bool) -> bytes:
 def write(path: Path, entries: list[tuple[str, np.ndarray, int, bool]]) -> list[dict]:
     """Write (name, words, bits, signed) parameters into one file, atomically; return its index."""
     names = [entry[0] for entry in entries]
-    duplicates = sorted({n for n in names if names.count(n) > 1})
+    duplicates = sorted(n for n, count in Counter(names).items() if count > 1)
     if duplicates:
         raise ValueError(f"parameters {duplicates} appear more than once")
     parts, index, offset = [], [], 0
@@ -116,19 +118,22 @@ def _entry_problem(entry) -> str | None:
 
 
 def _read_span(path: Path, name: str, start: int, length: int) -> bytes:
-    """Bytes start..start+length-1 of the file, refusing a file too short to hold them."""
+    """Bytes start..start+length-1 of the file, refusing a file too short to hold them before reading."""
     try:
         with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            if start + length > size:       # an edited index may claim terabytes: never allocate them
+                raise UserError(f"{path}: ends at byte {size}, parameter {name} needs bytes {start}..{start + length - 1} "
+                                f"(truncated?)")
             f.seek(start)
             data = f.read(length)
-            size = f.seek(0, 2)
     except FileNotFoundError:
         raise UserError(f"{path}: missing (the manifest lists it)") from None
     except OSError as exc:
         raise UserError(f"{path}: cannot read: {exc}") from None
     if len(data) != length:
-        raise UserError(f"{path}: ends at byte {size}, parameter {name} needs bytes {start}..{start + length - 1} "
-                        f"(truncated?)")
+        raise UserError(f"{path}: ends before byte {start + length}, parameter {name} needs bytes "
+                        f"{start}..{start + length - 1} (truncated while read?)")
     return data
 
 

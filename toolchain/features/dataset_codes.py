@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from toolchain.features.shape_encoder import encode_file
+from toolchain.messages import say
 from toolchain.parallel import ordered_map
 
 
@@ -40,5 +41,5 @@ def encode(paths, labels, recipe, extra_origins=None) -> Encoded:
     results = ordered_map(encode_file, jobs, recipe.workers, "pre-process")
     encoded = Encoded(paths, labels, results)
     for problem in encoded.unreadable:
-        print(f"skipped {problem}")
+        say(f"skipped {problem}")
     return encoded

@@ -21,6 +21,7 @@ out.
 from __future__ import annotations
 
 import json
+import math
 import numbers
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +32,7 @@ import numpy as np
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, read_image
 from toolchain.errors import UserError
 from toolchain.features import fruit_vision
+from toolchain.messages import quote
 from toolchain.parallel import ordered_map
 
 FEATURES = ("hue", "saturation", "value", "roundness", "eccentricity", "ratio")
@@ -183,25 +185,35 @@ def _image(folder: Path, stem: str) -> Path:
     present = {p.suffix.lower(): p for p in sorted(folder.iterdir()) if p.stem == stem and p.is_file()}
     for suffix in IMAGE_SUFFIXES:
         if suffix in present:
-            return present[suffix]
+            return _inside(folder, present[suffix])
     raise UserError(f"no {stem} image ({', '.join(stem + s for s in IMAGE_SUFFIXES)})")
 
 
+def _inside(folder: Path, path: Path) -> Path:
+    """`path`, unless it is a link leading out of its scene folder (a scene's files are its own)."""
+    if path.is_symlink() and not path.resolve().is_relative_to(folder.resolve()):
+        raise UserError(f"{path.name} is a link out of the scene folder; refusing to follow it")
+    return path
+
+
 def _truth(folder: Path, kinds: list[str]) -> list[dict]:
-    """The labelled fruits of labels.json, checked: each {"kind" in kinds, "centre": [x, y]}."""
+    """The labelled fruits of labels.json, checked: each {"kind" in kinds, "centre": [x, y] finite}."""
     try:
-        objects = json.loads((folder / "labels.json").read_text())["objects"]
+        objects = json.loads(_inside(folder, folder / "labels.json").read_text())["objects"]
     except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
-        raise UserError(f"not a labels file ({type(exc).__name__}: {exc})") from None
+        raise UserError(f"not a labels file ({type(exc).__name__}: {str(exc)[:200]})") from None
+    except RecursionError:
+        raise UserError("not a labels file (nested too deeply to read)") from None
     if not isinstance(objects, list):
         raise UserError("not a labels file (objects is not a list)")
     for i, o in enumerate(objects):
         centre = o.get("centre") if isinstance(o, dict) else None
         if not (isinstance(centre, list) and len(centre) == 2
-                and all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in centre)):
-            raise UserError(f"not a labels file (object {i} has no centre [x, y])")
+                and all(isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+                        for v in centre)):
+            raise UserError(f"not a labels file (object {i} has no centre [x, y] of two finite numbers)")
         if o.get("kind") not in kinds:
-            raise UserError(f"object {i}'s kind {o.get('kind')!r} is not one of the kinds asked for")
+            raise UserError(f"object {i}'s kind {quote(o.get('kind'))} is not one of the kinds asked for")
     return objects
 
 
@@ -259,6 +271,8 @@ def _scene_rows(job) -> dict:
         image, found = scene_objects(background, frame, front)
     except (UserError, OSError) as exc:
         return {"skipped": f"{folder}: {exc}"}
+    except cv2.error:               # an image OpenCV decodes but cannot process: this scene only
+        return {"skipped": f"{folder}: OpenCV could not process its images"}
     values, labels, misses, missed, unlabelled = [], [], [], [], []
     owners = [_owner(image, found, t["centre"]) for t in truth]
     for row in found:

@@ -75,6 +75,15 @@ against OpenCV's contour length.
 
 Every function takes and returns NumPy integer arrays; `fast` paths use OpenCV where its
 result is exactly the integer definition above (the tests compare each with a literal loop).
+
+Memory: the per-pixel steps (luma, the difference, shadow and chromaticity tests, the box sums)
+run band by band of rows (`BAND_PIXELS`, a window's halo rows read beyond the band), so that
+their int32/int64 temporaries take a few MB whatever the frame; the separation of touching
+fruits runs on each object's bounding box, its erosion levels held as one image of depths; the
+per-object sums are taken band by band. Each result is the whole-frame formulation's, the same
+integers (`tests/test_fruit_memory.py` compares them). The front end so peaks below
+`PEAK_BYTES_PER_PIXEL` per pixel of the pair (it was 159), and the fruit recipe's default
+`limits.image_pixels` keeps two busy workers within `MEMORY_BUDGET`.
 """
 
 from __future__ import annotations
@@ -87,33 +96,85 @@ import numpy as np
 PI_OVER_4 = 201                   # round(256 * pi / 4): the perimeter's constant, 8 fraction bits
 FOUR_PI = 3217                    # round(256 * 4 * pi): roundness numerator, 8 fraction bits
 
+# The per-pixel steps work on bands of about this many values (pixels x channels): chromatic's
+# int64 temporaries, some 150 bytes a value, stay near 10 MB however large the frame.
+BAND_PIXELS = 1 << 16
+# The peak of `fruit_dataset.scene_objects` per pixel of the pair, the decoded background and
+# frame (6 bytes) included: `benchmarks/fruit_frontend_memory.py` measures 44 on rendered scenes
+# and 54 on a frame one fruit fills (every pixel an object's); `tests/test_fruit_memory.py` holds it.
+PEAK_BYTES_PER_PIXEL = 64
+# What the fruit recipe's default `limits.image_pixels` is sized for: its default workers on a
+# 2-core machine (one per core), each on a pair at that limit, within half of 24 GB.
+MEMORY_BUDGET = 12 * 2 ** 30
+BUDGET_WORKERS = 2
+
+
+def _bands(shape) -> list[tuple[int, int]]:
+    """Row ranges [y0, y1) of about BAND_PIXELS values each (a row: the product of shape[1:])
+    covering shape[0] rows."""
+    height, row = (shape[0], math.prod(shape[1:])) if len(shape) else (1, 1)
+    rows = max(1, BAND_PIXELS // max(row, 1))
+    return [(y, min(y + rows, height)) for y in range(0, height, rows)]
+
 
 def luma(rgb: np.ndarray) -> np.ndarray:
     """(H, W, 3) uint8 RGB -> (H, W) uint8 Y."""
-    r, g, b = (rgb[..., i].astype(np.int32) for i in range(3))
-    return ((77 * r + 150 * g + 29 * b + 128) >> 8).astype(np.uint8)
+    out = np.empty(rgb.shape[:2], np.uint8)
+    for y0, y1 in _bands(rgb.shape):
+        r, g, b = (rgb[y0:y1, ..., i].astype(np.int32) for i in range(3))
+        out[y0:y1] = (77 * r + 150 * g + 29 * b + 128) >> 8
+    return out
 
 
 def foreground(y_frame: np.ndarray, y_background: np.ndarray, threshold: int) -> np.ndarray:
     """1 where |Y_frame - Y_background| * 256 > threshold * Y_background (uint8 0/1): the
     threshold in 1/256 of the background's level (so 25 is about 10%)."""
-    background = y_background.astype(np.int32)
-    difference = np.abs(y_frame.astype(np.int32) - background)
-    return (difference * 256 > threshold * background).astype(np.uint8)
+    out = np.empty(np.shape(y_frame), np.uint8)
+    for y0, y1 in _bands(out.shape):
+        background = y_background[y0:y1].astype(np.int32)
+        difference = np.abs(y_frame[y0:y1].astype(np.int32) - background)
+        out[y0:y1] = difference * 256 > threshold * background
+    return out
+
+
+def _box_sums(image: np.ndarray, radius: int) -> np.ndarray:
+    """`box` of the whole of `image` at once (its temporaries: a few int32 copies of it)."""
+    padded = np.pad(image.astype(np.int32), ((radius, radius), (radius, radius)) + ((0, 0),) * (image.ndim - 2))
+    h, w, n = image.shape[0], image.shape[1], 2 * radius + 1
+    return sum(padded[j:j + h, i:i + w] for j in range(n) for i in range(n))
+
+
+def _box_band(image: np.ndarray, radius: int, y0: int, y1: int) -> np.ndarray:
+    """`box(image, radius)`'s rows y0..y1-1, from the band and the `radius` rows around it."""
+    lo, hi = max(y0 - radius, 0), min(y1 + radius, image.shape[0])
+    return _box_sums(image[lo:hi], radius)[y0 - lo:y1 - lo]
 
 
 def box3(image: np.ndarray) -> np.ndarray:
     """3x3 sums (zero outside the image), int32, per channel."""
-    padded = np.pad(image.astype(np.int32), ((1, 1), (1, 1)) + ((0, 0),) * (image.ndim - 2))
-    h, w = image.shape[:2]
-    return sum(padded[j:j + h, i:i + w] for j in range(3) for i in range(3))
+    return box(image, 1)
 
 
 def box(image: np.ndarray, radius: int) -> np.ndarray:
     """(2 radius + 1)^2 sums (zero outside the image), int32, per channel (radius 1: `box3`)."""
-    padded = np.pad(image.astype(np.int32), ((radius, radius), (radius, radius)) + ((0, 0),) * (image.ndim - 2))
-    h, w, n = image.shape[0], image.shape[1], 2 * radius + 1
-    return sum(padded[j:j + h, i:i + w] for j in range(n) for i in range(n))
+    out = np.empty(image.shape, np.int32)
+    for y0, y1 in _bands(image.shape):
+        out[y0:y1] = _box_band(image, radius, y0, y1)
+    return out
+
+
+def _box_at(image: np.ndarray, radius: int, flat: np.ndarray) -> np.ndarray:
+    """`box(image, radius).reshape(len, -1)[flat]` for ascending flat pixel indices, band by band
+    (the sums of the other pixels are never held): (len(flat), channels) int32."""
+    width = image.shape[1]
+    out = np.empty((len(flat),) + image.shape[2:], np.int32)
+    bands = _bands(image.shape)
+    cuts = np.searchsorted(flat, [y0 * width for y0, _ in bands] + [image.shape[0] * width])
+    for (y0, y1), start, stop in zip(bands, cuts[:-1], cuts[1:]):
+        if stop > start:
+            sums = _box_band(image, radius, y0, y1).reshape((-1,) + image.shape[2:])
+            out[start:stop] = sums[flat[start:stop] - y0 * width]
+    return out
 
 
 def share_moves(f: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -127,18 +188,25 @@ def chromatic(rgb_frame: np.ndarray, rgb_background: np.ndarray, chroma: int, ra
     F, B of each channel c (noise averages out), some channel's share of the sum changes by
     more than chroma / 256 of itself, |F_c * sum(B) - B_c * sum(F)| * 256 > chroma * B_c * sum(F).
     A shadow or a change of the light's level keeps the chromaticity; a fruit changes it."""
-    f, b = box(rgb_frame, radius).astype(np.int64), box(rgb_background, radius).astype(np.int64)
-    moved = np.abs(share_moves(f, b)) * 256 > chroma * b * f.sum(axis=2, keepdims=True)
-    return moved.any(axis=2).astype(np.uint8)
+    out = np.empty(rgb_frame.shape[:2], np.uint8)
+    for y0, y1 in _bands(rgb_frame.shape):
+        f = _box_band(rgb_frame, radius, y0, y1).astype(np.int64)
+        b = _box_band(rgb_background, radius, y0, y1).astype(np.int64)
+        moved = np.abs(share_moves(f, b)) * 256 > chroma * b * f.sum(axis=2, keepdims=True)
+        out[y0:y1] = moved.any(axis=2)
+    return out
 
 
 def shadow(rgb_frame: np.ndarray, rgb_background: np.ndarray, y_frame: np.ndarray, y_background: np.ndarray,
            depth: int, chroma: int, radius: int = 1) -> np.ndarray:
     """1 where the frame is the background in a shadow (uint8 0/1): darker, by at most `depth`
     (Y_b - Y_f) * 256 <= depth * Y_b, and not `chromatic` at `chroma` (on sums of `radius`)."""
-    yf, yb = y_frame.astype(np.int32), y_background.astype(np.int32)
-    dark = (yf < yb) & ((yb - yf) * 256 <= depth * yb)
-    return (dark & (chromatic(rgb_frame, rgb_background, chroma, radius) == 0)).astype(np.uint8)
+    moved = chromatic(rgb_frame, rgb_background, chroma, radius)
+    out = np.empty(np.shape(y_frame), np.uint8)
+    for y0, y1 in _bands(out.shape):
+        yf, yb = y_frame[y0:y1].astype(np.int32), y_background[y0:y1].astype(np.int32)
+        out[y0:y1] = (yf < yb) & ((yb - yf) * 256 <= depth * yb) & (moved[y0:y1] == 0)
+    return out
 
 
 def erode(mask: np.ndarray, times: int) -> np.ndarray:
@@ -175,16 +243,41 @@ NO_LABEL = 65535                  # "no labelled neighbour" in `_lowest_neighbou
 def _labels16(labels, what: str) -> np.ndarray:
     """`labels` as int32, refused when they do not fit the uint16 images of the 3x3 label steps."""
     out = np.asarray(labels).astype(np.int32)
-    count = int(out.max(initial=0))
+    _fits16(out, what)
+    return out
+
+
+def _fits16(labels: np.ndarray, what: str) -> None:
+    """`_labels16`'s refusal, without its copy."""
+    count = int(labels.max(initial=0))
     if count >= NO_LABEL:
         raise ValueError(f"{what}: {count} labels, at most {NO_LABEL - 1}")
-    return out
 
 
 def _lowest_neighbours(labels: np.ndarray) -> np.ndarray:
     """Per pixel the lowest label among its 3x3 neighbourhood (0 = none), NO_LABEL where none (uint16)."""
-    key = np.where(labels > 0, labels, NO_LABEL).astype(np.uint16)
+    key = labels.astype(np.uint16)                 # the labels fit (`_labels16`); none -> NO_LABEL
+    key[labels <= 0] = NO_LABEL
     return cv2.erode(key, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=NO_LABEL)
+
+
+def _counts(ids: np.ndarray, length: int) -> np.ndarray:
+    """np.bincount(ids, minlength=length) of flat ints 0..length-1, BAND_PIXELS at a time (bincount
+    copies its input to int64 first, 8 bytes a pixel)."""
+    out = np.zeros(length, np.int64)
+    for start in range(0, ids.size, BAND_PIXELS):
+        out += np.bincount(ids[start:start + BAND_PIXELS], minlength=length)
+    return out
+
+
+def _first_pixels(ids: np.ndarray, length: int) -> np.ndarray:
+    """Per id 0..length-1 the flat index of its first pixel (ids.size where it has none), int64,
+    BAND_PIXELS at a time (not an int64 index of every pixel at once)."""
+    first = np.full(length, ids.size, np.int64)
+    for start in range(0, ids.size, BAND_PIXELS):
+        part = ids[start:start + BAND_PIXELS]
+        np.minimum.at(first, part, np.arange(start, start + part.size))
+    return first
 
 
 def grow(labels: np.ndarray, mask: np.ndarray, steps: int) -> np.ndarray:
@@ -192,7 +285,13 @@ def grow(labels: np.ndarray, mask: np.ndarray, steps: int) -> np.ndarray:
     of the mask without a label takes the lowest label among its 8 neighbours' (as they were
     before the step), if any. Labelled pixels keep theirs. int32."""
     out = _labels16(labels, "grow")
-    free = mask.astype(bool) & (out == 0)
+    _grow(out, mask.astype(bool) & (out == 0), steps)
+    return out
+
+
+def _grow(out: np.ndarray, free: np.ndarray, steps: int) -> None:
+    """`grow`'s steps on `out` itself (int32 labels that fit uint16), `free` (bool: the mask's
+    pixels without a label) used up."""
     for _ in range(steps):
         lowest = _lowest_neighbours(out)
         take = free & (lowest != NO_LABEL)
@@ -200,7 +299,6 @@ def grow(labels: np.ndarray, mask: np.ndarray, steps: int) -> np.ndarray:
             break
         out[take] = lowest[take]
         free &= ~take
-    return out
 
 
 SHIFT_BITS = 12                   # fraction bits of an object's chromaticity shift (`chromaticity_shift`)
@@ -214,9 +312,15 @@ def chromaticity_shift(labels: np.ndarray, rgb_frame: np.ndarray, rgb_background
     (sum(F) sum(B))) (halves up)."""
     ids = np.asarray(labels).ravel()
     count = int(ids.max(initial=0)) + 1
-    # float64 sums of 8-bit values are exact below 2^53 (any frame of under 3.5e13 pixels)
-    sums = [np.bincount(ids, image[..., c].ravel().astype(np.float64), count).astype(np.int64)
-            for image in (rgb_frame, rgb_background) for c in range(3)]
+    # float64 sums of 8-bit values are exact below 2^53 (any frame of under 3.5e13 pixels), so
+    # the sums of the bands add up exactly to the whole frame's
+    values = [np.asarray(image).reshape(-1, 3) for image in (rgb_frame, rgb_background)]
+    totals = np.zeros((6, count), np.float64)
+    for start in range(0, ids.size, BAND_PIXELS):
+        part = ids[start:start + BAND_PIXELS]
+        for i in range(6):
+            totals[i] += np.bincount(part, values[i // 3][start:start + BAND_PIXELS, i % 3].astype(np.float64), count)
+    sums = totals.astype(np.int64)
     out = np.zeros((count, 3), np.int64)
     for label in range(1, count):
         f, b = [int(sums[c][label]) for c in range(3)], [int(sums[3 + c][label]) for c in range(3)]
@@ -244,8 +348,8 @@ def reclaim(labels: np.ndarray, rgb_frame: np.ndarray, rgb_background: np.ndarra
     shift = chromaticity_shift(out, rgb_frame, rgb_background)
     length = (shift * shift).sum(axis=1)
     # the 3x3 sums at the candidate pixels only (the rest never join)
-    f = box3(rgb_frame).reshape(-1, 3)[free].astype(np.int64)
-    b = box3(rgb_background).reshape(-1, 3)[free].astype(np.int64)
+    f = _box_at(rgb_frame, 1, free).astype(np.int64)
+    b = _box_at(rgb_background, 1, free).astype(np.int64)
     moved = share_moves(f, b)
     scale = f.sum(axis=1) * b.sum(axis=1)
     flat = out.reshape(-1)
@@ -292,6 +396,22 @@ def erosion_levels(mask: np.ndarray, depth: int, shape: str = "square") -> list[
     return levels
 
 
+def _level_depths(mask: np.ndarray, depth: int, shape: str = "square") -> tuple[np.ndarray, int]:
+    """`erosion_levels` as one image: (per pixel the number of levels holding it, the number of
+    levels). The levels are nested (each erosion keeps only pixels it had), so level k is
+    depths > k: one byte a pixel instead of one per level."""
+    level = (np.asarray(mask) != 0).astype(np.uint8)
+    depths = np.zeros(level.shape, np.uint8 if depth < 255 else np.int32)
+    count = 0
+    square = np.ones((3, 3), np.uint8)
+    while level.any() and count <= depth:
+        depths += level
+        count += 1
+        kernel = CROSS if shape == "octagon" and count % 2 == 1 else square
+        level = cv2.erode(level, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    return depths, count
+
+
 def markers(mask: np.ndarray, depth: int, dynamic: int, shape: str = "square") -> tuple[np.ndarray, list[int]]:
     """The markers of touching fruits by dynamics (see the module text): (int32 image of markers
     1..n numbered in raster order of their first pixel, the erosion level of each marker).
@@ -303,28 +423,36 @@ def markers(mask: np.ndarray, depth: int, dynamic: int, shape: str = "square") -
     at least two last `dynamic` levels or more (top - k >= dynamic), each of those is walked on
     as a fruit of its own and the others are ignored; where one does, the walk goes on into it;
     where none does (or there are no children), the component itself is a marker."""
-    levels = erosion_levels(mask, depth, shape)
+    depths, levels = _level_depths(mask, depth, shape)
     if not levels:
         return np.zeros(np.shape(mask), np.int32), []
-    labels, parents = [], []
-    for k, level in enumerate(levels):
-        count, image = cv2.connectedComponents(level, connectivity=8, ltype=cv2.CV_32S)
-        labels.append((count - 1, image))
+    # Per level only the components' count, first pixels and parents are kept (one int32 label
+    # image at a time, not one per level); the label images of the markers' levels are computed
+    # again at the end (connectedComponents gives the same labels for the same level).
+    counts, parents, firsts, previous = [], [], [], None
+    for k in range(levels):
+        count, image = cv2.connectedComponents((depths > k).astype(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+        first = _first_pixels(image.ravel(), count)
+        counts.append(count - 1)
+        firsts.append(first)
         if k:
-            ids, first = np.unique(image.ravel(), return_index=True)
+            # the parent: the previous level's component under the first pixel (every pixel
+            # of a component lies in one component of the level above)
             parent = np.zeros(count, np.int64)
-            parent[ids] = labels[k - 1][1].ravel()[first]
+            parent[1:] = previous.ravel()[first[1:]]
             parents.append(parent)
-    last = len(levels) - 1
-    top = [np.full(labels[k][0] + 1, k, np.int64) for k in range(len(levels))]
-    children = [[[] for _ in range(labels[k][0] + 1)] for k in range(len(levels))]
+        previous = image
+    del previous, image
+    last = levels - 1
+    top = [np.full(counts[k] + 1, k, np.int64) for k in range(levels)]
+    children = [[[] for _ in range(counts[k] + 1)] for k in range(levels)]
     for k in range(last, 0, -1):
-        for c in range(1, labels[k][0] + 1):
+        for c in range(1, counts[k] + 1):
             p = int(parents[k - 1][c])
             children[k - 1][p].append(c)
             top[k - 1][p] = max(top[k - 1][p], top[k][c])
     found = []                                         # (level, component) of every marker
-    todo = [(0, c) for c in range(1, labels[0][0] + 1)]
+    todo = [(0, c) for c in range(1, counts[0] + 1)]
     while todo:
         k, c = todo.pop()
         kids = children[k][c]
@@ -335,34 +463,48 @@ def markers(mask: np.ndarray, depth: int, dynamic: int, shape: str = "square") -
             todo.append((k + 1, lasting[0]))
         else:
             found.append((k, c))
-    firsts = []
-    for k, c in found:
-        image = labels[k][1]
-        firsts.append(int(np.flatnonzero(image.ravel() == c)[0]))
-    order = np.argsort(firsts, kind="stable")
-    out = np.zeros(levels[0].shape, np.int32)
+    order = np.argsort([int(firsts[k][c]) for k, c in found], kind="stable")
+    out = np.zeros(depths.shape, np.int32)
     where = []
+    numbers = {}                                       # level -> {component: marker number}
     for n, i in enumerate(order, start=1):
         k, c = found[i]
-        out[labels[k][1] == c] = n
+        numbers.setdefault(k, {})[c] = n
         where.append(k)
+    for k, named in numbers.items():
+        # markers are disjoint components, so painting them level by level is painting them one by one
+        count, image = cv2.connectedComponents((depths > k).astype(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+        number = np.zeros(count, np.int32)
+        number[list(named)] = list(named.values())
+        painted = number[image]
+        np.copyto(out, painted, where=painted > 0)
     return out, where
 
 
-def flood(seeds: np.ndarray, seed_levels: list[int], mask: np.ndarray, shape: str = "square") -> np.ndarray:
+def flood(seeds: np.ndarray, seed_levels: list[int], mask: np.ndarray, shape: str = "square",
+          steps: int | None = None) -> np.ndarray:
     """The markers grown back level by level (a watershed of the chessboard distance): from the
     deepest erosion level down to the mask itself, the markers of that level are placed, then
-    every labelled region grows within that level by 3x3 steps (`grow`) until no pixel changes.
-    Every mask pixel connected to a marker ends labelled. int32."""
+    every labelled region grows within that level by 3x3 steps (`grow`) until no pixel changes
+    (or `steps` steps: by default the mask's height + width). Every mask pixel connected to a
+    marker ends labelled. int32."""
     depth = max(seed_levels, default=-1)
-    levels = erosion_levels(mask, depth, shape) if depth >= 0 else []
+    depths, levels = _level_depths(mask, depth, shape) if depth >= 0 else (None, 0)
     out = np.zeros(np.shape(mask), np.int32)
-    steps = sum(np.shape(mask))
-    for k in range(len(levels) - 1, -1, -1):
-        for n, level in enumerate(seed_levels, start=1):
-            if level == k:
-                out[seeds == n] = n
-        out = grow(out, levels[k], steps)
+    steps = sum(np.shape(mask)) if steps is None else steps
+    seeds = np.asarray(seeds)
+    markers_at = np.asarray(seed_levels, np.int64)
+    for k in range(levels - 1, -1, -1):
+        if (markers_at == k).any():
+            # out[seeds == n] = n for this level's markers n, in one pass over the image
+            number = np.zeros(len(seed_levels) + 1, np.int32)
+            number[1:][markers_at == k] = np.flatnonzero(markers_at == k) + 1
+            inside = (seeds >= 0) & (seeds <= len(seed_levels))
+            placed = number[np.where(inside, seeds, 0)]
+            np.copyto(out, placed, where=placed > 0)
+            del inside, placed
+        _fits16(out, "grow")                                       # `grow`'s check (out is int32 already)
+        _grow(out, (depths > k) & (out == 0), steps)               # `grow` within level k, in place
     return out
 
 
@@ -372,9 +514,44 @@ def separate_by_dynamics(mask: np.ndarray, depth: int, dynamic: int, min_area: i
     raster order of their first pixel, int32. `depth` 0 is `objects`."""
     if depth <= 0:
         return objects(mask, min_area)
-    seeds, seed_levels = markers(mask, depth, dynamic, shape)
-    grown = flood(seeds, seed_levels, mask, shape)
-    return _raster_order(grown, int(grown.max(initial=0)) + 1, min_area)
+    # Object by object, on its bounding box (with the other objects' pixels cleared): erosion,
+    # the component tree and the flood never cross from one 8-connected object to another, and
+    # the markers of one object keep their raster order (the lowest label wins a tie in `grow`),
+    # so the regions are those of the whole frame at once, without its full-frame level images.
+    # The flood's step limit stays the whole frame's.
+    mask = np.asarray(mask)
+    count, parts, boxes, _ = cv2.connectedComponentsWithStats((mask != 0).astype(np.uint8), connectivity=8,
+                                                              ltype=cv2.CV_32S)
+    grown = np.zeros(mask.shape, np.int32)
+    steps, total, firsts, levels = sum(mask.shape), 0, [], []
+    for part in range(1, count):
+        x, y, w, h = (int(v) for v in boxes[part, :4])
+        window = (slice(y, y + h), slice(x, x + w))
+        alone = (parts[window] == part).astype(np.uint8)
+        seeds, seed_levels = markers(alone, depth, dynamic, shape)
+        first = _first_pixels(seeds.ravel(), len(seed_levels) + 1)[1:]     # the markers' first pixels
+        firsts.append((first // w + y) * mask.shape[1] + first % w + x)
+        levels.append(seed_levels)
+        if total + len(seed_levels) < NO_LABEL:       # else the whole frame's flood fails (below)
+            local = flood(seeds, seed_levels, alone, shape, steps)
+            np.copyto(grown[window], local + total, where=local > 0)
+        total += len(seed_levels)
+    del parts
+    if total >= NO_LABEL:
+        _too_many_markers(np.concatenate(firsts), np.concatenate([np.asarray(v, np.int64) for v in levels]))
+    return _raster_order(grown, total + 1, min_area)
+
+
+def _too_many_markers(firsts: np.ndarray, levels: np.ndarray) -> None:
+    """The whole frame's `flood` fails in `grow` at the deepest level where the markers placed so
+    far, numbered in raster order of their first pixels, reach NO_LABEL: its error."""
+    numbers = np.empty(len(firsts), np.int64)
+    numbers[np.argsort(firsts, kind="stable")] = np.arange(1, len(firsts) + 1)
+    highest = 0
+    for k in range(int(levels.max()), -1, -1):
+        highest = max(highest, int(numbers[levels == k].max(initial=0)))
+        if highest >= NO_LABEL:
+            raise ValueError(f"grow: {highest} labels, at most {NO_LABEL - 1}")
 
 
 def _raster_order(labels: np.ndarray, count: int, min_area: int) -> np.ndarray:
@@ -383,9 +560,8 @@ def _raster_order(labels: np.ndarray, count: int, min_area: int) -> np.ndarray:
     if count <= 1:
         return np.zeros(labels.shape, np.int32)
     flat = labels.ravel()
-    first = np.full(count, flat.size, np.int64)
-    np.minimum.at(first, flat, np.arange(flat.size))
-    areas = np.bincount(flat, minlength=count)
+    first = _first_pixels(flat, count)
+    areas = _counts(flat, count)
     kept = [k for k in np.argsort(first) if k != 0 and areas[k] >= min_area]
     renumber = np.zeros(count, np.int32)
     renumber[kept] = np.arange(1, len(kept) + 1)
@@ -394,12 +570,19 @@ def _raster_order(labels: np.ndarray, count: int, min_area: int) -> np.ndarray:
 
 def crack_counts(labels: np.ndarray, count: int) -> np.ndarray:
     """Per label 1..count: the pixel edges between it and anything else (image border included)."""
-    padded = np.pad(labels, 1)
+    labels = np.asarray(labels)
+    height = labels.shape[0]
     edges = np.zeros(count + 1, np.int64)
-    for a, b in ((padded[:, 1:], padded[:, :-1]), (padded[1:, :], padded[:-1, :])):
-        differ = a != b
-        edges += np.bincount(a[differ], minlength=count + 1)
-        edges += np.bincount(b[differ], minlength=count + 1)
+    # band by band of rows, the labels with a ring of 0 around them: the edges within each row,
+    # and those above each row of the band (below the last row too, in the last band)
+    for y0, y1 in _bands((height, labels.shape[1] + 2)):
+        rows = np.pad(labels[y0:y1], ((0, 0), (1, 1)))
+        last = y1 == height
+        column = np.pad(labels[max(y0 - 1, 0):y1], ((1 if y0 == 0 else 0, 1 if last else 0), (0, 0)))
+        for a, b in ((rows[:, 1:], rows[:, :-1]), (column[1:], column[:-1])):
+            differ = a != b
+            edges += np.bincount(a[differ], minlength=count + 1)
+            edges += np.bincount(b[differ], minlength=count + 1)
     return edges[1:]
 
 
@@ -421,10 +604,38 @@ def hue_saturation_value(r: int, g: int, b: int) -> tuple[int, int, int]:
     return hue % 360, saturation, value
 
 
-def _sums(ids: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
-    """Exact int64 sums of `values` per id 0..count-1 (ids ascending, every id present)."""
-    starts = np.searchsorted(ids, np.arange(count))
-    return np.add.reduceat(values.astype(np.int64), starts)
+def _label_sums(labels: np.ndarray, count: int, images=(), shape: bool = True) -> dict:
+    """Per label 1..count (row L - 1 for label L), band by band of rows, exact int64: "area" (pixels),
+    with `shape` the sums "x", "y", "xx", "yy", "xy" of the pixels' coordinates and "low", "high"
+    (min and max x, y), and for each (H, W, 3) image of `images` "colour" i: its (3, count) sums
+    of each channel over the label's pixels."""
+    width = labels.shape[1]
+    out = {"area": np.zeros(count, np.int64)}
+    if shape:
+        out.update({name: np.zeros(count, np.int64) for name in ("x", "y", "xx", "yy", "xy")})
+        out["low"], out["high"] = np.full((2, count), np.iinfo(np.int64).max), np.full((2, count), -1, np.int64)
+    for i in range(len(images)):
+        out[f"colour {i}"] = np.zeros((3, count), np.int64)
+    for y0, y1 in _bands(labels.shape):
+        band = labels[y0:y1].ravel()
+        pixels = np.flatnonzero(band)
+        if not len(pixels):
+            continue
+        ids = band[pixels].astype(np.int64) - 1
+        out["area"] += np.bincount(ids, minlength=count)
+        if shape:
+            ys, xs = np.divmod(pixels, width)
+            ys += y0
+            for name, values in (("x", xs), ("y", ys), ("xx", xs * xs), ("yy", ys * ys), ("xy", xs * ys)):
+                np.add.at(out[name], ids, values)
+            for row, values in enumerate((xs, ys)):
+                np.minimum.at(out["low"][row], ids, values)
+                np.maximum.at(out["high"][row], ids, values)
+        for i, image in enumerate(images):
+            values = image[y0:y1].reshape(-1, 3)[pixels].astype(np.int64)
+            for c in range(3):
+                np.add.at(out[f"colour {i}"][c], ids, values[:, c])
+    return out
 
 
 def _corrected(frame_sum: int, background_sum: int, reference: int) -> int:
@@ -444,14 +655,15 @@ def interior(labels: np.ndarray, rim: int) -> np.ndarray:
     count = int(labels.max(initial=0))
     if rim <= 0 or count == 0:
         return labels
-    _labels16(labels, "interior")
+    _fits16(labels, "interior")
     kernel = np.ones((3, 3), np.uint8)
     out = labels.astype(np.uint16)
     for _ in range(rim):
         low = cv2.erode(out, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
         high = cv2.dilate(out, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
-        out = np.where((low == out) & (high == out), out, 0).astype(np.uint16)
-    kept = np.bincount(out.ravel(), minlength=count + 1) > 0
+        out[(low != out) | (high != out)] = 0
+        del low, high
+    kept = _counts(out.ravel(), count + 1) > 0
     lost = ~kept[labels] & (labels > 0)
     out = out.astype(np.int32)
     out[lost] = labels[lost]
@@ -473,41 +685,30 @@ def features(labels: np.ndarray, rgb: np.ndarray, fraction_bits: int = 8, backgr
         return []
     if labels.size * max(255, max(labels.shape) ** 2) >= 2 ** 63:   # the largest sum: x^2 over every pixel
         raise ValueError(f"features: an image of {labels.shape} is too large for exact int64 sums")
-    flat = labels.ravel()
-    pixels = np.flatnonzero(flat)
-    ids = flat[pixels].astype(np.int64)
-    order = np.argsort(ids, kind="stable")
-    pixels, ids = pixels[order], ids[order] - 1                  # grouped by label, raster order within
-    area = np.bincount(ids, minlength=count)
+    # the sums band by band of rows (exact integers, so those of the whole frame), not int64
+    # coordinates of every object pixel at once
+    sums = _label_sums(labels, count)
+    area = sums["area"]
     if (area == 0).any():
         raise ValueError(f"features: labels {(np.flatnonzero(area == 0) + 1).tolist()} have no pixels")
-    ys, xs = np.divmod(pixels, labels.shape[1])
-    sums = {"x": _sums(ids, xs, count), "y": _sums(ids, ys, count), "xx": _sums(ids, xs * xs, count),
-            "yy": _sums(ids, ys * ys, count), "xy": _sums(ids, xs * ys, count)}
-    if rim > 0:                                                  # the colour of the interior only
-        inner = interior(labels, rim).ravel()
-        cpixels = np.flatnonzero(inner)
-        cids = inner[cpixels].astype(np.int64)
-        corder = np.argsort(cids, kind="stable")
-        cpixels, cids = cpixels[corder], cids[corder] - 1
-    else:
-        cpixels, cids = pixels, ids
-    csize = np.bincount(cids, minlength=count)
-    frame = rgb.reshape(-1, 3)[cpixels]
-    colour = [_sums(cids, frame[:, c], count) for c in range(3)]
     light = None
-    if background is not None and platform is not None:
-        under = background.reshape(-1, 3)[cpixels]
-        light = [_sums(cids, under[:, c], count) for c in range(3)]
+    lit = background is not None and platform is not None
+    # the colour of the interior only with `rim`
+    inner = _label_sums(interior(labels, rim) if rim > 0 else labels, count, (rgb, background) if lit else (rgb,),
+                        shape=False)
+    csize, colour = inner["area"], inner["colour 0"]
+    if lit:
+        light = inner["colour 1"]
         reference = [int(v) for v in platform]
         if outside is not None and outside.any():
-            out_frame = rgb[outside.astype(bool)].astype(np.int64).sum(axis=0)
-            out_background = background[outside.astype(bool)].astype(np.int64).sum(axis=0)
+            out_frame, out_background = np.zeros(3, np.int64), np.zeros(3, np.int64)
+            for y0, y1 in _bands(outside.shape):
+                where = outside[y0:y1].astype(bool)
+                out_frame += rgb[y0:y1][where].sum(axis=0, dtype=np.int64)
+                out_background += background[y0:y1][where].sum(axis=0, dtype=np.int64)
         else:
             out_frame = out_background = np.ones(3, np.int64)
-    starts = np.searchsorted(ids, np.arange(count))
-    box = [np.minimum.reduceat(xs, starts), np.minimum.reduceat(ys, starts),
-           np.maximum.reduceat(xs, starts), np.maximum.reduceat(ys, starts)]
+    box = [sums["low"][0], sums["low"][1], sums["high"][0], sums["high"][1]]
     cracks = crack_counts(labels, count)
     one = 1 << fraction_bits
     rows = []

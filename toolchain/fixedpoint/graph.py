@@ -113,7 +113,10 @@ class IntegerGraph:
             for name, p in data["params"].items():
                 if name not in words:
                     raise ValueError(f"parameter {name} has no words")
-                array = np.asarray(words[name], np.int64)
+                array = np.asarray(words[name])
+                if array.dtype.kind not in "iub":
+                    raise ValueError(f"parameter {name} holds {array.dtype} words, not integers")
+                array = array.astype(np.int64)
                 if list(array.shape) != list(p["shape"]):
                     raise ValueError(f"parameter {name} has shape {list(array.shape)}, expected {p['shape']}")
                 params[name] = Param(Fixed.parse(p["format"]), array)
@@ -131,11 +134,10 @@ class IntegerGraph:
     def load(cls, folder: Path) -> "IntegerGraph":
         folder = Path(folder)
         data = artifacts.read_json(folder / "graph.json")
-        try:
-            with np.load(folder / "graph.npz") as npz:
-                words = {k: npz[k] for k in npz.files}
-        except (OSError, ValueError) as exc:
-            raise UserError(f"{folder / 'graph.npz'}: cannot read the parameter words ({exc})") from None
+        words = artifacts.read_arrays(folder / "graph.npz")
+        for name, array in words.items():
+            if array.dtype.kind not in "iub":
+                raise UserError(f"{folder / 'graph.npz'}: parameter {name} holds {array.dtype} words, not integers")
         return cls.from_description(data, words, str(folder / "graph.json"))
 
     def check(self) -> str | None:

@@ -32,6 +32,7 @@ the start for transfer learning from a pre-trained backbone.
 from __future__ import annotations
 
 import io
+import stat
 import warnings
 from pathlib import Path
 from typing import NamedTuple
@@ -336,12 +337,9 @@ def read_darknet_weights(model: DarknetModel, path: Path, partial: bool = False)
     it was.
     """
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise UserError(f"{path}: weights file not found") from None
-    header, offset = _read_header(data, path)
     layers = [(index, layer.darknet_tensors()) for index, layer in model.conv_layers()]
+    data = _read_weights_file(path, 4 * sum(t.numel() for _, tensors in layers for t in tensors))
+    header, offset = _read_header(data, path)
     count = _layers_in_file(data, offset, layers, path, partial)
     with torch.no_grad():
         for _, tensors in layers[:count]:
@@ -351,6 +349,27 @@ def read_darknet_weights(model: DarknetModel, path: Path, partial: bool = False)
                 offset += 4 * tensor.numel()
     cutoff = layers[count][0] if count < len(layers) else len(model.layers)
     return LoadedWeights(*header, cutoff)
+
+
+def _read_weights_file(path: Path, value_bytes: int) -> bytes:
+    """The file's bytes, after its size is held to its header and the cfg's `value_bytes`: a
+    device (/dev/zero), a fifo or a huge file is refused before more than its header is read."""
+    try:
+        info = path.stat()
+    except FileNotFoundError:
+        raise UserError(f"{path}: weights file not found") from None
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read the weights file ({exc.strerror})") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise UserError(f"{path}: not a regular file; a Darknet .weights file is a plain file")
+    with open(path, "rb") as f:
+        _, offset = _read_header(f.read(20), path)
+        need = offset + value_bytes
+        if info.st_size > need:
+            raise UserError(f"{path}: {info.st_size} bytes, but the cfg's convolutional layers need {need}; "
+                            f"{info.st_size - need} bytes are left over at byte {need} (wrong cfg for these weights?)")
+        f.seek(0)
+        return f.read(need)
 
 
 def _layers_in_file(data: bytes, offset: int, layers: list, path: Path, partial: bool) -> int:

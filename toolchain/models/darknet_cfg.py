@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 from toolchain.errors import UserError
+from toolchain.messages import quote
 
 ACTIVATIONS = ("leaky", "linear", "relu", "logistic", "tanh", "mish", "swish")
 SECTION_ALIASES = {"network": "net", "conv": "convolutional", "max": "maxpool"}
@@ -136,7 +137,7 @@ def parse_cfg(text: str, source: str = "<cfg>") -> list[Section]:
         if line.startswith("["):
             sections.append(_section_header(line, number, source))
         elif not sections:
-            raise UserError(f"{source}:{number}: option '{line}' comes before any [section]")
+            raise UserError(f"{source}:{number}: option {quote(line)} comes before any [section]")
         else:
             _add_option(sections[-1], line, number)
     _check_structure(sections, source)
@@ -165,19 +166,20 @@ def write_cfg(sections: list[Section]) -> str:
 
 def _section_header(line: str, number: int, source: str) -> Section:
     if not line.endswith("]"):
-        raise UserError(f"{source}:{number}: section header '{line}' has no closing ']'")
+        raise UserError(f"{source}:{number}: section header {quote(line)} has no closing ']'")
     kind = line[1:-1]
     kind = SECTION_ALIASES.get(kind, kind)
     if kind not in OPTION_KINDS:
         known = ", ".join(f"[{k}]" for k in OPTION_KINDS)
-        raise UserError(f"{source}:{number}: unknown or unsupported section [{kind}]; this toolchain reads {known}")
+        raise UserError(f"{source}:{number}: unknown or unsupported section {quote('[' + kind + ']')}; this "
+                        f"toolchain reads {known}")
     return Section(kind, {}, line=number, source=source)
 
 
 def _add_option(section: Section, line: str, number: int) -> None:
     key, equals, value = line.partition("=")
     if not equals or not key:
-        raise UserError(f"{section.source}:{number}: '{line}' is not a key=value option")
+        raise UserError(f"{section.source}:{number}: {quote(line)} is not a key=value option")
     if key in section.options:
         raise UserError(f"{section.source}:{number}: [{section.type}] sets {key} twice "
                         f"(first at line {section.option_lines[key]})")

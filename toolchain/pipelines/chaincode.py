@@ -27,12 +27,13 @@ import torch
 
 from toolchain import plots, provenance
 from toolchain.data import image_folder, wooden_pieces
-from toolchain.errors import UserError
+from toolchain.errors import UserError, require_measured
 from toolchain.export import coverage_vectors, hardware_files, onnx_mlp, test_vectors, verilog_core
 from toolchain.features.dataset_codes import Encoded, encode
 from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.hw import mlp_core, rtl_simulation
+from toolchain.messages import say
 from toolchain.metrics.classification import MISS, classification_report
 from toolchain.models.mlp import MLP, build
 from toolchain.parallel import ordered_map
@@ -71,7 +72,7 @@ def data(recipe, out: Path) -> str:
                    "per_class": _count(found.labels, recipe.data.classes), "unreadable": len(unreadable),
                    "problems": unreadable + found.ignored}
         for line in unreadable + found.ignored:
-            print(f"skipped {line}")
+            say(f"skipped {line}")
     else:
         scenes = recipe.data.scenes
         card = wooden_pieces.write_dataset(folder / "images", recipe.data.classes, scenes.per_class, recipe.seed,
@@ -170,7 +171,7 @@ def _report(model: MLP, encoded: Encoded, index: np.ndarray, recipe, classes=Non
     index = index[encoded.readable[index]]
     found = index[encoded.found[index]]
     predictions = np.full(len(index), MISS, np.int64)
-    mse = float("nan")
+    mse = None                          # no code vector at all: every image a miss, no output to compare
     if len(found):
         outputs = model(torch.from_numpy(encoded.codes[found]))
         predictions[encoded.found[index]] = outputs.argmax(1).numpy()
@@ -209,7 +210,7 @@ def encoded_folder(recipe, folder: Path, classes: list[str]) -> Encoded:
 
 def _print_ignored(found: image_folder.ImageFolder) -> None:
     for line in found.ignored:
-        print(f"skipped {line}")
+        say(f"skipped {line}")
 
 
 def _evaluation_set(recipe, out: Path, classes: list[str], data_dir: Path | None):
@@ -226,6 +227,11 @@ def _preprocessing(encoded) -> dict:
             "skipped": encoded.unreadable[:50]}
 
 
+def _require_images(encoded, what: str) -> None:
+    require_measured(int(encoded.readable.sum()), f"{what}: no image could be read"
+                     + (f" ({len(encoded.unreadable)} unreadable, skipped)" if encoded.unreadable else ""))
+
+
 def _skipped(encoded) -> str:
     return f", {len(encoded.unreadable)} unreadable skipped" if encoded.unreadable else ""
 
@@ -235,6 +241,7 @@ def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
     model, saved = load_model(out, recipe)
     classes = saved["classes"]
     encoded, suffix, what = _evaluation_set(recipe, out, classes, data_dir)
+    _require_images(encoded, what)
     folder = out / f"eval{suffix}"
     report = _report(model, encoded, np.arange(len(encoded.paths)), recipe, classes)
     report.update({"data": what, "preprocessing": _preprocessing(encoded)})
@@ -242,7 +249,8 @@ def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
                            folder / "confusion.png")
     STAGES.record(folder, "eval", recipe, report, inputs)
     return (f"eval: {what} accuracy {report['accuracy']:.4f} ({report['correct']}/{report['count']}, "
-            f"{report['misses']} misses{_skipped(encoded)}), MSE {report['mse']:.4f} -> {folder}")
+            f"{report['misses']} misses{_skipped(encoded)}), MSE "
+            f"{'n/a' if report['mse'] is None else format(report['mse'], '.4f')} -> {folder}")
 
 
 class Deployment:
@@ -318,17 +326,20 @@ class Deployment:
         model, saved = load_model(out, recipe)
         classes = graph.meta["classes"]
         encoded, suffix, what = _evaluation_set(recipe, out, classes, data_dir)
+        _require_images(encoded, what)
         scored = encoded.readable
         found = encoded.found
         deployed = np.full(len(encoded.paths), MISS, np.int64)
         floating = np.full(len(encoded.paths), MISS, np.int64)
-        run_ = engine.run(graph, {"codes": encoded.codes[found]})
-        deployed[found] = run_.words("class")
-        simulated = (_simulate_rtl(graph, out / "export", encoded.codes[found], deployed[found])
-                     if recipe.verify.source == "rtl" else None)
-        if simulated:
-            deployed[found] = simulated.answers
-        floating[found] = float_classes(model, encoded.codes[found])
+        simulated, saturated = None, {}
+        if found.any():                 # else every image is a miss: nothing to run
+            run_ = engine.run(graph, {"codes": encoded.codes[found]})
+            deployed[found], saturated = run_.words("class"), run_.saturated
+            simulated = (_simulate_rtl(graph, out / "export", encoded.codes[found], deployed[found])
+                         if recipe.verify.source == "rtl" else None)
+            if simulated:
+                deployed[found] = simulated.answers
+            floating[found] = float_classes(model, encoded.codes[found])
         deployed_report = classification_report(encoded.labels[scored], deployed[scored], classes)
         float_report = classification_report(encoded.labels[scored], floating[scored], classes)
         agreement = float((deployed[found] == floating[found]).mean()) if found.any() else 0.0
@@ -338,7 +349,7 @@ class Deployment:
             "difference": deployed_report["accuracy"] - float_report["accuracy"], "agreement": agreement,
             "per_class": deployed_report["per_class"], "confusion": deployed_report["confusion"],
             "float_per_class": float_report["per_class"], "classes": classes,
-            "saturated": run_.saturated, "count": deployed_report["count"], "preprocessing": _preprocessing(encoded),
+            "saturated": saturated, "count": deployed_report["count"], "preprocessing": _preprocessing(encoded),
         }
         failure = None
         if simulated:
@@ -353,7 +364,7 @@ class Deployment:
                                  recipe.gate.min_deployed_accuracy, "gate.min_deployed_accuracy", recipe.gate.max_drop)
         line = (f"{what} deployed accuracy {report['deployed_accuracy']:.4f} (float "
                 f"{report['float_accuracy']:.4f}, difference {report['difference']:+.4f}), agreement "
-                f"{agreement:.4f}, {sum(run_.saturated.values())} saturations{_skipped(encoded)}, "
+                f"{agreement:.4f}, {sum(saturated.values())} saturations{_skipped(encoded)}, "
                 + (f"simulated in Icarus Verilog in {simulated.seconds:.1f} s ({simulated.mismatches} mismatches "
                    f"with the engine, {simulated.cycles} clocks per sample)" if simulated
                    else f"read from {recipe.verify.source}"))

@@ -4,6 +4,8 @@ Defaults are seed 000's configuration; `recipes/chaincode-mlp.yaml` lists every 
 the same meaning as a comment.
 """
 
+from collections import Counter
+
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, split_counts
 from toolchain.data.wooden_pieces import PAINTS, SHAPES, STYLES
 from toolchain.export.hardware_files import SOURCES
@@ -21,7 +23,7 @@ from toolchain.train.classifier import LOSSES, OPTIMIZERS
 def _rules(r) -> list[tuple[str, str]]:
     """What `validate` can know across keys, so that no stage fails late on it."""
     problems = []
-    repeated = sorted({c for c in r.data.classes if r.data.classes.count(c) > 1})
+    repeated = sorted(c for c, count in Counter(r.data.classes).items() if count > 1)
     if repeated:
         problems.append(("data.classes", f"{', '.join(repeated)} listed twice"))
     if sum(r.data.split) <= 0:

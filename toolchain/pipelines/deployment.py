@@ -24,6 +24,7 @@ from typing import NamedTuple, Protocol
 from toolchain import artifacts, gate, provenance
 from toolchain.errors import RunFailure
 from toolchain.fixedpoint.graph import IntegerGraph
+from toolchain.messages import say
 
 
 class Quantized(NamedTuple):
@@ -116,7 +117,7 @@ def verify(family: Family, recipe, out: Path, data_dir: Path | None = None) -> s
     family.stages.record(folder, "verify", recipe, report, inputs)
     line = f"verify: {scored.line} -> {folder}"
     if failure:
-        print(line)
+        say(line)
         raise RunFailure(f"gate: {failure}")
     return line + "; gate passed"
 

@@ -40,6 +40,7 @@ from toolchain.data import bin_scenes, detection_formats
 from toolchain.data.bin_scenes import SPLITS
 from toolchain.data.image_folder import split_order
 from toolchain.errors import RunFailure, UserError
+from toolchain.messages import say
 from toolchain.metrics.detection import without_curves
 from toolchain.models import darknet, darknet_cfg
 from toolchain.evaluation.detector import evaluate_images, head_contributions
@@ -101,7 +102,7 @@ def _convert(recipe, source: Path, target: Path, problems: list) -> dict:
     else:
         raise UserError(f"{source}: --convert takes a Labelme folder or a COCO .json file")
     for line in found:
-        print(f"skipped {line}")
+        say(f"skipped {line}")
     problems += found
     if not samples:
         raise UserError(f"{source}: no usable labelled image to convert")
@@ -212,8 +213,8 @@ def prune(recipe, out: Path) -> str:
     table = head_contributions(trained, images_of(recipe, val_samples, trained), names, recipe.eval.conf,
                                recipe.eval.nms_iou, recipe.eval.threshold, recipe.device)
     for row in table:
-        print(f"  heads {'+'.join(map(str, row.heads))} ({row.grid}): val mAP@0.5 {row.map50:.4f}"
-              + (f", removing it costs {row.drop_map50:+.4f}" if row.drop_map50 is not None else ""))
+        say(f"  heads {'+'.join(map(str, row.heads))} ({row.grid}): val mAP@0.5 {row.map50:.4f}"
+            + (f", removing it costs {row.drop_map50:+.4f}" if row.drop_map50 is not None else ""))
     dropped = sorted(p.drop_heads)
     if p.auto_drop_below is not None:
         cheap = [row for row in table[:-1] if row.drop_map50 < p.auto_drop_below]
@@ -269,7 +270,7 @@ def prune(recipe, out: Path) -> str:
             f"{scores['trained']['map50']:.4f}, degraded {scores['degraded']['map50']:.4f}, pruned "
             f"{scores['pruned']['map50']:.4f}, fine-tuned {scores['fine_tuned']['map50']:.4f} -> {folder}")
     if failure:
-        print(line)
+        say(line)
         raise RunFailure(f"gate: {failure}")
     return line
 
@@ -304,7 +305,7 @@ def anchors(recipe, out: Path) -> str:
     metrics = {"boxes": int(len(shapes)), "size": size, "anchors": fitted.as_cfg_values(0),
                "mean_iou": fitted.mean_iou, "cfg_anchors_mean_iou": stock_iou, "cfg_line": line}
     STAGES.record(out / "anchors", "anchors", recipe, metrics, inputs)
-    print(line)
+    say(line)
     return (f"anchors: {count} k-means anchors for {len(shapes)} training boxes at {size} px: mean IoU "
             f"{fitted.mean_iou:.3f} (the cfg's: {stock_iou:.3f}) -> {out / 'anchors'}")
 

@@ -31,6 +31,7 @@ from toolchain.export import hardware_files, test_vectors
 from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.hw import accelerator_cost, darknet_accelerator
+from toolchain.messages import say
 from toolchain.metrics.detection import evaluate, without_curves
 from toolchain.models.darknet_cfg import YoloHead
 from toolchain.models.yolo_postprocess import detections
@@ -102,7 +103,7 @@ class Deployment:
         rows = accelerator_cost.layer_costs(graph, tuple(recipe.export.tiles), recipe.export.bytes_per_cycle)
         total = accelerator_cost.summary(rows, recipe.export.clock_mhz)
         for line in accelerator_cost.table(rows, total):
-            print(line)
+            say(line)
         metrics = {"tiles": list(recipe.export.tiles), "block_ram_params": roms,
                    "blob_bytes": sum(e["bytes"] for e in manifest.get("blob", {}).get("entries", [])),
                    "cost": {"layers": rows, "total": total}}
@@ -118,6 +119,10 @@ class Deployment:
 
     def score(self, recipe, out: Path, graph: IntegerGraph, folder_of, data_dir: Path | None) -> deployment.Scored:
         model, names = load_model(recipe, out)
+        stated = out / "export" / "model.cfg"         # what the processor decodes the heads by
+        if not stated.is_file() or stated.read_text(encoding="utf-8", errors="replace") != model.cfg_text():
+            raise UserError(f"{stated}: not the cfg of the model the export was made from (edited after export?); "
+                            f"re-run `toolchain export`")
         if graph.meta.get("classes") != names:
             raise UserError(f"{out / 'export'}: the exported graph detects {graph.meta.get('classes')}, the model "
                             f"{names}; re-run `toolchain export`")
@@ -131,8 +136,8 @@ class Deployment:
         sqnr, profile = layer_sqnr(model, graph, images, range(min(recipe.verify.sqnr_images, len(images))))
         for row in sqnr:            # where the first large error enters
             db = "exact" if row["sqnr_db"] is None else f"{row['sqnr_db']:5.1f} dB"
-            print(f"  {row['tensor']:>8} {row['type']:<13} {row['format']:<13} SQNR {db}, "
-                  f"{row['saturated']} saturated")
+            say(f"  {row['tensor']:>8} {row['type']:<13} {row['format']:<13} SQNR {db}, "
+                f"{row['saturated']} saturated")
         plots.fixed_point_profile(profile, folder / "profile.png")
         plots.pr_curves(deployed, folder / "pr_curves.png", f"deployed, {what}: mAP@0.5 {deployed['map50']:.3f}")
         figures = ("map50", "map50_95")

@@ -14,7 +14,8 @@ from pathlib import Path
 from toolchain import provenance
 from toolchain.data import detection_formats
 from toolchain.data.detection_batches import DetectionImages
-from toolchain.errors import UserError
+from toolchain.errors import UserError, require_measured
+from toolchain.messages import say
 from toolchain.models import darknet, darknet_cfg
 
 # The recipe keys that decide each stage's result (each includes those of the stages it reads).
@@ -53,7 +54,7 @@ def read_split(recipe, root: Path, split: str, required: bool = True, problems: 
             raise
         return []
     for line in found:
-        print(f"skipped {line}")
+        say(f"skipped {line}")
     if problems is not None:
         problems += found
     return samples
@@ -98,9 +99,10 @@ def evaluation_set(recipe, out: Path, names: list[str], data_dir: Path | None) -
         suffix, what = "", "test split"
     skipped: list[str] = []
     samples = read_split(recipe, root, split, problems=skipped)
-    if not samples:
-        raise UserError(f"{root}: the {split} split has no usable image to evaluate on"
-                        + (f" ({len(skipped)} skipped, listed above)" if skipped else ""))
+    require_measured(len(samples), f"{root}: the {split} split has no usable image to evaluate on"
+                     + (f" ({len(skipped)} skipped, listed above)" if skipped else ""))
+    require_measured(sum(len(s.classes) for s in samples), f"{root}: the {split} split's {len(samples)} images hold "
+                     f"no labelled box, so there is nothing to find (mAP needs boxes)")
     return samples, skipped, suffix, what
 
 

@@ -6,9 +6,12 @@ those of `train` are `DetectorSettings`' (train/detector.py), written there only
 CPU-sized `recipes/yolov3-tiny-cpu.yaml` changes the few that make it train on 2 cores.
 """
 
+import re
+
 from toolchain.data.bin_scenes import STYLES
 from toolchain.fixedpoint.exponents import NORMS
 from toolchain.fixedpoint.format import OVERFLOWS, ROUNDINGS
+from toolchain.messages import quote
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, split_counts
 from toolchain.models.darknet import MAX_FEATURE_MAP_ELEMENTS, MAX_PARAMETERS
 from toolchain.recipe import Key, Section, Table
@@ -50,6 +53,11 @@ def _formats(doc: str, defaults: dict | None = None, nullable: bool = True) -> S
 def _rules(r) -> list[tuple[str, str]]:
     """What `validate` can know across keys, so that no stage fails late on it."""
     problems = []
+    if not r.model.cfg.endswith(".cfg"):         # a foreign file is never opened, nor its lines quoted
+        problems.append(("model.cfg", f"{quote(r.model.cfg)} does not name a Darknet .cfg file"))
+    if r.model.weights is not None and not re.search(r"(\.weights|\.conv\.\d+)$", r.model.weights):
+        problems.append(("model.weights", f"{quote(r.model.weights)} does not name a Darknet .weights file "
+                         f"(or a partial one such as yolov3-tiny.conv.15)"))
     if r.model.size % 32:
         problems.append(("model.size", f"{r.model.size} is not a multiple of 32 (YOLOv3-tiny downsamples by 32)"))
     split = r.data.scenes.split

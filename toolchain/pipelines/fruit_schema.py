@@ -5,6 +5,8 @@ lists every key with the same meaning as a comment. The `features` keys are the 
 front end's settings (`features.fruit_dataset.FrontEnd`), one key per field.
 """
 
+from collections import Counter
+
 from toolchain.data.fruit_scenes import KINDS, STYLES
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, split_counts
 from toolchain.export.hardware_files import SOURCES
@@ -18,7 +20,7 @@ _FRONT = FrontEnd()          # the front end's defaults are its dataclass's
 def _rules(r) -> list[tuple[str, str]]:
     """What `validate` can know across keys, so that no stage fails late on it."""
     problems = []
-    repeated = sorted({k for k in r.data.kinds if r.data.kinds.count(k) > 1})
+    repeated = sorted(k for k, count in Counter(r.data.kinds).items() if count > 1)
     if repeated:
         problems.append(("data.kinds", f"{', '.join(repeated)} listed twice"))
     if sum(r.data.split) <= 0:

@@ -28,13 +28,14 @@ import numpy as np
 from toolchain import artifacts, plots, provenance
 from toolchain.data import fruit_scenes
 from toolchain.data.image_folder import split_order
-from toolchain.errors import UserError
+from toolchain.errors import UserError, require_measured
 from toolchain.export import hardware_files, test_vectors
 from toolchain.features import fruit_dataset
 from toolchain.features.fruit_dataset import FEATURES, FrontEnd
 from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.hw import fruit_classifier
+from toolchain.messages import say
 from toolchain.metrics.classification import MISS, classification_report
 from toolchain.pipelines import deployment
 from toolchain.pipelines.fruit_schema import SCHEMA
@@ -81,7 +82,7 @@ def _rows(recipe, root: Path, scenes: list[str] | None = None) -> fruit_dataset.
     rows = fruit_dataset.labelled_rows(root, list(recipe.data.kinds), front_end(recipe), scenes,
                                        max_pixels=recipe.limits.image_pixels, workers=recipe.workers)
     for line in rows.skipped:
-        print(f"skipped {line}")
+        say(f"skipped {line}")
     return rows
 
 
@@ -115,7 +116,7 @@ def data(recipe, out: Path) -> str:
                 continue
             per_kind.update(t["kind"] for t in truth)
         for line in problems:
-            print(f"skipped {line}")
+            say(f"skipped {line}")
         metrics = {"source": str(root), "scenes": len(names) - len(problems), "skipped": len(problems),
                    "problems": problems[:200], "objects": {k: per_kind.get(k, 0) for k in kinds}}
     else:
@@ -174,7 +175,7 @@ def train(recipe, out: Path) -> str:
     if recipe.train.baselines:
         report["baselines"] = _baselines(recipe, train_rows, test, kinds)
     for line in table:
-        print(line)
+        say(line)
     plots.confusion_matrix(report["confusion"], kinds, f"test split: accuracy {report['accuracy']:.3f}",
                            folder / "confusion.png")
     STAGES.record(folder, "train", recipe, report, inputs, ("classifier.json", "features.npz"),
@@ -209,17 +210,27 @@ def load_classifier(recipe, out: Path) -> tc.Intervals:
 
 def saved_rows(out: Path, split: str) -> tuple[np.ndarray, np.ndarray]:
     """The feature rows and labels of one split as train computed them (train/features.npz)."""
-    with np.load(out / "train" / "features.npz") as saved:
+    path = out / "train" / "features.npz"
+    saved = artifacts.read_arrays(path)
+    try:
         return saved[f"{split}_values"], saved[f"{split}_labels"]
+    except KeyError as exc:
+        raise UserError(f"{path}: holds no {exc.args[0]} array; re-run `toolchain train`") from None
 
 
 def _evaluation_set(recipe, out: Path, data_dir: Path | None) -> tuple[fruit_dataset.Rows, str, str]:
     """The test split's scenes, or every scene of `data_dir`: (rows, folder suffix, what)."""
     if data_dir is not None:
         root = Path(data_dir)
-        return _rows(recipe, root, fruit_dataset.scene_names(root)), f"-{root.resolve().name}", str(data_dir)
-    root = dataset_root(recipe, out)
-    return _rows(recipe, root, split_scenes(recipe, root)["test"]), "", "test split"
+        rows = _rows(recipe, root, fruit_dataset.scene_names(root))
+        suffix, what = f"-{root.resolve().name}", str(data_dir)
+    else:
+        root = dataset_root(recipe, out)
+        rows, suffix, what = _rows(recipe, root, split_scenes(recipe, root)["test"]), "", "test split"
+    require_measured(len(rows.labels) + len(rows.missed_labels),
+                     f"{what}: no labelled fruit in {rows.scenes_read} readable scenes"
+                     + (f" ({len(rows.skipped)} skipped, listed above)" if rows.skipped else ""))
+    return rows, suffix, what
 
 
 def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from toolchain.messages import say
+
 
 def timed(stage, recipe, out: Path) -> str:
     started = time.perf_counter()
@@ -16,5 +18,5 @@ def run_in_order(recipe, out: Path, stages: list, last) -> str:
     """Each of `stages` in order, its headline printed with its time, then `last` (verify,
     whose headline, and failed gate, are the run's)."""
     for stage in stages:
-        print(timed(stage, recipe, out))
+        say(timed(stage, recipe, out))
     return last(recipe, out)
