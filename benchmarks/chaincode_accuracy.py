@@ -28,6 +28,7 @@ from toolchain.cli import main as toolchain
 from toolchain.data import image_folder
 from toolchain.features.colour_filter import colour_mask
 from toolchain.pipelines import SCHEMAS
+from toolchain.provenance import data_suffix
 
 RECIPE = "recipes/chaincode-mlp.yaml"
 
@@ -87,7 +88,7 @@ def main() -> None:
         if any(checks):
             sys.exit("a toolchain command failed")
         rows.append((name, read_json(out / "eval" / "metrics.json")["accuracy"],
-                     read_json(out / "eval-images" / "metrics.json")["accuracy"]))
+                     read_json(out / f"eval{data_suffix(shifted / 'data' / 'images')}" / "metrics.json")["accuracy"]))
 
     lab_root = lab / "data" / "images"
     found = image_folder.scan(lab_root, recipe.data.classes)

@@ -33,6 +33,7 @@ from toolchain.hw import fruit_classifier
 from toolchain.export import hardware_files
 from toolchain.features import fruit_dataset
 from toolchain.pipelines import SCHEMAS, fruit_sorter
+from toolchain.provenance import data_suffix
 
 
 def _toolchain(*args: str) -> float:
@@ -83,7 +84,7 @@ def main() -> None:
     recipe = recipes.load(Path(args.recipe), list(args.overrides), SCHEMAS)
     trained = json.loads((args.out / "train" / "metrics.json").read_text())
     test = json.loads((args.out / "verify" / "metrics.json").read_text())
-    moved = json.loads((args.out / "verify-scenes" / "metrics.json").read_text())
+    moved = json.loads((args.out / f"verify{data_suffix(shifted / 'data' / 'scenes')}" / "metrics.json").read_text())
     fps, fruits = _frames_per_second(recipe, args.out)
     print(f"\n`toolchain run {args.recipe}`: {seconds:.1f} s wall on {os.cpu_count()} cores")
     print(f"test split: deployed accuracy {test['deployed_accuracy']:.4f} over {test['count']} fruits "

@@ -40,6 +40,7 @@ from toolchain.pipelines.detector import fine_tune_settings, map_scores
 from toolchain.pipelines.detector_folder import dataset_root, load_model, read_split
 from toolchain.train.checkpoint import digest
 from toolchain.train.detector import train_detector
+from toolchain.provenance import data_suffix
 
 ROOT = Path(__file__).resolve().parents[1]
 TYDET, CPU = ROOT / "recipes" / "tydet-cpu.yaml", ROOT / "recipes" / "yolov3-tiny-cpu.yaml"
@@ -143,7 +144,7 @@ def main() -> None:
     run_once(CPU, cpu)
     shifted = shifted_scenes(args.data)
     for recipe, folder in ((TYDET, tydet), (CPU, cpu)):
-        if not (folder / "eval-shifted" / "stage.json").exists():
+        if not (folder / f"eval{data_suffix(shifted)}" / "stage.json").exists():
             toolchain("eval", recipe, "--out", folder, "--data", shifted)
     prune = json.loads((tydet / "prune" / "metrics.json").read_text())
     base = json.loads((cpu / "train" / "metrics.json").read_text())
@@ -155,7 +156,7 @@ def main() -> None:
         "bflops_share": prune["bflops"]["pruned"] / base["bflops"],
         "test": prune["test"],
         "cpu_recipe_test": json.loads((cpu / "eval" / "metrics.json").read_text())["map50"],
-        "shifted": {name: json.loads((folder / "eval-shifted" / "metrics.json").read_text())["map50"]
+        "shifted": {name: json.loads((folder / f"eval{data_suffix(shifted)}" / "metrics.json").read_text())["map50"]
                     for name, folder in (("tydet", tydet), ("cpu_recipe", cpu))},
         "heads": prune["heads"], "channels": prune["channels"],
     }

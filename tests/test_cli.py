@@ -10,6 +10,7 @@ import pytest
 import yaml
 
 from toolchain.cli import main
+from toolchain.provenance import data_suffix
 
 RECIPE = "recipes/chaincode-mlp.yaml"
 SMALL = ["data.scenes.per_class=24", "data.scenes.width=200", "data.scenes.height=150",
@@ -81,7 +82,7 @@ def test_chaincode_flow_end_to_end(tmp_path, capsys):
     assert main(["eval", RECIPE, *SMALL, "--out", str(out), "--data", str(photos)]) == 0
     printed = capsys.readouterr().out
     assert "broken.jpg: not a readable image" in printed and "empty.png: empty file" in printed
-    report = json.loads((out / "eval-photos" / "metrics.json").read_text())
+    report = json.loads((out / f"eval{data_suffix(photos)}" / "metrics.json").read_text())
     # the two unreadable files are skipped and counted, not scored as misses
     assert report["preprocessing"]["skipped_unreadable"] == 2 and report["count"] == 6
     assert sum(map(sum, report["confusion"])) + report["misses"] == 6

@@ -20,6 +20,7 @@ from toolchain.export import hardware_files, memory_files
 from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.hw import rom_layout
+from toolchain.provenance import data_suffix
 
 SMOKE = "recipes/tydet-smoke.yaml"
 
@@ -100,7 +101,7 @@ def test_verify_from_the_c_header_and_on_another_folder(run_folder):
     assert from_c["deployed"] == from_bin["deployed"] and from_c["source"] == "c"
     dataset = run_folder / "data" / "dataset"
     assert main(["verify", SMOKE, "--data", str(dataset), "--out", str(run_folder)]) == 0
-    other = read_json(run_folder / "verify-dataset" / "metrics.json")
+    other = read_json(run_folder / f"verify{data_suffix(dataset)}" / "metrics.json")
     assert other["data"].endswith("(test)") and other["images"] == from_bin["images"]
 
 

@@ -20,6 +20,7 @@ from toolchain.data.detection_batches import DetectionImages
 from toolchain.data.detection_formats import read_yolo
 from toolchain.pipelines import SCHEMAS
 from toolchain.pipelines.detector_folder import load_model
+from toolchain.provenance import data_suffix
 
 SMOKE = "recipes/yolov3-tiny-smoke.yaml"
 
@@ -65,7 +66,7 @@ def test_trained_model_runs_in_opencv_from_its_darknet_files(run_folder):
 
 def test_eval_on_a_users_yolo_folder(run_folder):
     assert main(["eval", SMOKE, "--out", str(run_folder), "--data", str(run_folder / "data" / "dataset")]) == 0
-    report = json.loads((run_folder / "eval-dataset" / "metrics.json").read_text())
+    report = json.loads((run_folder / f"eval{data_suffix(run_folder / 'data' / 'dataset')}" / "metrics.json").read_text())
     assert report["images"] == 8 and "map50" in report
     # --data picks that folder's test split: the run's own eval of the same images
     assert report["data"].endswith("(test)") and report["skipped"] == 0
@@ -79,7 +80,7 @@ def test_eval_data_leaves_skipped_images_out_of_the_figures(run_folder, tmp_path
     (users / "images" / "test" / "broken.jpg").write_bytes(b"\xff\xd8\xff garbage")
     (users / "labels" / "test" / "broken.txt").write_text("1 0.5 0.5 0.2 0.2\n")
     assert main(["eval", SMOKE, "--out", str(run_folder), "--data", str(users)]) == 0
-    report = json.loads((run_folder / "eval-users" / "metrics.json").read_text())
+    report = json.loads((run_folder / f"eval{data_suffix(users)}" / "metrics.json").read_text())
     own = json.loads((run_folder / "eval" / "metrics.json").read_text())
     assert (report["images"], report["skipped"]) == (8, 1) and "broken.jpg" in report["problems"][0]
     assert report["map50"] == own["map50"] and report["per_class"] == own["per_class"]

@@ -24,6 +24,7 @@ from conftest import error_lines as errors, run_cli as cli
 from toolchain.cli import main
 from toolchain.errors import UserError
 from toolchain.pipelines import SCHEMAS
+from toolchain.provenance import data_suffix
 
 RECIPE = "recipes/chaincode-mlp.yaml"
 DETECTOR = "recipes/yolov3-tiny-smoke.yaml"
@@ -207,7 +208,7 @@ def test_verify_data_counts_unreadable_images_apart(run, tmp_path, capsys):
     (photos / "square" / "empty.png").write_bytes(b"")
     code, out, err = cli(capsys, "verify", RECIPE, *SMALL, "--out", run, "--data", photos)
     assert code in (0, 1) and len(errors(err)) <= 1, err        # passed, or failed the gate on 8 photos
-    report = json.loads((run / "verify-photos" / "metrics.json").read_text())
+    report = json.loads((run / f"verify{data_suffix(photos)}" / "metrics.json").read_text())
     skipped = sorted(Path(line.split(":")[0]).name for line in report["preprocessing"]["skipped"])
     assert skipped == ["broken.jpg", "empty.png"]
     assert report["count"] == 8 and report["preprocessing"]["skipped_unreadable"] == 2

@@ -71,12 +71,16 @@ def test_bad_scenes_are_skipped_and_other_image_formats_read(scenes, tmp_path):
         (root / g / f"{stem}.bmp").rename(root / g / f"{stem}.BMP")
     rows = labelled_rows(root, kinds, FrontEnd())
     reasons = {line.split(": ", 1)[0].rsplit("/", 1)[1]: line.split(": ", 1)[1] for line in rows.skipped}
-    assert sorted(reasons) == [a, b, c, d, e]
+    assert sorted(reasons) == [a, b, c, d]
     assert "no frame image" in reasons[a] and "not a readable image" in reasons[b]
-    assert "differ in size" in reasons[c] and "not a labels file" in reasons[d] and "durian" in reasons[e]
-    assert sorted(set(rows.scenes)) == [f, g]
+    assert "differ in size" in reasons[c] and "not a labels file" in reasons[d]
+    # the unknown kind's fruit is left out (and said), the scene's other fruits stay
+    assert rows.unknown == [(e, "durian")] and e not in reasons
+    assert len(labels["objects"]) - 1 == sum(s == e for s in rows.scenes) + sum(m.startswith(e) for m in rows.misses)
+    assert {f, g} <= set(rows.scenes) <= {e, f, g}
     kept = [i for i, s in enumerate(good.scenes) if s in (f, g)]
-    assert np.array_equal(rows.values, good.values[kept])       # lossless formats of the same pixels
+    mine = [i for i, s in enumerate(rows.scenes) if s in (f, g)]
+    assert np.array_equal(rows.values[mine], good.values[kept])       # lossless formats of the same pixels
 
 
 def test_every_labelled_fruit_is_a_row_or_a_miss(tmp_path):

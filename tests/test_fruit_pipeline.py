@@ -28,6 +28,7 @@ from toolchain.features.fruit_dataset import FEATURES
 from toolchain.fixedpoint.format import Fixed
 from toolchain.pipelines import SCHEMAS
 from toolchain.train import threshold_classifier as tc
+from toolchain.provenance import data_suffix
 
 SMOKE = "recipes/fruit-sorter-smoke.yaml"
 
@@ -140,7 +141,7 @@ def test_the_gate_fails_below_its_accuracy(run_folder, tmp_path, capsys):
     first.write_text(json.dumps(labels))
     assert main(["verify", SMOKE, "gate.min_deployed_accuracy=1.0", "--data", str(user), "--out", str(run_folder)]) == 1
     assert "gate.min_deployed_accuracy" in capsys.readouterr().err
-    report = read_json(run_folder / "verify-relabelled" / "metrics.json")
+    report = read_json(run_folder / f"verify{data_suffix(user)}" / "metrics.json")
     assert report["gate"]["passed"] is False and report["deployed_accuracy"] < 1.0 and report["agreement"] == 1.0
 
 
@@ -173,7 +174,7 @@ def test_a_users_folder_with_broken_scenes(run_folder, tmp_path, capsys):
     printed = capsys.readouterr().out
     assert code in (0, 1)
     assert f"skipped {user / scenes[0].name}" in printed and f"skipped {user / scenes[1].name}" in printed
-    report = read_json(run_folder / f"verify-{user.name}" / "metrics.json")
+    report = read_json(run_folder / f"verify{data_suffix(user)}" / "metrics.json")
     assert report["front_end"]["skipped_scenes"] == 2 and report["agreement"] == 1.0
 
 

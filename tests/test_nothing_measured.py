@@ -15,6 +15,7 @@ import pytest
 
 from conftest import error_lines as errors, run_cli as cli, smoke_recipe as recipe
 from toolchain import artifacts
+from toolchain.provenance import data_suffix
 
 
 def chaincode_photos(run, folder, content):
@@ -35,7 +36,7 @@ def test_chaincode_with_no_readable_image_measures_nothing(smoke_copy, tmp_path,
     code, out, err = cli(capsys, command, recipe("chaincode"), "--out", run, "--data", photos)
     assert code == 1 and errors(err) == [f"failed: nothing measured: {photos}: no image could be read "
                                          f"(8 unreadable, skipped)"], err
-    assert not (run / f"{command}-photos").exists()
+    assert not (run / f"{command}{data_suffix(photos)}").exists()
 
 
 def test_chaincode_with_no_object_found_scores_every_image_a_miss(smoke_copy, tmp_path, capsys):
@@ -43,7 +44,7 @@ def test_chaincode_with_no_object_found_scores_every_image_a_miss(smoke_copy, tm
     photos = chaincode_photos(run, tmp_path / "photos", "blank")
     code, out, err = cli(capsys, "eval", recipe("chaincode"), "--out", run, "--data", photos)
     assert code == 0 and "accuracy 0.0000 (0/8, 8 misses), MSE n/a" in out, err
-    metrics = json.loads((run / "eval-photos" / "metrics.json").read_text())     # strict JSON: no NaN
+    metrics = json.loads((run / f"eval{data_suffix(photos)}" / "metrics.json").read_text())     # strict JSON: no NaN
     assert metrics["mse"] is None and metrics["accuracy"] == 0.0
     code, out, err = cli(capsys, "verify", recipe("chaincode"), "--out", run, "--data", photos)
     assert code == 1 and len(errors(err)) == 1 and errors(err)[0].startswith("failed: gate:"), err

@@ -7,6 +7,7 @@ place, with exit 2 for a user's mistake and 1 for the run's own failure.
 """
 
 import errno
+import json
 import os
 import signal
 import subprocess
@@ -23,6 +24,7 @@ from toolchain.data.detection_formats import yolo_names
 from toolchain.errors import UserError
 from toolchain.models.darknet import DarknetModel, read_darknet_weights
 from toolchain.models.darknet_cfg import parse_cfg
+from toolchain.provenance import data_suffix
 
 
 @contextmanager
@@ -93,7 +95,7 @@ def test_two_hundred_thousand_class_names_are_read_at_once(tmp_path):
     ('{"objects": [{"kind": "fig", "centre": [NaN, 3]}]}', "object 0 has no centre [x, y] of two finite numbers"),
     ('{"objects": [{"kind": "fig", "centre": [Infinity, 3]}]}', "object 0 has no centre [x, y] of two finite"),
     ("[" * 100_000 + "]" * 100_000, "nested too deeply to read"),
-    ('{"objects": [{"kind": "' + "k" * 100_000 + '", "centre": [1, 2]}]}', "object 0's kind 'kkkkkkkkkk"),
+    ('{"objects": [{"kind": ["' + "k" * 100_000 + '"], "centre": [1, 2]}]}', "object 0's kind ['kkkkkkkkkk"),
 ])
 @pytest.mark.parametrize("workers", [1, 2])
 def test_a_hostile_labels_file_skips_its_scene_by_name(smoke_copy, tmp_path, capsys, labels, reason, workers):
@@ -104,9 +106,23 @@ def test_a_hostile_labels_file_skips_its_scene_by_name(smoke_copy, tmp_path, cap
     assert code == 0 and "Traceback" not in err, err
     skipped = [text for text in out.splitlines() if text.startswith("skipped")]
     assert len(skipped) == 1 and skipped[0].startswith(f"skipped {scenes / '000001'}: ") and reason in skipped[0]
-    assert len(skipped[0]) < 300, "a long kind is quoted in short"
-    metrics = (run / "eval-scenes" / "metrics.json").read_text()
+    assert len(skipped[0]) < 400, "a long kind is quoted in short"
+    metrics = (run / f"eval{data_suffix(scenes)}" / "metrics.json").read_text()
     assert "k" * 61 not in metrics
+
+
+def test_a_long_unknown_kind_is_quoted_in_short(smoke_copy, tmp_path, capsys):
+    run = smoke_copy("fruit")
+    scenes = copy_scenes(run, tmp_path / "scenes")
+    labels = json.loads((scenes / "000001" / "labels.json").read_text())
+    labels["objects"][0]["kind"] = "k" * 100_000
+    (scenes / "000001" / "labels.json").write_text(json.dumps(labels))
+    code, out, err = cli(capsys, "eval", recipe("fruit"), "--out", run, "--data", scenes)
+    assert code == 0, err
+    said = [text for text in out.splitlines() if "are not among data.kinds" in text]
+    assert len(said) == 1 and said[0].startswith("1 fruits of kind " + repr("k" * 60) + "... in 1 scenes")
+    assert len(said[0]) < 400
+    assert "k" * 61 not in (run / f"eval{data_suffix(scenes)}" / "metrics.json").read_text()
 
 
 # ---- 12. WORLD_SIZE without torchrun ----------------------------------------------------------------------

@@ -105,6 +105,13 @@ def data_stages(recipe, data_dir: Path | None = None) -> tuple[str, ...]:
     return () if recipe.data.path or data_dir is not None else ("data",)
 
 
+def data_suffix(data_dir: Path) -> str:
+    """The suffix of the eval / verify folder of `--data DIR`: `-<name>-<6 hex digits of its full
+    path>`, so that two folders of the same last name (a/photos, b/photos) keep apart."""
+    resolved = Path(data_dir).resolve()
+    return f"-{resolved.name}-{hashlib.sha256(str(resolved).encode()).hexdigest()[:6]}"
+
+
 def user_folders(recipe) -> tuple[Path, ...]:
     """The user's own data folder a result is made from, whose listing `record` keeps (data.path)."""
     return (Path(recipe.data.path),) if recipe.data.path else ()

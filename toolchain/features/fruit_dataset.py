@@ -20,9 +20,11 @@ out.
 
 from __future__ import annotations
 
+import difflib
 import json
 import math
 import numbers
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,11 +34,13 @@ import numpy as np
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, read_image
 from toolchain.errors import UserError
 from toolchain.features import fruit_vision
-from toolchain.messages import quote
+from toolchain.messages import MOST, quote
 from toolchain.parallel import ordered_map
 
 FEATURES = ("hue", "saturation", "value", "roundness", "eccentricity", "ratio")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
+LABELS_FORM = '{"objects": [{"kind": "<one of data.kinds>", "centre": [x, y]}, ...]}'
+NOT_LABELS = "not a labels file"
 LIGHTS = ("platform", "none")
 DRIFTS = ("outside", "none")
 SPLITS = ("dynamics", "depth")
@@ -121,15 +125,9 @@ class Rows:
     misses: list[str] = field(default_factory=list)       # "scene: kind (no object)" / "(merged with N others)"
     unlabelled: list[str] = field(default_factory=list)   # "scene: box" of objects holding no fruit's centre
     skipped: list[str] = field(default_factory=list)      # "path: reason" of scenes that could not be read
+    unknown: list[tuple[str, str]] = field(default_factory=list)   # (scene, kind) of fruits of a kind not asked for
     missed_labels: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))   # the kind of each miss
     scenes_read: int = 0
-
-
-def _read(path: Path) -> np.ndarray:
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise UserError(f"{path}: not a readable image")
-    return image
 
 
 def scene_objects(background_bgr: np.ndarray, frame_bgr: np.ndarray, front: FrontEnd) -> tuple[np.ndarray, list]:
@@ -197,27 +195,59 @@ def _inside(folder: Path, path: Path) -> Path:
 
 
 def _truth(folder: Path, kinds: list[str]) -> list[dict]:
-    """The labelled fruits of labels.json, checked: each {"kind" in kinds, "centre": [x, y] finite}."""
+    """The labelled fruits of labels.json, checked: each {"kind": a name, "centre": [x, y] finite}.
+    A kind not in `kinds` is kept (the caller leaves that fruit out and says so, once per kind)."""
     try:
         objects = json.loads(_inside(folder, folder / "labels.json").read_text())["objects"]
     except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
-        raise UserError(f"not a labels file ({type(exc).__name__}: {str(exc)[:200]})") from None
+        raise UserError(f"{NOT_LABELS} ({type(exc).__name__}: {str(exc)[:200]})") from None
     except RecursionError:
-        raise UserError("not a labels file (nested too deeply to read)") from None
+        raise UserError(f"{NOT_LABELS} (nested too deeply to read)") from None
     if not isinstance(objects, list):
-        raise UserError("not a labels file (objects is not a list)")
+        raise UserError(f"{NOT_LABELS} (objects is not a list)")
     for i, o in enumerate(objects):
         centre = o.get("centre") if isinstance(o, dict) else None
         if not (isinstance(centre, list) and len(centre) == 2
                 and all(isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
                         for v in centre)):
-            raise UserError(f"not a labels file (object {i} has no centre [x, y] of two finite numbers)")
-        if o.get("kind") not in kinds:
-            raise UserError(f"object {i}'s kind {quote(o.get('kind'))} is not one of the kinds asked for")
+            raise UserError(f"{NOT_LABELS} (object {i} has no centre [x, y] of two finite numbers)")
+        if not isinstance(o.get("kind"), str):
+            raise UserError(f"{NOT_LABELS} (object {i}'s kind {quote(o.get('kind'))} is not a name)")
     return objects
 
 
-def _is_scene(folder: Path) -> bool:
+def skipped_lines(skipped: list[str]) -> list[str]:
+    """The lines that report skipped scenes: one per scene, but those whose labels.json is not a
+    labels file at all (another tool's format, say) in one line with their count and the form."""
+    malformed = [line for line in skipped if NOT_LABELS in line]
+    lines = [f"skipped {line}" for line in skipped if NOT_LABELS not in line]
+    if len(malformed) == 1:
+        lines.append(f"skipped {malformed[0]}; a labels.json holds {LABELS_FORM}")
+    elif malformed:
+        lines.append(f"skipped {len(malformed)} scenes whose labels.json is {NOT_LABELS} (first: {malformed[0]}); "
+                     f"each holds {LABELS_FORM} (see datasets/README.md)")
+    return lines
+
+
+def unknown_kind_counts(unknown: list[tuple[str, str]]) -> dict[str, int]:
+    """How many fruits of each unknown kind name (at most 20 names, each cut to 60 characters)."""
+    return dict(Counter(kind[:MOST] for _, kind in unknown).most_common(20))
+
+
+def unknown_kind_lines(unknown: list[tuple[str, str]], kinds: list[str]) -> list[str]:
+    """One line per kind name not among `kinds`: how many fruits, a did-you-mean, the kinds."""
+    lines = []
+    for kind, count in Counter(kind for _, kind in unknown).most_common():
+        scenes = sorted({scene for scene, k in unknown if k == kind})
+        close = difflib.get_close_matches(kind, kinds, n=1, cutoff=0.6)
+        lines.append(f"{count} fruits of kind {quote(kind)} in {len(scenes)} scenes (first {scenes[0]}) are not "
+                     f"among data.kinds" + (f" (did you mean {close[0]!r}?)" if close else "")
+                     + f"; left out of every figure, the scenes' other fruits kept; kinds: {', '.join(kinds)}")
+    return lines
+
+
+def is_scene(folder: Path) -> bool:
+    """Whether `folder` is a scene folder: it holds a labels.json, a background or a frame."""
     return folder.is_dir() and any((p.name == "labels.json" or p.stem in ("background", "frame"))
                                    for p in folder.iterdir())
 
@@ -228,7 +258,7 @@ def scene_names(root: Path) -> list[str]:
     root = Path(root)
     if not root.is_dir():
         raise UserError(f"{root}: no such folder of scenes")
-    names = sorted(p.name for p in root.iterdir() if _is_scene(p))
+    names = sorted(p.name for p in root.iterdir() if is_scene(p))
     if not names:
         raise UserError(f"{root}: no scene folders (each needs background, frame and labels.json; "
                         f"see datasets/README.md)")
@@ -275,20 +305,24 @@ def _scene_rows(job) -> dict:
         return {"skipped": f"{folder}: OpenCV could not process its images"}
     values, labels, misses, missed, unlabelled = [], [], [], [], []
     owners = [_owner(image, found, t["centre"]) for t in truth]
+    known = [t["kind"] in kinds for t in truth]
     for row in found:
         inside = [i for i, owner in enumerate(owners) if owner == row["label"]]
-        if len(inside) == 1:
+        named = [i for i in inside if known[i]]
+        if len(inside) == 1 and named:
             values.append([row[f] for f in FEATURES])
             labels.append(kinds.index(truth[inside[0]]["kind"]))
         elif not inside:
             unlabelled.append(f"{name}: {row['box']}")
-        else:
-            misses += [f"{name}: {truth[i]['kind']} (merged with {len(inside) - 1} others)" for i in inside]
-            missed += [kinds.index(truth[i]["kind"]) for i in inside]
-    lost = [t for t, owner in zip(truth, owners) if owner == 0]
+        elif named:                 # an object of an unknown kind alone is neither scored nor extra
+            misses += [f"{name}: {truth[i]['kind']} (merged with {len(inside) - 1} others)" for i in named]
+            missed += [kinds.index(truth[i]["kind"]) for i in named]
+    lost = [t for t, owner, k in zip(truth, owners, known) if owner == 0 and k]
     misses += [f"{name}: {t['kind']} (no object)" for t in lost]
     missed += [kinds.index(t["kind"]) for t in lost]
-    return {"values": values, "labels": labels, "misses": misses, "missed": missed, "unlabelled": unlabelled}
+    unknown = [(name, t["kind"]) for t, k in zip(truth, known) if not k]
+    return {"values": values, "labels": labels, "misses": misses, "missed": missed, "unlabelled": unlabelled,
+            "unknown": unknown}
 
 
 def labelled_rows(root: Path, kinds: list[str], front: FrontEnd, scenes: list[str] | None = None,
@@ -310,6 +344,7 @@ def labelled_rows(root: Path, kinds: list[str], front: FrontEnd, scenes: list[st
         rows.scenes += [name] * len(done["labels"])
         rows.misses += done["misses"]
         rows.unlabelled += done["unlabelled"]
+        rows.unknown += done["unknown"]
         missed += done["missed"]
     rows.values = np.asarray(values, np.int64).reshape(-1, len(FEATURES))
     rows.labels = np.asarray(labels, np.int64)

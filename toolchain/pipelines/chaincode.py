@@ -216,7 +216,7 @@ def _print_ignored(found: image_folder.ImageFolder) -> None:
 def _evaluation_set(recipe, out: Path, classes: list[str], data_dir: Path | None):
     """The test split of the dataset, or every image of `data_dir`: (encoded, folder suffix, what)."""
     if data_dir is not None:
-        return encoded_folder(recipe, data_dir, classes), f"-{Path(data_dir).resolve().name}", str(data_dir)
+        return encoded_folder(recipe, data_dir, classes), provenance.data_suffix(data_dir), str(data_dir)
     return encoded_split(recipe, out, classes, "test"), "", "test split"
 
 

@@ -52,7 +52,7 @@ class Gate(NamedTuple):
 
 class Scored(NamedTuple):
     report: dict                # metrics.json of verify (the gate's result is added here)
-    suffix: str                 # "" for the test split, "-DIR" for --data DIR
+    suffix: str                 # "" for the test split, provenance.data_suffix(DIR) for --data DIR
     gate: Gate
     failure: str | None         # a family's own reason to fail beyond the figure (an RTL mismatch)
     line: str                   # what the CLI prints after "verify: "

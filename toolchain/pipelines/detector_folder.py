@@ -87,11 +87,11 @@ def load_model(recipe, out: Path, stage: str | None = None) -> tuple[darknet.Dar
 
 def evaluation_set(recipe, out: Path, names: list[str], data_dir: Path | None) -> tuple[list, list, str, str]:
     """The test split, or the first of test, val, train of a YOLO folder `data_dir`:
-    (samples, skipped image lines, folder suffix "" or "-DIR", what it is in words)."""
+    (samples, skipped image lines, folder suffix "" or `provenance.data_suffix`, what it is in words)."""
     if data_dir is not None:
         root = Path(data_dir)
         split = next((s for s in ("test", "val", "train") if _has_split(root, s)), "test")
-        suffix, what = f"-{root.resolve().name}", f"{root} ({split})"
+        suffix, what = provenance.data_suffix(root), f"{root} ({split})"
         if detection_formats.yolo_names(root) != names:
             raise UserError(f"{root}: its classes {detection_formats.yolo_names(root)} are not the model's {names}")
     else:

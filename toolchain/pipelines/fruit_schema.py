@@ -6,11 +6,12 @@ front end's settings (`features.fruit_dataset.FrontEnd`), one key per field.
 """
 
 from collections import Counter
+from pathlib import Path
 
 from toolchain.data.fruit_scenes import KINDS, STYLES
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, split_counts
 from toolchain.export.hardware_files import SOURCES
-from toolchain.features.fruit_dataset import DISTANCES, DRIFTS, LIGHTS, SPLITS, FrontEnd
+from toolchain.features.fruit_dataset import DISTANCES, DRIFTS, LIGHTS, SPLITS, FrontEnd, is_scene
 from toolchain.hw.rom_layout import LAYOUTS
 from toolchain.recipe import Key, Section
 
@@ -38,6 +39,14 @@ def _rules(r) -> list[tuple[str, str]]:
         low, high = r.data.scenes.per_scene
         if low > high:
             problems.append(("data.scenes.per_scene", f"fewest {low} is more than most {high}"))
+    elif Path(r.data.path).is_dir():        # a user's folder: its scene folders are counted, not read
+        scenes = sum(1 for p in Path(r.data.path).iterdir() if is_scene(p))
+        counts = split_counts(scenes, r.data.split)
+        empty = [name for name, n in counts.items() if n == 0]
+        if scenes and empty:
+            problems.append(("data.split", f"{list(r.data.split)} of the {scenes} scene folders of data.path leaves "
+                             f"{' and '.join(empty)} without scenes ({counts}); to score another folder whole, "
+                             f"train on this one and run `eval --data` / `verify --data` on the other"))
     if r.verify.source not in r.export.formats:
         problems.append(("verify.source", f"{r.verify.source} files are not among export.formats "
                          f"{list(r.export.formats)}"))

@@ -15,7 +15,8 @@
 quantize, export and verify are the shared deployment stages (`pipelines/deployment.py`);
 `Deployment` below is this family's adapter to them. Accuracy is over every labelled fruit:
 a fruit the front end finds in no object, or merges with another into one object, counts
-as an error (the sorter would not pick it right).
+as an error (the sorter would not pick it right). The error rate also counts every extra
+object (one holding no fruit: a shadow, a fragment of a pale fruit), over fruits plus extras.
 """
 
 from __future__ import annotations
@@ -81,22 +82,38 @@ def _rows(recipe, root: Path, scenes: list[str] | None = None) -> fruit_dataset.
     """The integer front end on `scenes` (default: every scene) of `root`; skipped scenes printed."""
     rows = fruit_dataset.labelled_rows(root, list(recipe.data.kinds), front_end(recipe), scenes,
                                        max_pixels=recipe.limits.image_pixels, workers=recipe.workers)
-    for line in rows.skipped:
-        say(f"skipped {line}")
+    for line in (fruit_dataset.skipped_lines(rows.skipped)
+                 + fruit_dataset.unknown_kind_lines(rows.unknown, list(recipe.data.kinds))):
+        say(line)
     return rows
 
 
 def _scored(rows: fruit_dataset.Rows, predicted: np.ndarray, kinds: list[str]) -> dict:
-    """The classification report over every labelled fruit: a row's class, or a miss for each
-    fruit that has no row of its own (found in no object, or merged with another)."""
+    """The classification report over every labelled fruit (a row's class, or a miss for each
+    fruit that has no row of its own: found in no object, or merged with another), and the
+    sorter's error rate: every fruit not named right and every extra object (one that holds no
+    fruit's centre: a shadow, a fragment, which a real sorter would act on too), over fruits
+    plus extra objects."""
     labels = np.concatenate([rows.labels, rows.missed_labels])
     answers = np.concatenate([np.asarray(predicted, np.int64), np.full(len(rows.missed_labels), MISS)])
-    return classification_report(labels, answers, kinds)
+    report = classification_report(labels, answers, kinds)
+    extra = len(rows.unlabelled)
+    judged = report["count"] + extra
+    report["extra_objects"] = extra
+    report["error_rate"] = (report["count"] - report["correct"] + extra) / judged if judged else None
+    return report
+
+
+def _errors(report: dict) -> str:
+    """The headline's error part: the error rate over fruits and extra objects, and the extras."""
+    rate = "n/a" if report["error_rate"] is None else f"{report['error_rate']:.4f}"
+    return f"error rate {rate} ({report['extra_objects']} extra objects)"
 
 
 def _front_end_counts(rows: fruit_dataset.Rows) -> dict:
     return {"scenes": rows.scenes_read, "objects_scored": int(len(rows.labels)),
-            "missed_fruits": len(rows.misses), "unlabelled_objects": len(rows.unlabelled),
+            "missed_fruits": len(rows.misses), "extra_objects": len(rows.unlabelled),
+            "unknown_kinds": fruit_dataset.unknown_kind_counts(rows.unknown),
             "skipped_scenes": len(rows.skipped), "missed": rows.misses[:50], "skipped": rows.skipped[:50]}
 
 
@@ -106,7 +123,7 @@ def data(recipe, out: Path) -> str:
     kinds = list(recipe.data.kinds)
     if recipe.data.path:
         root = Path(recipe.data.path)
-        problems, per_kind = [], Counter()
+        problems, per_kind, unknown = [], Counter(), []
         names = fruit_dataset.scene_names(root)
         for name in names:
             try:
@@ -114,11 +131,13 @@ def data(recipe, out: Path) -> str:
             except (UserError, OSError) as exc:
                 problems.append(f"{root / name}: {exc}")
                 continue
-            per_kind.update(t["kind"] for t in truth)
-        for line in problems:
-            say(f"skipped {line}")
+            per_kind.update(t["kind"] for t in truth if t["kind"] in kinds)
+            unknown += [(name, t["kind"]) for t in truth if t["kind"] not in kinds]
+        for line in fruit_dataset.skipped_lines(problems) + fruit_dataset.unknown_kind_lines(unknown, kinds):
+            say(line)
         metrics = {"source": str(root), "scenes": len(names) - len(problems), "skipped": len(problems),
-                   "problems": problems[:200], "objects": {k: per_kind.get(k, 0) for k in kinds}}
+                   "problems": problems[:200], "objects": {k: per_kind.get(k, 0) for k in kinds},
+                   "unknown_kinds": fruit_dataset.unknown_kind_counts(unknown)}
     else:
         s = recipe.data.scenes
         root = folder / "scenes"
@@ -173,28 +192,27 @@ def train(recipe, out: Path) -> str:
         "front_end": {name: _front_end_counts(r) for name, r in rows.items()},
     })
     if recipe.train.baselines:
-        report["baselines"] = _baselines(recipe, train_rows, test, kinds)
+        report["baselines"] = _baselines(recipe, train_rows.values, train_rows.labels, test, kinds)
     for line in table:
         say(line)
     plots.confusion_matrix(report["confusion"], kinds, f"test split: accuracy {report['accuracy']:.3f}",
                            folder / "confusion.png")
     STAGES.record(folder, "train", recipe, report, inputs, ("classifier.json", "features.npz"),
                   provenance.user_folders(recipe))
-    base = report.get("baselines", {})
-    beside = (f"; decision tree {base['decision_tree']['accuracy']:.4f}, kNN {base['knn']['accuracy']:.4f}"
-              if base else "")
-    missed = test.misses
     return (f"train: test accuracy {report['accuracy']:.4f} ({report['correct']}/{report['count']} fruits, "
-            f"{len(missed)} missed or merged){beside}; paper {PAPER_ACCURACY} -> {folder}")
+            f"{len(test.misses)} missed or merged), {_errors(report)}{_beside(report)}; paper {PAPER_ACCURACY} "
+            f"-> {folder}")
 
 
-def _baselines(recipe, train_rows, test, kinds) -> dict:
+def _baselines(recipe, values: np.ndarray, labels: np.ndarray, test, kinds) -> dict:
+    """The cv2.ml decision tree and kNN, trained on (values, labels), scored on `test` as the sorter is."""
     found = {}
-    for name, model in (("decision_tree", DecisionTree(train_rows.values, train_rows.labels, recipe.train.tree_depth)),
-                        ("knn", NearestNeighbours(train_rows.values, train_rows.labels, recipe.train.neighbours))):
+    for name, model in (("decision_tree", DecisionTree(values, labels, recipe.train.tree_depth)),
+                        ("knn", NearestNeighbours(values, labels, recipe.train.neighbours))):
         predicted = model.predict(test.values) if len(test.values) else np.zeros(0, np.int64)
         r = _scored(test, predicted, kinds)
-        found[name] = {"accuracy": r["accuracy"], "per_class": {k: v["accuracy"] for k, v in r["per_class"].items()}}
+        found[name] = {"accuracy": r["accuracy"], "error_rate": r["error_rate"],
+                       "per_class": {k: v["accuracy"] for k, v in r["per_class"].items()}}
     return found
 
 
@@ -223,7 +241,7 @@ def _evaluation_set(recipe, out: Path, data_dir: Path | None) -> tuple[fruit_dat
     if data_dir is not None:
         root = Path(data_dir)
         rows = _rows(recipe, root, fruit_dataset.scene_names(root))
-        suffix, what = f"-{root.resolve().name}", str(data_dir)
+        suffix, what = provenance.data_suffix(root), str(data_dir)
     else:
         root = dataset_root(recipe, out)
         rows, suffix, what = _rows(recipe, root, split_scenes(recipe, root)["test"]), "", "test split"
@@ -240,11 +258,20 @@ def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
     folder = out / f"eval{suffix}"
     report = _scored(rows, tc.predict(rows.values, intervals), intervals.classes)
     report.update({"data": what, "front_end": _front_end_counts(rows)})
+    if recipe.train.baselines:          # on the same rows, so that a --data folder is compared too
+        train_values, train_labels = saved_rows(out, "train")
+        report["baselines"] = _baselines(recipe, train_values, train_labels, rows, intervals.classes)
     plots.confusion_matrix(report["confusion"], intervals.classes, f"{what}: accuracy {report['accuracy']:.3f}",
                            folder / "confusion.png")
     STAGES.record(folder, "eval", recipe, report, inputs)
     return (f"eval: {what} accuracy {report['accuracy']:.4f} ({report['correct']}/{report['count']} fruits, "
-            f"{len(rows.misses)} missed or merged{_skipped(rows)}) -> {folder}")
+            f"{len(rows.misses)} missed or merged{_skipped(rows)}), {_errors(report)}{_beside(report)} -> {folder}")
+
+
+def _beside(report: dict) -> str:
+    base = report.get("baselines", {})
+    return (f"; decision tree {base['decision_tree']['accuracy']:.4f}, kNN {base['knn']['accuracy']:.4f}"
+            if base else "")
 
 
 def _skipped(rows) -> str:
@@ -324,6 +351,7 @@ class Deployment:
             "table5": {k: {"deployed": deployed_report["per_class"][k]["accuracy"], "paper": PAPER_TABLE5.get(k)}
                        for k in kinds},
             "classes": kinds, "count": deployed_report["count"], "saturated": run_.saturated,
+            "extra_objects": deployed_report["extra_objects"], "error_rate": deployed_report["error_rate"],
             "front_end": _front_end_counts(rows),
         }
         failure = None
@@ -336,7 +364,8 @@ class Deployment:
                                  recipe.gate.min_deployed_accuracy, "gate.min_deployed_accuracy", recipe.gate.max_drop)
         line = (f"{what} deployed accuracy {report['deployed_accuracy']:.4f} (trained "
                 f"{report['trained_accuracy']:.4f}), agreement {agreement:.4f} on {len(trained)} fruits, "
-                f"{len(rows.misses)} missed or merged{_skipped(rows)}, read from {recipe.verify.source}")
+                f"{len(rows.misses)} missed or merged{_skipped(rows)}, {_errors(deployed_report)}, read from "
+                f"{recipe.verify.source}")
         return deployment.Scored(report, suffix, figure, failure, line)
 
 
