@@ -66,6 +66,9 @@ features:
   colour: 48               # foreground also where the chromaticity changes by more than this / 256; 0 = off
 
 train:
+  rule: nearest            # nearest: the kind whose intervals lie nearest (in interval widths); priority: the paper's votes
+  bounds: learned          # learned: quantiles, then each bound moved where more training fruits are named right; quantile: the paper's
+  passes: 3                # rounds of bound moves (bounds: learned)
   trim: 0.01               # fraction of a kind's training values left out at each end
   margin: 0.15             # interval widened by this fraction of its width on each side
   baselines: true          # also fit cv2.ml's decision tree and k-nearest neighbours

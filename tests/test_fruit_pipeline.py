@@ -95,20 +95,40 @@ def test_the_vectors_expect_what_the_trained_rule_answers(run_folder):
     assert classes.tolist() == tc.predict(words, _intervals(run_folder)).tolist()
 
 
-@pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not installed")
-def test_the_classifier_computed_from_the_c_header_alone(run_folder, tmp_path):
-    header = next((run_folder / "export").glob("*_classifier.h"))
+def _classified_by_the_c_header(run: Path, tmp_path: Path) -> tuple[list, np.ndarray, np.ndarray]:
+    """tests/c/classify_from_header.c built on the run's exported header and run on its test
+    vectors: (each answer [class, per-class figures...], the vectors' words, their classes)."""
+    header = next((run / "export").glob("*_classifier.h"))
     program = tmp_path / "classify"
     source = Path(__file__).parent / "c" / "classify_from_header.c"
     subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror",
                     f"-DCLASSIFIER_HEADER=\"{header}\"", str(source), "-o", str(program)], check=True)
-    words, classes = _vectors(run_folder)
+    words, classes = _vectors(run)
     text = "\n".join(" ".join(map(str, row)) for row in words.tolist()) + "\n"
     done = subprocess.run([str(program)], input=text, capture_output=True, text=True, check=True)
-    answers = [list(map(int, line.split())) for line in done.stdout.splitlines()]
+    return [list(map(int, line.split())) for line in done.stdout.splitlines()], words, classes
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not installed")
+def test_the_classifier_computed_from_the_c_header_alone(run_folder, tmp_path):
+    answers, words, classes = _classified_by_the_c_header(run_folder, tmp_path)
     assert [a[0] for a in answers] == classes.tolist()
-    votes = tc.votes(words, _intervals(run_folder))
-    assert [a[1:] for a in answers] == votes.tolist()
+    intervals = _intervals(run_folder)
+    assert intervals.rule == "nearest"               # the default; the priority rule's votes: test below
+    keys = tc.distances(words, intervals) * len(intervals.classes) + tc.ranks(intervals.classes)[None]
+    assert [a[1:] for a in answers] == keys.tolist()
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not installed")
+def test_the_papers_priority_rule_computed_from_the_c_header_alone(run_folder, tmp_path):
+    paper = tmp_path / "paper"
+    shutil.copytree(run_folder, paper, symlinks=True)
+    for stage in ("train", "quantize", "export", "verify"):
+        assert main([stage, SMOKE, "train.rule=priority", "train.bounds=quantile", "--out", str(paper)]) == 0
+    answers, words, classes = _classified_by_the_c_header(paper, tmp_path)
+    intervals = _intervals(paper)
+    assert intervals.rule == "priority" and [a[0] for a in answers] == classes.tolist()
+    assert [a[1:] for a in answers] == tc.votes(words, intervals).tolist()
 
 
 def test_verify_agrees_fruit_for_fruit(run_folder):

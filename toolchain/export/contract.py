@@ -238,7 +238,31 @@ def _interval_votes(graph: IntegerGraph, op: Op) -> dict:
                      f"the wrapping features {wrap}, an interval with low > high holds x >= low or x <= high")}
 
 
+def _argmin(graph: IntegerGraph, op: Op) -> dict:
+    n = graph.tensors[op.inputs[0]].shape[-1]
+    return {"ties": "first", "order": f"outputs 0..{n - 1}",
+            "rule": ("the running minimum starts at output 0 and is replaced only by a strictly smaller output, "
+                     "so of equal minima the lowest index wins")}
+
+
+def _interval_distance(graph: IntegerGraph, op: Op) -> dict:
+    low = graph.param(op, "low")
+    classes, features = low.words.shape
+    wrap, period, x = list(op.attrs.get("wrap", [])), op.attrs.get("period"), op.inputs[0]
+    return {"low": op.params["low"], "high": op.params["high"], "weight": op.params["weight"],
+            "rank": op.params["rank"], "classes": int(classes), "features": int(features), "wrap": wrap,
+            "period": period,
+            "table_index": (f"{op.params['low']}[c][f], {op.params['high']}[c][f], {op.params['weight']}[c][f]: "
+                            f"class c, feature f; {op.params['rank']}[c]: class c"),
+            "rule": (f"out[c][f] = 0 when low[c][f] <= {x}[f] <= high[c][f], else max(low[c][f] - {x}[f], {x}[f] - "
+                     f"high[c][f]); for the wrapping features {wrap} (period {period}): 0 when inside (an interval "
+                     f"with low > high holds x >= low or x <= high), else min((low - x) mod {period}, (x - high) mod "
+                     f"{period}); {op.output}[c] = (sum_f out[c][f] * weight[c][f]) * {classes} + rank[c], exact "
+                     f"(the output's width holds the largest sum); then argmin")}
+
+
 DESCRIBE = {"dense": _dense, "requantize": _requantize, "offset": _offset, "lut": _lut, "argmax": _argmax,
+            "argmin": _argmin, "interval_distance": _interval_distance,
             "conv2d": _conv2d, "leaky": _leaky, "maxpool": _maxpool, "upsample": _upsample, "concat": _concat,
             "conv_pool": _conv_pool, "interval_votes": _interval_votes}
 
@@ -293,6 +317,13 @@ def constants(graph: IntegerGraph) -> list[tuple[str, int, str]]:
             rows.append((f"{prefix}_DEPTH", described["depth"], described["addressing"]))
         elif op.kind == "argmax":
             rows.append((f"{prefix}_TIES_FIRST", int(described["ties"] == "first"), described["rule"]))
+        elif op.kind == "argmin":
+            rows.append((f"{prefix}_TIES_FIRST", 1, described["rule"]))
+        elif op.kind == "interval_distance":
+            rows += [(f"{prefix}_CLASSES", described["classes"], ""), (f"{prefix}_FEATURES", described["features"], ""),
+                     (f"{prefix}_WRAP_MASK", sum(1 << i for i in described["wrap"]),
+                      "bit f set: feature f is an angle (distance around the period)"),
+                     (f"{prefix}_PERIOD", described["period"] or 0, "the angle features' period")]
         elif op.kind == "interval_votes":
             rows += [(f"{prefix}_CLASSES", described["classes"], ""), (f"{prefix}_FEATURES", described["features"], ""),
                      (f"{prefix}_WRAP_MASK", sum(1 << i for i in described["wrap"]),

@@ -116,6 +116,11 @@ def _argmax(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
     return torch.argmax(x, dim=-1).to(torch.float32), 0
 
 
+def _argmin(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
+    (x,) = args
+    return torch.argmin(x, dim=-1).to(torch.float32), 0       # the first of equal minima: the lowest index
+
+
 def _dense(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
     (x,) = args
     x_fmt = graph.tensors[op.inputs[0]].format
@@ -147,5 +152,6 @@ def _dense(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
 
 
 KERNELS = {"offset": _offset, "dense": _dense, "requantize": _requantize, "lut": _lut, "argmax": _argmax,
+           "argmin": _argmin,
            **cnn_ops.KERNELS,       # conv2d, leaky, maxpool, upsample, concat: see cnn_ops
-           conv_pool.KIND: conv_pool.kernel, interval_ops.KIND: interval_ops.kernel}
+           conv_pool.KIND: conv_pool.kernel, **{kind: interval_ops.kernel for kind in interval_ops.KINDS}}

@@ -11,6 +11,7 @@ its own `Fixed` format (word length, exponent, rounding, overflow):
     requantize  y = x shifted to the output exponent, rounded and saturated/wrapped
     lut         y = table[x & (2^bits - 1)]          (the word's bit pattern is the address)
     argmax      y = index of the largest x (attrs.ties: first = the lowest index wins)
+    argmin      y = index of the smallest x (the lowest index of equal minima)
 
 and the CNN's ops on (C, H, W) tensors, whose exact integer semantics `cnn_ops` states:
 
@@ -24,7 +25,8 @@ and the CNN's ops on (C, H, W) tensors, whose exact integer semantics `cnn_ops` 
                 accelerator's fused output buffer; the same words as the three apart)
 
 and the threshold classifier's `interval_votes` (`interval_ops`): per class, how many
-features lie in its trained intervals.
+features lie in its trained intervals, or its `interval_distance`: per class, how far the
+features lie outside them in units of each interval's width (with a rank, for `argmin`).
 
 `check` verifies for these the attributes, the output tensor's shape and the format rules.
 
@@ -43,8 +45,8 @@ from toolchain import artifacts
 from toolchain.errors import UserError
 from toolchain.fixedpoint.format import Fixed
 
-OPS = ("offset", "dense", "requantize", "lut", "argmax", "conv2d", "leaky", "maxpool", "upsample", "concat",
-       "conv_pool", "interval_votes")
+OPS = ("offset", "dense", "requantize", "lut", "argmax", "argmin", "conv2d", "leaky", "maxpool", "upsample",
+       "concat", "conv_pool", "interval_votes", "interval_distance")
 VERSION = 1
 
 
@@ -159,7 +161,7 @@ class IntegerGraph:
             for role, pname in op.params.items():
                 if pname not in self.params:
                     return f"op {op.name}: parameter {pname} ({role}) is missing"
-            if op.kind == interval_ops.KIND:
+            if op.kind in interval_ops.KINDS:
                 problem = interval_ops.check_op(op, self.tensors, self.params)
                 if problem:
                     return problem

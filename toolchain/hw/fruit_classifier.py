@@ -7,11 +7,18 @@
                the bounds are the threshold ROMs `threshold_low` and `threshold_high`,
                (kinds, F) words of the feature format; hue's interval may wrap through 0
     class      argmax of the votes, ties to the lowest kind (a priority encoder)
+or, with the rule "nearest" (`train.threshold_classifier`):
+    distances  interval_distance: per kind, the steps outside each interval times the weight
+               ROM `threshold_weight` (about 2^10 / the interval's width), summed, times the
+               number of kinds plus the kind's rank by name (ROM `class_rank`: all keys differ)
+    class      argmin of the distances: the nearest kind, whatever order the kinds are listed in
 
 The trained intervals are integers already, so quantizing loses nothing: a bound below 0
 becomes 0 and one above the largest word becomes the largest word, and a feature value
 above the largest word is sent as the largest word (`feature_words`). The graph then
-decides exactly as `train.threshold_classifier.predict` on every value the bus can carry.
+decides exactly as `train.threshold_classifier.predict` on every value the bus can carry
+(the pipeline trains and predicts on bus words, so the "nearest" rule's distances are the
+hardware's too).
 
 The front end's settings and constants (luma weights, threshold rule, erosion counts,
 perimeter constant, light normalisation) go into the graph's `front_end` description, so
@@ -27,6 +34,8 @@ from toolchain.features import fruit_vision
 from toolchain.features.fruit_dataset import FEATURES, FrontEnd
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
+from toolchain.fixedpoint import interval_ops
+from toolchain.train import threshold_classifier as tc
 from toolchain.train.threshold_classifier import HUE, Intervals
 
 _FOREGROUND = ("Y' = Y, or with smooth 1 the 3x3 sum of Y (zero outside the frame), for frame and background alike; "
@@ -98,27 +107,43 @@ def front_end(front: FrontEnd) -> dict:
 
 
 def build_graph(intervals: Intervals, front: FrontEnd, feature_bits: int) -> IntegerGraph:
-    """The classifier's graph: feature words -> interval votes -> priority-encoded kind."""
+    """The classifier's graph: feature words -> interval votes -> priority-encoded kind (rule
+    "priority"), or -> interval distances -> the nearest kind (rule "nearest")."""
     if list(intervals.features) != list(FEATURES):
         raise ValueError(f"intervals over {intervals.features}, the bus carries {list(FEATURES)}")
     fmt = feature_format(feature_bits)
     kinds, count = len(intervals.classes), len(FEATURES)
     low = feature_words(intervals.low, feature_bits)
     high = feature_words(intervals.high, feature_bits)
-    vote_bits = max(1, int(count).bit_length())
     class_bits = max(1, int(kinds - 1).bit_length())
-    tensors = {"features": Tensor(fmt, (count,)), "votes": Tensor(feature_format(vote_bits), (kinds,)),
-               "class": Tensor(feature_format(class_bits), ())}
+    tensors = {"features": Tensor(fmt, (count,)), "class": Tensor(feature_format(class_bits), ())}
     params = {"threshold_low": Param(fmt, low), "threshold_high": Param(fmt, high)}
-    ops = [Op("vote", "interval_votes", ["features"], "votes",
-              {"low": "threshold_low", "high": "threshold_high"}, {"wrap": [FEATURES.index(HUE)]}),
-           Op("decide", "argmax", ["votes"], "class", attrs={"ties": "first"})]
+    notes = {"threshold_low": "lowest value of each kind's interval, row = kind, field = feature",
+             "threshold_high": "highest value of each kind's interval (hue: below low = through 0)"}
+    wrap = [FEATURES.index(HUE)]
+    if intervals.rule == "nearest":
+        clipped = Intervals(intervals.classes, intervals.features, low, high, intervals.rule)
+        weight = tc.weights(clipped)
+        params["threshold_weight"] = Param(feature_format(max(1, int(weight.max()).bit_length())), weight)
+        notes["threshold_weight"] = (f"each interval's weight, max(1, round(2^{tc.WEIGHT_SHIFT} / width)): a step "
+                                     f"outside it costs this much distance")
+        params["class_rank"] = Param(feature_format(class_bits), tc.ranks(intervals.classes))
+        notes["class_rank"] = "each kind's place when the names are sorted: of equal distances the first name wins"
+        op = Op("distance", interval_ops.DISTANCE, ["features"], "distances",
+                {"low": "threshold_low", "high": "threshold_high", "weight": "threshold_weight", "rank": "class_rank"},
+                {"wrap": wrap, "period": tc.HUE_PERIOD})
+        largest = interval_ops.largest_key(op, Tensor(fmt, (count,)), low, weight)
+        tensors["distances"] = Tensor(feature_format(max(1, largest.bit_length())), (kinds,))
+        ops = [op, Op("decide", "argmin", ["distances"], "class")]
+    else:
+        tensors["votes"] = Tensor(feature_format(max(1, int(count).bit_length())), (kinds,))
+        ops = [Op("vote", "interval_votes", ["features"], "votes",
+                  {"low": "threshold_low", "high": "threshold_high"}, {"wrap": wrap}),
+               Op("decide", "argmax", ["votes"], "class", attrs={"ties": "first"})]
     meta = {
         "family": "fruit_sorter", "classes": list(intervals.classes), "features": list(FEATURES),
-        "class_codes": {kind: i for i, kind in enumerate(intervals.classes)},
-        "param_notes": {"threshold_low": "lowest value of each kind's interval, row = kind, field = feature",
-                        "threshold_high": "highest value of each kind's interval (hue: below low = through 0)"},
-        "front_end": front_end(front),
+        "rule": intervals.rule, "class_codes": {kind: i for i, kind in enumerate(intervals.classes)},
+        "param_notes": notes, "front_end": front_end(front),
     }
     graph = IntegerGraph(["features"], ["class"], tensors, params, ops, meta)
     problem = graph.check()

@@ -122,6 +122,13 @@ SCHEMA = Section(
     ),
     train=Section(
         "the threshold classifier: per kind and feature an interval from the training split",
+        rule=Key(str, "nearest", "how the intervals decide: nearest (the kind whose intervals lie nearest, in units "
+                 "of each interval's width; ties to the name that sorts first) or priority (the paper's: most "
+                 "features inside, ties to the kind listed first)", choices=("nearest", "priority")),
+        bounds=Key(str, "learned", "learned (start from the quantiles below, then move each bound where more "
+                   "training fruits are named right) or quantile (the quantiles alone, the paper's way)",
+                   choices=("learned", "quantile")),
+        passes=Key(int, 3, "rounds of bound moves for bounds: learned", low=1, high=20),
         trim=Key(float, 0.01, "fraction of a kind's training values left out at each end", low=0.0, high=0.45),
         margin=Key(float, 0.15, "the interval widened by this fraction of its width on each side (at least one "
                    "step)", low=0.0),
@@ -130,7 +137,8 @@ SCHEMA = Section(
         neighbours=Key(int, 3, "k of the k-nearest-neighbour baseline", low=1),
     ),
     quantize=Section(
-        "the classifier's integer graph: feature words, threshold ROM, votes, priority encoder",
+        "the classifier's integer graph: feature words, threshold ROMs, then votes and a priority encoder, or "
+        "distances and the nearest kind",
         feature_bits=Key(int, 12, "word length of a feature on the bus and of a threshold ROM field (unsigned); "
                          "a larger feature value is sent as the largest word", low=9, high=32),
     ),

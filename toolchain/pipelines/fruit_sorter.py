@@ -47,7 +47,7 @@ from toolchain.train.feature_baselines import DecisionTree, NearestNeighbours
 __all__ = ["SCHEMA", "COMMANDS"]
 
 _DATA = ("seed", "data.path", "data.kinds", "data.scenes")
-_TRAIN = _DATA + ("data.split", "features", "train")
+_TRAIN = _DATA + ("data.split", "features", "train", "quantize.feature_bits")   # it trains on bus words
 _QUANTIZE = _TRAIN + ("quantize",)
 STAGES = provenance.Stages({
     "data": _DATA, "train": _TRAIN, "eval": _TRAIN, "quantize": _QUANTIZE,
@@ -151,6 +151,12 @@ def data(recipe, out: Path) -> str:
             f"kinds at {root}{skipped}")
 
 
+def _bus(recipe, values: np.ndarray) -> np.ndarray:
+    """Feature rows as the classifier's bus carries them (a value above the largest word is that
+    word): the classifier is trained and scored on these, as the hardware sees them."""
+    return fruit_classifier.feature_words(values, recipe.quantize.feature_bits)
+
+
 def _table(intervals: tc.Intervals, fraction_bits: int) -> list[str]:
     return tc.table(intervals, {f: 1 << fraction_bits for f in _FRACTIONS})
 
@@ -171,8 +177,9 @@ def train(recipe, out: Path) -> str:
     if empty:
         raise UserError(f"{root}: the training split ({len(split['train'])} scenes) has no fruit of "
                         f"{', '.join(empty)} that the front end finds alone; add scenes or change data.kinds")
-    fitted = tc.fit(train_rows.values, train_rows.labels, kinds, list(FEATURES), recipe.train.trim,
-                    recipe.train.margin)
+    t = recipe.train
+    fitted = tc.fit(_bus(recipe, train_rows.values), train_rows.labels, kinds, list(FEATURES), t.trim, t.margin,
+                    t.rule, t.bounds, t.passes, top=(1 << recipe.quantize.feature_bits) - 1)
     classifier = {"fraction_bits": recipe.features.fraction_bits,
                   "front_end": fruit_classifier.front_end(front_end(recipe))["settings"], **fitted.to_dict()}
     artifacts.write_json(folder / "classifier.json", classifier)
@@ -181,11 +188,11 @@ def train(recipe, out: Path) -> str:
                  for part in ("values", "labels", "missed_labels")}))
 
     test = rows["test"]
-    report = _scored(test, tc.predict(test.values, fitted), kinds)
+    report = _scored(test, tc.predict(_bus(recipe, test.values), fitted), kinds)
     table = _table(fitted, recipe.features.fraction_bits)
     report.update({
-        "split_accuracy": {name: _scored(r, tc.predict(r.values, fitted), kinds)["accuracy"] if len(r.labels) or
-                           len(r.missed_labels) else None for name, r in rows.items()},
+        "split_accuracy": {name: _scored(r, tc.predict(_bus(recipe, r.values), fitted), kinds)["accuracy"]
+                           if len(r.labels) or len(r.missed_labels) else None for name, r in rows.items()},
         "table": table, "intervals": fitted.to_dict()["intervals"],
         "table5": {k: {"toolchain": report["per_class"][k]["accuracy"], "paper": PAPER_TABLE5.get(k)} for k in kinds},
         "paper_accuracy": PAPER_ACCURACY,
@@ -256,7 +263,7 @@ def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
     intervals = load_classifier(recipe, out)
     rows, suffix, what = _evaluation_set(recipe, out, data_dir)
     folder = out / f"eval{suffix}"
-    report = _scored(rows, tc.predict(rows.values, intervals), intervals.classes)
+    report = _scored(rows, tc.predict(_bus(recipe, rows.values), intervals), intervals.classes)
     report.update({"data": what, "front_end": _front_end_counts(rows)})
     if recipe.train.baselines:          # on the same rows, so that a --data folder is compared too
         train_values, train_labels = saved_rows(out, "train")
@@ -293,7 +300,8 @@ class Deployment:
         graph = fruit_classifier.build_graph(intervals, front_end(recipe), bits)
         values, _ = saved_rows(out, "train")
         deployed = engine.run(graph, {"features": fruit_classifier.feature_words(values, bits)})
-        agreement = float((deployed.words("class") == tc.predict(values, intervals)).mean()) if len(values) else 1.0
+        agreement = (float((deployed.words("class") == tc.predict(_bus(recipe, values), intervals)).mean())
+                     if len(values) else 1.0)
         top = (1 << bits) - 1
         clamped = int((intervals.low < 0).sum() + (intervals.high > top).sum())
         metrics = {"formats": {name: str(t.format) for name, t in graph.tensors.items()}
@@ -338,7 +346,7 @@ class Deployment:
         bits = graph.tensors["features"].format.bits
         run_ = engine.run(graph, {"features": fruit_classifier.feature_words(rows.values, bits)})
         deployed = run_.words("class").astype(np.int64)
-        trained = tc.predict(rows.values, intervals)
+        trained = tc.predict(_bus(recipe, rows.values), intervals)
         agreement = float((deployed == trained).mean()) if len(trained) else 1.0
         deployed_report = _scored(rows, deployed, kinds)
         trained_report = _scored(rows, trained, kinds)
