@@ -85,7 +85,7 @@ from toolchain.parallel import ordered_map
 
 KINDS = ("red_apple", "green_apple", "banana", "yellow_mango", "green_mango", "green_pear", "yellow_pear",
          "orange", "dragon_fruit", "grape", "kiwifruit", "fig", "mangosteen")
-STYLES = ("lab", "shifted")
+STYLES = ("lab", "shifted", "belt")     # belt: the held-out renderer of `belt_scenes`
 RED = ((0, 15), (300, 359))
 
 # Table 2 of the paper (fruit colour H, S, V thresholds): hue in degrees 0..359 as unions of
@@ -527,6 +527,9 @@ def scene_pair(index: int, seed: int, width: int = 320, height: int = 240, style
     """Scene `index` of `write_dataset(..., seed, ...)` before its JPEG encoding: (background,
     frame, objects with their masks as `render_pair` gives them, whether they touch, the JPEG
     quality it is stored at)."""
+    if style == "belt":                 # the independent renderer, after the same tables
+        from toolchain.data import belt_scenes
+        return belt_scenes.scene_pair(index, seed, width, height, kinds, per_scene, touching, (TABLE2, TABLE3))
     rng = np.random.default_rng([seed, index])
     count = int(rng.integers(per_scene[0], per_scene[1] + 1))
     chosen = [kinds[int(k)] for k in rng.integers(0, len(kinds), count)]
@@ -545,6 +548,13 @@ def _render_scene(job):
               "objects": [{"kind": o["kind"], "box": o["box"], "centre": o["centre"]} for o in objects]}
     return (cv2.imencode(".jpg", background, encode)[1].tobytes(), cv2.imencode(".jpg", frame, encode)[1].tobytes(),
             labels)
+
+
+def _generator_card(style: str) -> dict:
+    if style == "belt":
+        from toolchain.data import belt_scenes
+        return belt_scenes.CARD
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(_STYLE[style]).items()}
 
 
 def write_dataset(folder: Path, count: int, seed: int, width: int = 320, height: int = 240, style: str = "lab",
@@ -586,8 +596,7 @@ def write_dataset(folder: Path, count: int, seed: int, width: int = 320, height:
         "size": [width, height],
         "style": style,
         "seed": seed,
-        "generator": {k: list(v) if isinstance(v, tuple) else v
-                      for k, v in dataclasses.asdict(_STYLE[style]).items()},
+        "generator": _generator_card(style),
         "shape_exceptions": dict(SHAPE_EXCEPTIONS),
     }
     with staged_folder(folder) as tmp:

@@ -74,7 +74,9 @@ SCHEMA = Section(
             height=Key(int, 240, "frame height, pixels", low=96),
             per_scene=Key(list, [1, 4], "fewest and most fruits per scene", of=int, length=2, low=1),
             touching=Key(float, 0.2, "fraction of scenes whose fruits touch each other", low=0.0, high=1.0),
-            style=Key(str, "lab", "look: lab (training) or shifted (other light, camera, belt wear)",
+            style=Key(str, "lab", "look: lab (training), shifted (other light, camera, belt wear) or belt (the "
+                      "independent renderer of data/belt_scenes.py, held out of every tuning; set features.platform "
+                      "to its belt, 152 160 172)",
                       choices=tuple(STYLES)),
         ),
     ),
