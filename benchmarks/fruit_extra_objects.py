@@ -20,6 +20,7 @@ from collections import Counter
 from pathlib import Path
 
 from toolchain.data import fruit_scenes
+from toolchain.errors import UserError
 from toolchain.features.fruit_dataset import FrontEnd, labelled_rows, read_scene
 
 
@@ -38,11 +39,16 @@ def main() -> None:
     args = parser.parse_args()
     if args.scenes < 1:
         parser.error("--scenes must be at least 1")
+    if any("=" not in item for item in args.set):
+        parser.error("--set takes FIELD=VALUE")
     fields = {key: int(value) if value.lstrip("-").isdigit() else value
               for key, value in (item.split("=", 1) for item in args.set)}
     if args.platform:
         fields["platform"] = tuple(args.platform)
-    front = FrontEnd(**fields)
+    try:
+        front = FrontEnd(**fields)
+    except (TypeError, UserError) as exc:    # a field FrontEnd does not have, or a value it refuses
+        parser.error(f"--set: {exc}")
     kinds = list(fruit_scenes.KINDS)
     with tempfile.TemporaryDirectory() as work:
         root = Path(work) / "scenes"

@@ -207,7 +207,7 @@ def _place(rng, mask: np.ndarray, occupied: np.ndarray, touch: bool, placed: lis
     grown = cv2.dilate(occupied, np.ones((5, 5), np.uint8))
     for _ in range(200):
         if touch:
-            kind, px, py, other = placed[int(rng.integers(0, len(placed)))]
+            _, px, py, other = placed[int(rng.integers(0, len(placed)))]
             angle = rng.uniform(0, 2 * np.pi)
             reach = (other.shape[0] + size) / 2 * 0.62
             x0 = int(px + other.shape[0] / 2 + reach * np.cos(angle) - size / 2)

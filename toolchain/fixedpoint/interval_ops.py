@@ -94,35 +94,35 @@ def largest_key(op, x, low: np.ndarray, weight: np.ndarray) -> int:
     return int((weight.astype(object) * far.astype(object)).sum(axis=1).max()) * classes + classes - 1
 
 
+def _inside(op, v, low, high):
+    """(N, C, F) bool: each word within each class's interval; a wrapping feature's interval
+    with low > high holds v >= low or v <= high. Also: the (F,) wrap mask."""
+    wrap = np.zeros(low.shape[1], bool)
+    wrap[op.attrs.get("wrap", [])] = True
+    through = torch.as_tensor(wrap)[None, :] & (low > high)
+    return torch.where(through, (v >= low) | (v <= high), (v >= low) & (v <= high)), wrap
+
+
 def kernel(graph, op, args, fmt):
     if op.kind == DISTANCE:
         return _distance(graph, op, args)
     (x,) = args
     low = torch.as_tensor(graph.param(op, "low").words).to(x.dtype)
     high = torch.as_tensor(graph.param(op, "high").words).to(x.dtype)
-    v = x[:, None, :]                                      # (N, 1, F) against (C, F)
-    inside = (v >= low) & (v <= high)
-    wrap = np.zeros(low.shape[1], bool)
-    wrap[op.attrs.get("wrap", [])] = True
-    through = torch.as_tensor(wrap)[None, :] & (low > high)
-    inside = torch.where(through, (v >= low) | (v <= high), inside)
+    inside, _ = _inside(op, x[:, None, :], low, high)        # (N, 1, F) against (C, F)
     return inside.sum(dim=-1).to(torch.float32), 0
 
 
 def _distance(graph, op, args):
     (x,) = args
-    x = x.to(torch.int64)
     low = torch.as_tensor(graph.param(op, "low").words)
     high = torch.as_tensor(graph.param(op, "high").words)
     weight = torch.as_tensor(graph.param(op, "weight").words)
-    v = x[:, None, :]
+    v = x.to(torch.int64)[:, None, :]
     plain = torch.clamp(torch.maximum(low - v, v - high), min=0)
-    wrap = np.zeros(low.shape[1], bool)
-    wrap[op.attrs.get("wrap", [])] = True
+    inside, wrap = _inside(op, v, low, high)
     if wrap.any():
         period = op.attrs["period"]
-        inside = (v >= low) & (v <= high)
-        inside = torch.where(low > high, (v >= low) | (v <= high), inside)
         around = torch.where(inside, 0, torch.minimum((low - v) % period, (v - high) % period))
         plain = torch.where(torch.as_tensor(wrap)[None, None, :], around, plain)
     classes = low.shape[0]
