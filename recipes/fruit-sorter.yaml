@@ -36,6 +36,7 @@ data:
   # fruit kinds in class order (the classifier's outputs, the threshold ROMs' rows):
   kinds: [red_apple, green_apple, banana, yellow_mango, green_mango, green_pear, yellow_pear, orange, dragon_fruit, grape, kiwifruit, fig, mangosteen]  # class order
   split: [0.6, 0.2, 0.2]   # train / validation / test fractions, by scene
+  test_path: null          # a folder that is the test split whole (then the split's test fraction is 0)
   scenes:
     count: 500             # scene pairs rendered (about 1250 fruits)
     width: 320             # frame width, pixels
@@ -54,6 +55,11 @@ features:
   split: dynamics          # dynamics (a core per lasting branch of the erosion tree) or depth (one erosion depth)
   dynamic: 2               # levels a branch must last to be a fruit of its own (split: dynamics)
   distance: octagon        # erosion of split dynamics: octagon (cross and square in turn) or square
+  core: 5                  # erosion level a branch must reach to be a fruit of its own (a bract cut off does not)
+  join: 60                 # rejoin touching pieces whose neck reaches this % of the thinner one's depth and whose colours are alike; 0 = off
+  join_hue: 8              # most hue difference (degrees) of pieces to join
+  join_saturation: 12      # most saturation difference (0..255)
+  join_value: 16           # most value difference (0..255)
   light: platform          # colour against the platform under the object (platform) or raw (none)
   platform: [208, 204, 196]   # R, G, B of the platform under the reference light
   drift: outside           # also correct the light change between background and frame (outside) or not (none)
@@ -63,7 +69,7 @@ features:
   reclaim: 6               # steps around each object where a "shadow" pixel nearer the object's chromaticity joins it; 0 = off
   smooth: 1                # 1: foreground and shadow tests on 3x3 sums of Y; 0: per pixel
   rim: 3                   # outer pixel rings of each object left out of its colour sums
-  colour: 48               # foreground also where the chromaticity changes by more than this / 256; 0 = off
+  colour: 24               # foreground also where the chromaticity changes by more than this / 256; 0 = off
 
 train:
   rule: nearest            # nearest: the kind whose intervals lie nearest (in interval widths); priority: the paper's votes

@@ -121,6 +121,32 @@ def test_reclaim_gives_a_pale_fruit_its_outer_part_and_leaves_a_shadow_out():
     assert reclaimed["box"][2] < 115                                             # the band stays out
 
 
+def _shifted_scenes(root, indices):
+    """Scenes `indices` of the shifted style, seed 1, as `toolchain data` writes them."""
+    for index in indices:
+        background, frame, labels = fruit_scenes._render_scene((index, 1, 320, 240, "shifted", fruit_scenes.KINDS,
+                                                               (1, 4), 0.2))
+        folder = root / f"{index:06d}"
+        folder.mkdir(parents=True)
+        (folder / "background.jpg").write_bytes(background)
+        (folder / "frame.jpg").write_bytes(frame)
+        (folder / "labels.json").write_text(json.dumps(labels))
+
+
+def test_join_and_core_keep_pale_fruits_whole_in_shifted_scenes(tmp_path):
+    """Scenes 41 and 101 of the shifted style (seed 1): pale bananas and yellow mangoes that the
+    separation cuts at a notch. Without `join` and `core` (and with the older colour test at 48)
+    they leave 6 extra objects, and the mango of scene 41 is lost (its centre lies between its
+    pieces); with the defaults every fruit is one row and there is no extra object."""
+    _shifted_scenes(tmp_path, (41, 101))
+    kinds = list(fruit_scenes.KINDS)
+    before = labelled_rows(tmp_path, kinds, FrontEnd(join=0, core=0, colour=48))
+    after = labelled_rows(tmp_path, kinds, FrontEnd())
+    assert len(before.unlabelled) == 6 and before.misses == ["000041: yellow_mango (no object)"]
+    assert not after.unlabelled and not after.misses and len(after.labels) == len(before.labels) + 1
+    assert FrontEnd().join == 60 and len(labelled_rows(tmp_path, kinds, FrontEnd(join=0)).unlabelled) > 0
+
+
 def test_front_end_settings_are_checked():
     with pytest.raises(UserError, match="light"):
         FrontEnd(light="sun")

@@ -185,7 +185,8 @@ def test_scene_objects_equal_the_whole_frame_front_end(monkeypatch):
     assert any(len(rows) > 1 for got in new for _, rows in got)
 
 
-# ---- the whole-frame formulations before the memory bound, verbatim (less their docstrings) ----
+# ---- the whole-frame formulations before the memory bound, verbatim (less their docstrings; the
+# markers with the later `core` rule, one condition, so that the comparison covers it) ----
 
 def old_luma(rgb: np.ndarray) -> np.ndarray:
     r, g, b = (rgb[..., i].astype(np.int32) for i in range(3))
@@ -265,7 +266,8 @@ def old_reclaim(labels: np.ndarray, rgb_frame: np.ndarray, rgb_background: np.nd
     return out
 
 
-def old_markers(mask: np.ndarray, depth: int, dynamic: int, shape: str = "square") -> tuple[np.ndarray, list[int]]:
+def old_markers(mask: np.ndarray, depth: int, dynamic: int, shape: str = "square",
+                core: int = 0) -> tuple[np.ndarray, list[int]]:
     levels = fv.erosion_levels(mask, depth, shape)
     if not levels:
         return np.zeros(np.shape(mask), np.int32), []
@@ -291,7 +293,8 @@ def old_markers(mask: np.ndarray, depth: int, dynamic: int, shape: str = "square
     while todo:
         k, c = todo.pop()
         kids = children[k][c]
-        lasting = kids if len(kids) == 1 else [d for d in kids if top[k + 1][d] - k >= dynamic]
+        lasting = kids if len(kids) == 1 else [d for d in kids
+                                               if top[k + 1][d] - k >= dynamic and top[k + 1][d] >= core]
         if len(lasting) >= 2:
             todo += [(k + 1, d) for d in lasting]
         elif len(lasting) == 1:
@@ -325,10 +328,11 @@ def old_flood(seeds: np.ndarray, seed_levels: list[int], mask: np.ndarray, shape
     return out
 
 
-def old_separate_by_dynamics(mask: np.ndarray, depth: int, dynamic: int, min_area: int, shape: str = "square") -> np.ndarray:
+def old_separate_by_dynamics(mask: np.ndarray, depth: int, dynamic: int, min_area: int, shape: str = "square",
+                             core: int = 0) -> np.ndarray:
     if depth <= 0:
         return fv.objects(mask, min_area)
-    seeds, seed_levels = old_markers(mask, depth, dynamic, shape)
+    seeds, seed_levels = old_markers(mask, depth, dynamic, shape, core)
     grown = old_flood(seeds, seed_levels, mask, shape)
     return old_raster_order(grown, int(grown.max(initial=0)) + 1, min_area)
 

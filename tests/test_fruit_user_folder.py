@@ -8,6 +8,7 @@ two `--data` folders of one last name keep their results apart; `validate` count
 """
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -117,6 +118,39 @@ def test_validate_counts_the_scenes_of_data_path_against_the_split(smoke_runs, c
     code, out, err = cli(capsys, "validate", RECIPE, f"data.path={scenes}", "data.split=[0.9,0.1,0.0]")
     assert code == 2 and errors(err) == [
         f"error: override 'data.split=[0.9,0.1,0.0]': data.split: [0.9, 0.1, 0.0] of the 120 scene folders of "
-        f"data.path leaves test without scenes ({{'train': 108, 'val': 12, 'test': 0}}); to score another folder "
-        f"whole, train on this one and run `eval --data` / `verify --data` on the other"]
+        f"data.path leaves test without scenes ({{'train': 108, 'val': 12, 'test': 0}}); to test on another folder "
+        f"whole, set data.test_path to it and the test fraction to 0"]
     assert cli(capsys, "validate", RECIPE, f"data.path={scenes}")[0] == 0
+
+
+def test_train_on_one_folder_and_test_on_another(smoke_runs, tmp_path, capsys):
+    """data.test_path is the test split whole: train and verify score its every scene, the
+    split's test fraction must be 0, and a folder without scenes is refused before any stage."""
+    run = smoke_runs("fruit")
+    scenes = sorted(p.name for p in (run / "data" / "scenes").iterdir() if p.is_dir())
+    train, test = tmp_path / "mine", tmp_path / "other"
+    for name in scenes[:40]:
+        shutil.copytree(run / "data" / "scenes" / name, train / name)
+    for name in scenes[40:46]:
+        shutil.copytree(run / "data" / "scenes" / name, test / name)
+    keys = [f"data.path={train}", f"data.test_path={test}"]
+    code, out, err = cli(capsys, "validate", RECIPE, *keys)
+    assert code == 2 and errors(err) == [
+        f"error: {RECIPE.parent / 'fruit-sorter.yaml'}:38: data.split: [0.6, 0.2, 0.2] gives a test fraction, but data.test_path is the test "
+        f"split; set the third fraction to 0"]
+    (tmp_path / "empty").mkdir()
+    code, out, err = cli(capsys, "validate", RECIPE, f"data.path={train}", f"data.test_path={tmp_path / 'empty'}",
+                         "data.split=[0.8,0.2,0]")
+    (line,) = errors(err)
+    assert code == 2 and line.startswith("error: override 'data.test_path=") and line.endswith(
+        f": data.test_path: {tmp_path / 'empty'}: holds no scene folder (background, frame, labels.json; see "
+        f"datasets/README.md)")
+    out_dir = tmp_path / "run"
+    code, out, err = cli(capsys, "run", RECIPE, "--out", out_dir, *keys, "data.split=[0.8,0.2,0]")
+    assert code in (0, 1), err                 # 1: the smoke gate may fail on so few scenes
+    fruits = sum(len(json.loads((test / name / "labels.json").read_text())["objects"]) for name in scenes[40:46])
+    trained = json.loads((out_dir / "train" / "metrics.json").read_text())
+    verified = json.loads((out_dir / "verify" / "metrics.json").read_text())
+    assert trained["count"] == verified["count"] == fruits
+    assert trained["front_end"]["test"]["scenes"] == verified["front_end"]["scenes"] == 6
+    assert trained["front_end"]["train"]["scenes"] + trained["front_end"]["val"]["scenes"] == 40

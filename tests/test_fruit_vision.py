@@ -434,7 +434,7 @@ def test_light_correction_by_hand():
     assert bright[0]["rgb"] == [255, 255, 255]                               # clamped
 
 
-def literal_markers(mask, depth, dynamic, shape="square"):
+def literal_markers(mask, depth, dynamic, shape="square", core=0):
     """The marker rule of the module text, written out: per level the components (literal raster
     labels), each child's last level by walking down, the walk from each component of the mask."""
     cross = [(0, -1), (-1, 0), (0, 0), (1, 0), (0, 1)]
@@ -457,7 +457,8 @@ def literal_markers(mask, depth, dynamic, shape="square"):
 
     def walk(k, c):
         kids = sorted(set(np.unique(comps[k + 1][comps[k] == c])) - {0}) if k + 1 < len(levels) else []
-        lasting = kids if len(kids) == 1 else [d for d in kids if last(k + 1, d) - k >= dynamic]
+        lasting = kids if len(kids) == 1 else [d for d in kids if last(k + 1, d) - k >= dynamic
+                                               and last(k + 1, d) >= core]
         if len(lasting) >= 2:
             for d in lasting:
                 walk(k + 1, d)
@@ -514,9 +515,9 @@ def test_markers_and_flood_equal_the_literal_rule(seed, shape):
     for _ in range(6):
         cv2.circle(mask, tuple(int(v) for v in rng.integers(4, 44, 2)), int(rng.integers(2, 9)), 1, -1)
     mask |= (rng.random(mask.shape) < 0.03).astype(np.uint8)
-    for depth, dynamic in ((6, 1), (10, 2), (3, 0)):
-        seeds, levels = fv.markers(mask, depth, dynamic, shape)
-        want_seeds, want_levels = literal_markers(mask, depth, dynamic, shape)
+    for depth, dynamic, core in ((6, 1, 0), (10, 2, 0), (3, 0, 0), (10, 1, 3), (10, 2, 5)):
+        seeds, levels = fv.markers(mask, depth, dynamic, shape, core)
+        want_seeds, want_levels = literal_markers(mask, depth, dynamic, shape, core)
         assert seeds.tolist() == want_seeds.tolist() and levels == want_levels
         assert fv.flood(seeds, levels, mask, shape).tolist() == literal_flood(seeds, levels, mask, shape).tolist()
 
@@ -550,6 +551,105 @@ def test_separation_by_dynamics_on_hand_made_shapes(shape):
     assert split.max() == 2 and ((split > 0) == (pair > 0)).all()
     assert (split[:, 36:] != 1).all() and (split[:, :32] != 2).all()
     assert fv.separate_by_dynamics(pair, 0, 2, 1, shape).tolist() == fv.objects(pair, 1).tolist()
+
+
+@pytest.mark.parametrize("shape", ["square", "octagon"])
+def test_a_branch_thinner_than_the_core_is_not_a_fruit(shape):
+    """A disk with a small knob on a neck 3 pixels wide: the knob lasts the dynamic (split off
+    without `core`), but its core reaches only level 2 or 3, so with core 5 the walk ignores it
+    and the flood gives its pixels to the disk."""
+    knob = np.zeros((40, 60), np.uint8)
+    cv2.circle(knob, (18, 20), 14, 1, -1)              # columns 4..32
+    knob[19:22, 33:38] = 1                             # the neck
+    cv2.circle(knob, (42, 20), 5, 1, -1)               # columns 37..47
+    top = len(fv.erosion_levels(knob[:, 36:], 16, shape)) - 1     # the knob's own deepest level
+    assert 2 <= top < 5
+    assert fv.separate_by_dynamics(knob, 16, 2, 1, shape).max() == 2
+    assert fv.separate_by_dynamics(knob, 16, 2, 1, shape, core=top).max() == 2
+    whole = fv.separate_by_dynamics(knob, 16, 2, 1, shape, core=top + 1)
+    assert whole.max() == 1 and ((whole > 0) == (knob > 0)).all()
+
+
+def literal_join(labels, mask, colours, percent, alike, shape):
+    """`join` written from its docstring: each pixel's level by counting the whole frame's erosion
+    levels holding it, every 4-neighbour pair of pixels of two regions, joined pairs merged
+    until nothing changes, then renumbered in raster order of the first pixel."""
+    levels = fv.erosion_levels(mask, 254, shape)
+    h, w = labels.shape
+    level = [[sum(int(lv[y, x]) for lv in levels) for x in range(w)] for y in range(h)]
+    deepest, neck = {}, {}
+    for y in range(h):
+        for x in range(w):
+            a = int(labels[y, x])
+            if a:
+                deepest[a] = max(deepest.get(a, 0), level[y][x])
+            for yy, xx in ((y, x + 1), (y + 1, x)):
+                if yy < h and xx < w and a and labels[yy, xx] and labels[yy, xx] != a:
+                    pair = tuple(sorted((a, int(labels[yy, xx]))))
+                    neck[pair] = max(neck.get(pair, 0), min(level[y][x], level[yy][xx]))
+    group = {a: a for a in deepest}
+    for (a, b), n in neck.items():
+        (ha, sa, va), (hb, sb, vb) = colours[a - 1], colours[b - 1]
+        turn = min(abs(ha - hb), 360 - abs(ha - hb))
+        if (percent and 100 * n >= percent * min(deepest[a], deepest[b]) and turn <= alike[0]
+                and abs(sa - sb) <= alike[1] and abs(va - vb) <= alike[2]):
+            old, new = max(group[a], group[b]), min(group[a], group[b])
+            group = {k: new if g == old else g for k, g in group.items()}
+    firsts = {}
+    for y in range(h):
+        for x in range(w):
+            if labels[y, x]:
+                firsts.setdefault(group[int(labels[y, x])], len(firsts) + 1)
+    return np.array([[firsts[group[int(v)]] if v else 0 for v in row] for row in labels], np.int32)
+
+
+@pytest.mark.parametrize("shape", ["square", "octagon"])
+def test_join_rejoins_the_pieces_of_one_fruit_and_keeps_touching_fruits_apart(shape):
+    """A banana-like bar cut across its middle (the neck is the bar's full width: 100% of its
+    depth) is one object again when the colours are alike, two when they are not; two disks
+    touching at a narrow neck stay two however alike; a third region far away keeps its place
+    in the raster order."""
+    mask = np.zeros((40, 90), np.uint8)
+    labels = np.zeros(mask.shape, np.int32)
+    mask[4:16, 4:60] = 1                                # the bar, 12 rows
+    labels[4:16, 4:30], labels[4:16, 30:60] = 1, 2
+    cv2.circle(mask, (15, 29), 9, 1, -1)
+    cv2.circle(mask, (34, 29), 9, 1, -1)                # two disks meeting in a narrow neck
+    disks = np.zeros(mask.shape, np.uint8)
+    cv2.circle(disks, (15, 29), 9, 1, -1)
+    labels[(disks > 0) & (labels == 0)] = 3
+    labels[(mask > 0) & (labels == 0)] = 4
+    mask[30:36, 70:80] = 1
+    labels[30:36, 70:80] = 5
+    assert fv.objects(mask, 1).max() == 3               # the bar, the disk pair, the block
+    same = [(60, 100, 200)] * 5
+    joined = fv.join(labels, mask, same, 60, (8, 12, 16), shape)
+    assert joined.max() == 4 and len(np.unique(joined[4:16, 4:60])) == 1
+    assert joined[29, 15] != joined[29, 34] and joined[4, 4] == 1 and joined[30, 70] == 4
+    assert joined.tolist() == literal_join(labels, mask, same, 60, (8, 12, 16), shape).tolist()
+    for other in ((69, 100, 200), (60, 113, 200), (60, 100, 183), (300, 100, 200)):   # one difference too many
+        colours = [(60, 100, 200), other, (60, 100, 200), (60, 100, 200), (60, 100, 200)]
+        apart = fv.join(labels, mask, colours, 60, (8, 12, 16), shape)
+        assert apart.max() == 5 and apart.tolist() == literal_join(labels, mask, colours, 60, (8, 12, 16), shape).tolist()
+    around = [(355, 100, 200), (3, 100, 200)] + same[2:]       # 8 degrees apart across 0
+    assert fv.join(labels, mask, around, 60, (8, 12, 16), shape).max() == 4
+    assert fv.join(labels, mask, same, 0, (8, 12, 16), shape).tolist() == labels.tolist()
+    assert fv.join(labels, mask, same, 101, (8, 12, 16), shape).max() == 5   # no neck is wider than the bar
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_join_equals_the_literal_rule_on_random_blobs(seed):
+    rng = np.random.default_rng(seed)
+    mask = np.zeros((40, 48), np.uint8)
+    for _ in range(7):
+        cv2.circle(mask, tuple(int(v) for v in rng.integers(4, 44, 2)), int(rng.integers(3, 10)), 1, -1)
+    labels = fv.separate_by_dynamics(mask, 16, 1, 1, "octagon")
+    count = int(labels.max())
+    colours = [tuple(int(v) for v in (rng.integers(0, 360), rng.integers(0, 40), rng.integers(0, 40)))
+               for _ in range(count)]
+    for percent in (30, 60, 90):
+        got = fv.join(labels, mask, colours, percent, (180, 20, 20), "octagon")
+        assert got.tolist() == literal_join(labels, mask, colours, percent, (180, 20, 20), "octagon").tolist()
 
 
 def test_interior_takes_off_the_rim_and_keeps_tiny_objects():

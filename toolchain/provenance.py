@@ -113,8 +113,10 @@ def data_suffix(data_dir: Path) -> str:
 
 
 def user_folders(recipe) -> tuple[Path, ...]:
-    """The user's own data folder a result is made from, whose listing `record` keeps (data.path)."""
-    return (Path(recipe.data.path),) if recipe.data.path else ()
+    """The user's own data folders a result is made from, whose listings `record` keeps (data.path,
+    and the fruit sorter's data.test_path)."""
+    data = recipe.data.to_dict()
+    return tuple(Path(data[key]) for key in ("path", "test_path") if data.get(key))
 
 
 def _read(folder: Path) -> dict | None:

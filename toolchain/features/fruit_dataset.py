@@ -77,7 +77,7 @@ class FrontEnd:
     shadow_chroma: int = 16
     # colour: foreground also where the chromaticity changes by more than colour / 256
     # (`fruit_vision.chromatic`), however small the change of level (0: off)
-    colour: int = 48
+    colour: int = 24
     # how touching fruits are split: "dynamics" erodes up to `separation` levels and keeps a core
     # per branch of the erosion tree lasting `dynamic` levels, flooded back level by level
     # (fruit_vision.separate_by_dynamics); "depth" keeps the cores of exactly `separation`
@@ -95,6 +95,17 @@ class FrontEnd:
     # each object of the cleaned mask, a pixel of the difference test's foreground joins the object when
     # its chromaticity is nearer the object's than the background's (`fruit_vision.reclaim`; 0: off)
     reclaim: int = 6
+    # a branch of the erosion tree must reach this level to be a fruit of its own ("dynamics"):
+    # the thinnest fruit's core (a grape's reaches 5 at 320 x 240); a bract or a stalk cut off
+    # at a notch does not
+    core: int = 5
+    # pieces of one pale fruit cut apart at a notch, joined again (`fruit_vision.join`): two
+    # touching regions whose neck reaches `join` % of the thinner one's deepest level and whose
+    # colours differ by at most join_hue degrees, join_saturation and join_value (0..255); 0: off
+    join: int = 60
+    join_hue: int = 8
+    join_saturation: int = 12
+    join_value: int = 16
 
     def __post_init__(self):
         if self.light not in LIGHTS:
@@ -110,7 +121,8 @@ class FrontEnd:
         if len(tuple(self.platform)) != 3 or not all(isinstance(v, int) and 0 < v <= 255 for v in self.platform):
             raise UserError(f"features.platform: three integers 1..255 (R, G, B), not {self.platform!r}")
         for name in ("threshold", "erosions", "dilations", "min_area", "fraction_bits", "separation", "shadow_depth",
-                     "shadow_chroma", "colour", "dynamic", "rim", "shadow_radius", "reclaim"):
+                     "shadow_chroma", "colour", "dynamic", "rim", "shadow_radius", "reclaim", "core", "join",
+                     "join_hue", "join_saturation", "join_value"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 0:
                 raise UserError(f"features.{name}: a whole number >= 0, not {getattr(self, name)!r}")
         if self.shadow_radius not in (1, 2):
@@ -155,12 +167,23 @@ def scene_objects(background_bgr: np.ndarray, frame_bgr: np.ndarray, front: Fron
         labels = fruit_vision.separate(mask, front.separation, front.min_area)
     else:
         labels = fruit_vision.separate_by_dynamics(mask, front.separation, front.dynamic, front.min_area,
-                                                     front.distance)
+                                                     front.distance, front.core)
+    rows = _rows(labels, rgb, background, found, mask, front)
+    if front.join and front.split == "dynamics":
+        joined = fruit_vision.join(labels, mask, [(r["hue"], r["saturation"], r["value"]) for r in rows], front.join,
+                                   (front.join_hue, front.join_saturation, front.join_value), front.distance)
+        if joined.max(initial=0) < labels.max(initial=0):
+            labels, rows = joined, _rows(joined, rgb, background, found, mask, front)
+    return labels, rows
+
+
+def _rows(labels, rgb, background, found, mask, front: FrontEnd) -> list[dict]:
+    """fruit_vision's feature rows of the labelled objects under the front end's light setting."""
     if front.light == "none":
-        return labels, fruit_vision.features(labels, rgb, front.fraction_bits, rim=front.rim)
+        return fruit_vision.features(labels, rgb, front.fraction_bits, rim=front.rim)
     outside = (found == 0) & (mask == 0) if front.drift == "outside" else None
-    return labels, fruit_vision.features(labels, rgb, front.fraction_bits, background, tuple(front.platform), outside,
-                                         front.rim)
+    return fruit_vision.features(labels, rgb, front.fraction_bits, background, tuple(front.platform), outside,
+                                 front.rim)
 
 
 def scene_features(background_bgr: np.ndarray, frame_bgr: np.ndarray, front: FrontEnd) -> list[dict]:

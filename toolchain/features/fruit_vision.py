@@ -38,7 +38,12 @@
                   changes, so that two fruits meet at the neck between them whatever their
                   sizes. Objects under `min_area` pixels are then dropped. The older fixed-depth
                   form (`separate`: the cores of exactly `times` erosions, grown back `times`
-                  steps) remains as the front end's split "depth".
+                  steps) remains as the front end's split "depth". A child must also reach
+                  level `core` to count (a bract cut off at a notch does not).
+    join          the pieces of one pale fruit that the separation cut at a notch, joined again
+                  (`join`): two touching regions whose neck reaches a percentage of the thinner
+                  one's deepest level and whose colours are alike (touching fruits meet at a
+                  narrow neck)
     sobel         |Gx| + |Gy| of the 3x3 Sobel kernels (the edge image the paper draws; the
                   L1 magnitude, as hardware adds rather than squares)
     objects       8-connected regions of the mask, labelled in raster order (the first pixel
@@ -412,7 +417,8 @@ def _level_depths(mask: np.ndarray, depth: int, shape: str = "square") -> tuple[
     return depths, count
 
 
-def markers(mask: np.ndarray, depth: int, dynamic: int, shape: str = "square") -> tuple[np.ndarray, list[int]]:
+def markers(mask: np.ndarray, depth: int, dynamic: int, shape: str = "square",
+            core: int = 0) -> tuple[np.ndarray, list[int]]:
     """The markers of touching fruits by dynamics (see the module text): (int32 image of markers
     1..n numbered in raster order of their first pixel, the erosion level of each marker).
 
@@ -420,9 +426,11 @@ def markers(mask: np.ndarray, depth: int, dynamic: int, shape: str = "square") -
     the 8-connected components of level k + 1 inside it. A child lasts from level k + 1 to its
     last level with a descendant (levels past `depth` are not computed). Walking down
     from each component of the mask: an only child is walked into; of several children, where
-    at least two last `dynamic` levels or more (top - k >= dynamic), each of those is walked on
-    as a fruit of its own and the others are ignored; where one does, the walk goes on into it;
-    where none does (or there are no children), the component itself is a marker."""
+    at least two last `dynamic` levels or more (top - k >= dynamic) and reach level `core` (a
+    fruit's core is at least that thick: a dragon fruit's bract or a stalk cut off at a notch is
+    not), each of those is walked on as a fruit of its own and the others are ignored; where one
+    does, the walk goes on into it; where none does (or there are no children), the component
+    itself is a marker."""
     depths, levels = _level_depths(mask, depth, shape)
     if not levels:
         return np.zeros(np.shape(mask), np.int32), []
@@ -456,7 +464,8 @@ def markers(mask: np.ndarray, depth: int, dynamic: int, shape: str = "square") -
     while todo:
         k, c = todo.pop()
         kids = children[k][c]
-        lasting = kids if len(kids) == 1 else [d for d in kids if top[k + 1][d] - k >= dynamic]
+        lasting = kids if len(kids) == 1 else [d for d in kids
+                                               if top[k + 1][d] - k >= dynamic and top[k + 1][d] >= core]
         if len(lasting) >= 2:
             todo += [(k + 1, d) for d in lasting]
         elif len(lasting) == 1:
@@ -508,9 +517,10 @@ def flood(seeds: np.ndarray, seed_levels: list[int], mask: np.ndarray, shape: st
     return out
 
 
-def separate_by_dynamics(mask: np.ndarray, depth: int, dynamic: int, min_area: int, shape: str = "square") -> np.ndarray:
+def separate_by_dynamics(mask: np.ndarray, depth: int, dynamic: int, min_area: int, shape: str = "square",
+                         core: int = 0) -> np.ndarray:
     """Objects of the mask with touching fruits split by `markers` (erosion up to `depth`,
-    dynamic `dynamic`) and `flood`; objects under `min_area` pixels dropped; numbered 1..n in
+    dynamic `dynamic`, branches reaching level `core`) and `flood`; objects under `min_area` pixels dropped; numbered 1..n in
     raster order of their first pixel, int32. `depth` 0 is `objects`."""
     if depth <= 0:
         return objects(mask, min_area)
@@ -528,7 +538,7 @@ def separate_by_dynamics(mask: np.ndarray, depth: int, dynamic: int, min_area: i
         x, y, w, h = (int(v) for v in boxes[part, :4])
         window = (slice(y, y + h), slice(x, x + w))
         alone = (parts[window] == part).astype(np.uint8)
-        seeds, seed_levels = markers(alone, depth, dynamic, shape)
+        seeds, seed_levels = markers(alone, depth, dynamic, shape, core)
         first = _first_pixels(seeds.ravel(), len(seed_levels) + 1)[1:]     # the markers' first pixels
         firsts.append((first // w + y) * mask.shape[1] + first % w + x)
         levels.append(seed_levels)
@@ -540,6 +550,67 @@ def separate_by_dynamics(mask: np.ndarray, depth: int, dynamic: int, min_area: i
     if total >= NO_LABEL:
         _too_many_markers(np.concatenate(firsts), np.concatenate([np.asarray(v, np.int64) for v in levels]))
     return _raster_order(grown, total + 1, min_area)
+
+
+def join(labels: np.ndarray, mask: np.ndarray, colours: list[tuple[int, int, int]], percent: int,
+         alike: tuple[int, int, int], shape: str = "square") -> np.ndarray:
+    """Pieces of one fruit that the separation cut apart at a notch of its outline, joined again
+    (int32, numbered 1..n in raster order of the first pixel; objects keep their pixels).
+
+    Within each 8-connected object of the mask, two labelled regions a and b that touch (a pixel
+    of each side by side, 4-neighbours) are joined when both hold:
+        the neck is wide: 100 n >= percent min(d_a, d_b), with d the deepest erosion level a
+        region reaches (levels of `erosion_levels` in `shape`, counted from 1: the mask pixel
+        itself; up to 254, not limited by the separation's depth) and n the deepest level where they touch (the larger over the touching pixel
+        pairs of the smaller of the two pixels' levels): touching fruits meet at a neck much
+        narrower than the thinner of them, the pieces of one fruit across most of its width;
+        the colours are alike: `colours[L - 1]` = (hue, saturation, value) of region L,
+        |hue_a - hue_b| (around the circle) <= alike[0], |s_a - s_b| <= alike[1], |v_a - v_b| <= alike[2].
+    Joins are transitive (every region of a chain of joined pairs is one object). `percent` 0
+    joins nothing."""
+    labels = np.asarray(labels).astype(np.int32)
+    count = int(labels.max(initial=0))
+    if percent <= 0 or count < 2:
+        return labels
+    root = np.arange(count + 1)
+
+    def find(x: int) -> int:
+        while root[x] != x:
+            root[x] = root[root[x]]
+            x = int(root[x])
+        return x
+
+    parts, part_image, boxes, _ = cv2.connectedComponentsWithStats((np.asarray(mask) != 0).astype(np.uint8),
+                                                                   connectivity=8, ltype=cv2.CV_32S)
+    for part in range(1, parts):
+        x, y, w, h = (int(v) for v in boxes[part, :4])
+        window = (slice(y, y + h), slice(x, x + w))
+        alone = part_image[window] == part
+        local = np.where(alone, labels[window], 0)
+        if np.count_nonzero(np.unique(local)) < 2:    # one region: nothing to join
+            continue
+        depths, _ = _level_depths(alone, 254, shape)
+        deepest = np.zeros(count + 1, np.int64)
+        np.maximum.at(deepest, local.ravel(), depths.ravel().astype(np.int64))
+        necks = {}
+        for a, b, da, db in ((local[:, 1:], local[:, :-1], depths[:, 1:], depths[:, :-1]),
+                             (local[1:], local[:-1], depths[1:], depths[:-1])):
+            side = (a != b) & (a > 0) & (b > 0)
+            low, high = np.minimum(a[side], b[side]), np.maximum(a[side], b[side])
+            level = np.minimum(da[side], db[side]).astype(np.int64)
+            for pair in np.unique(low.astype(np.int64) * (count + 1) + high):
+                here = (low.astype(np.int64) * (count + 1) + high) == pair
+                necks[int(pair)] = max(necks.get(int(pair), 0), int(level[here].max()))
+        for pair, neck in sorted(necks.items()):
+            a, b = divmod(pair, count + 1)
+            (ha, sa, va), (hb, sb, vb) = colours[a - 1], colours[b - 1]
+            turn = abs(ha - hb) % 360
+            if (100 * neck >= percent * min(deepest[a], deepest[b]) and min(turn, 360 - turn) <= alike[0]
+                    and abs(sa - sb) <= alike[1] and abs(va - vb) <= alike[2]):
+                ra, rb = find(a), find(b)
+                root[max(ra, rb)] = min(ra, rb)
+    groups = np.array([find(label) for label in range(count + 1)], np.int32)
+    return _raster_order(groups[labels], count + 1, 1)
 
 
 def _too_many_markers(firsts: np.ndarray, levels: np.ndarray) -> None:

@@ -54,13 +54,22 @@ _SEPARATION = {
     "dynamics": ("erode the cleaned mask level by level up to `separation` levels (distance octagon: the 4-neighbour "
                  "cross and the 3x3 square in turn; square: 3x3 only); the 8-connected components of the levels form a "
                  "tree; an only child is followed, and where a component splits each child lasting at least `dynamic` "
-                 "more levels is a fruit of its own; a component with no such child is a marker (numbered in raster "
+                 "more levels and reaching level `core` is a fruit of its own; a component with no such child is a "
+                 "marker (numbered in raster "
                  "order). Markers are flooded back from the deepest level down: at each level its markers are placed and "
                  "every label grows within that level's mask by 3x3 steps (an unlabelled pixel takes the lowest label "
                  "among its 8 neighbours) until nothing changes"),
     "depth": ("erode the cleaned mask `separation` times, label the cores, grow each core back `separation` 3x3 steps "
               "inside the cleaned mask (a pixel takes a labelled 8-neighbour's label; of several, the lowest)"),
 }
+_JOIN = ("after the separation (split dynamics, join > 0): within each 8-connected object of the cleaned mask, "
+         "every pair of labels a, b with two pixels side by side (4-neighbours) is joined when 100 n >= join * "
+         "min(d_a, d_b) and |hue_a - hue_b| (around 360) <= join_hue, |S_a - S_b| <= join_saturation, |V_a - V_b| <= "
+         "join_value, where d_L is the deepest erosion level of label L's pixels and n the largest, over the side-by-side "
+         "pixel pairs of a and b, of the smaller of their two levels (levels as the separation erodes, counted from 1 "
+         "at the mask itself, up to 254 levels, not limited by `separation`), and hue, S, V are each label's colour as `colour` and "
+         "`hsv` compute it; joined pairs chain (transitively); the joined labels are renumbered in raster order of "
+         "their first pixel and every feature is summed again over them")
 _COLOUR = ("per object the sums of R, G, B of the frame and of the background over its interior (its pixels less "
            "`rim` outer rings; all of them when nothing is left); light platform: c = clamp(round(sum_frame_c * "
            "platform_c * Bo_c / (sum_background_c * Fo_c)), 0, 255) with Bo, Fo the sums of background and frame "
@@ -89,6 +98,7 @@ def front_end(front: FrontEnd) -> dict:
                       "background)",
         "reclaim": _RECLAIM if front.reclaim else "none",
         "separation": _SEPARATION[front.split] if front.separation else "none: the plain objects",
+        "join": _JOIN if front.join and front.split == "dynamics" and front.separation else "none",
         "objects": "8-connected regions numbered in raster order of their first pixel; fewer than min_area pixels "
                    "dropped",
         "perimeter": f"L = cracks * {fruit_vision.PI_OVER_4} (pi/4 in 8 fraction bits; cracks = pixel edges "

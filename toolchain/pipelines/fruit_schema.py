@@ -24,6 +24,15 @@ def _rules(r) -> list[tuple[str, str]]:
     repeated = sorted(k for k, count in Counter(r.data.kinds).items() if count > 1)
     if repeated:
         problems.append(("data.kinds", f"{', '.join(repeated)} listed twice"))
+    apart = r.data.test_path is not None           # the test split is another folder
+    if apart and r.data.split[2] != 0:
+        problems.append(("data.split", f"{list(r.data.split)} gives a test fraction, but data.test_path is the "
+                         f"test split; set the third fraction to 0"))
+    elif apart and not Path(r.data.test_path).is_dir():
+        problems.append(("data.test_path", f"{r.data.test_path}: not a folder"))
+    elif apart and not any(is_scene(p) for p in Path(r.data.test_path).iterdir()):
+        problems.append(("data.test_path", f"{r.data.test_path}: holds no scene folder (background, frame, "
+                         f"labels.json; see datasets/README.md)"))
     if sum(r.data.split) <= 0:
         problems.append(("data.split", "the fractions add up to 0"))
     elif r.data.path is None:
@@ -32,7 +41,7 @@ def _rules(r) -> list[tuple[str, str]]:
             problems.append(("data.kinds", f"the scene generator renders {', '.join(KINDS)}, not "
                              f"{', '.join(unknown)}; set data.path to a folder of your own scenes for other kinds"))
         counts = split_counts(r.data.scenes.count, r.data.split)
-        empty = [name for name, n in counts.items() if n == 0 and name != "val"]
+        empty = [name for name, n in counts.items() if n == 0 and name != "val" and not (apart and name == "test")]
         if empty:
             problems.append(("data.split", f"{list(r.data.split)} of data.scenes.count={r.data.scenes.count} "
                              f"leaves {' and '.join(empty)} without scenes ({counts})"))
@@ -42,11 +51,11 @@ def _rules(r) -> list[tuple[str, str]]:
     elif Path(r.data.path).is_dir():        # a user's folder: its scene folders are counted, not read
         scenes = sum(1 for p in Path(r.data.path).iterdir() if is_scene(p))
         counts = split_counts(scenes, r.data.split)
-        empty = [name for name, n in counts.items() if n == 0]
+        empty = [name for name, n in counts.items() if n == 0 and not (apart and name == "test")]
         if scenes and empty:
             problems.append(("data.split", f"{list(r.data.split)} of the {scenes} scene folders of data.path leaves "
-                             f"{' and '.join(empty)} without scenes ({counts}); to score another folder whole, "
-                             f"train on this one and run `eval --data` / `verify --data` on the other"))
+                             f"{' and '.join(empty)} without scenes ({counts}); to test on another folder whole, set "
+                             f"data.test_path to it and the test fraction to 0"))
     if r.verify.source not in r.export.formats:
         problems.append(("verify.source", f"{r.verify.source} files are not among export.formats "
                          f"{list(r.export.formats)}"))
@@ -67,6 +76,9 @@ SCHEMA = Section(
                   length=(2, 255)),
         split=Key(list, [0.6, 0.2, 0.2], "train / validation / test fractions, by scene (a scene's fruits stay "
                   "together)", of=float, length=3, low=0.0),
+        test_path=Key(str, None, "folder of scene folders that is the test split whole (train on one folder, "
+                      "test on another): data.split's test fraction must then be 0, every scene of data.path "
+                      "(or rendered) going to train and validation", nullable=True),
         scenes=Section(
             "the synthetic sorting-platform generator (used when data.path is null)",
             count=Key(int, 500, "scene pairs rendered", low=1),
@@ -96,6 +108,18 @@ SCHEMA = Section(
                   "exactly features.separation erosions, grown back as many steps)", choices=SPLITS),
         dynamic=Key(int, _FRONT.dynamic, "levels a branch of the erosion tree must last to be a fruit of its own "
                     "(split: dynamics)", low=1, high=64),
+        core=Key(int, _FRONT.core, "erosion level a branch must reach to be a fruit of its own (split: dynamics; "
+                 "a grape's core reaches 5 at 320 x 240, a bract or a stalk cut off at a notch does not)", low=0,
+                 high=64),
+        join=Key(int, _FRONT.join, "pieces of one fruit cut apart at a notch joined again: two touching regions "
+                 "whose neck reaches this % of the thinner one's deepest erosion level and whose colours are alike "
+                 "(join_hue, join_saturation, join_value); 0 = off (split: dynamics)", low=0, high=100),
+        join_hue=Key(int, _FRONT.join_hue, "most hue difference (degrees) of two pieces features.join joins",
+                     low=0, high=180),
+        join_saturation=Key(int, _FRONT.join_saturation, "most saturation difference (0..255) of two pieces "
+                            "features.join joins", low=0, high=255),
+        join_value=Key(int, _FRONT.join_value, "most value difference (0..255) of two pieces features.join joins",
+                       low=0, high=255),
         distance=Key(str, _FRONT.distance, "erosion of split dynamics: octagon (cross and 3x3 square in turn) or "
                      "square (3x3 only)", choices=DISTANCES),
         light=Key(str, _FRONT.light, "colour against the platform under the object (platform: mean frame colour x "

@@ -78,6 +78,16 @@ def split_scenes(recipe, root: Path) -> dict[str, list[str]]:
     return {split: sorted(names[i] for i in index) for split, index in split_order(order, recipe.data.split).items()}
 
 
+def test_scenes(recipe, out: Path) -> tuple[Path, list[str]]:
+    """The test split: (its folder, its scene names): every scene of data.test_path where the
+    recipe sets one, else the test part of `split_scenes`."""
+    if recipe.data.test_path:
+        root = Path(recipe.data.test_path)
+        return root, fruit_dataset.scene_names(root)
+    root = dataset_root(recipe, out)
+    return root, split_scenes(recipe, root)["test"]
+
+
 def _rows(recipe, root: Path, scenes: list[str] | None = None) -> fruit_dataset.Rows:
     """The integer front end on `scenes` (default: every scene) of `root`; skipped scenes printed."""
     rows = fruit_dataset.labelled_rows(root, list(recipe.data.kinds), front_end(recipe), scenes,
@@ -168,7 +178,8 @@ def train(recipe, out: Path) -> str:
     root = dataset_root(recipe, out)
     kinds = list(recipe.data.kinds)
     split = split_scenes(recipe, root)
-    rows = {name: _rows(recipe, root, scenes) for name, scenes in split.items()}
+    rows = {name: _rows(recipe, root, scenes) for name, scenes in split.items() if name != "test"}
+    rows["test"] = _rows(recipe, *test_scenes(recipe, out))
     train_rows = rows["train"]
     if not train_rows.scenes_read:
         raise UserError(f"{root}: no usable scene in the training split ({len(train_rows.skipped)} skipped, listed "
@@ -250,8 +261,7 @@ def _evaluation_set(recipe, out: Path, data_dir: Path | None) -> tuple[fruit_dat
         rows = _rows(recipe, root, fruit_dataset.scene_names(root))
         suffix, what = provenance.data_suffix(root), str(data_dir)
     else:
-        root = dataset_root(recipe, out)
-        rows, suffix, what = _rows(recipe, root, split_scenes(recipe, root)["test"]), "", "test split"
+        rows, suffix, what = _rows(recipe, *test_scenes(recipe, out)), "", "test split"
     require_measured(len(rows.labels) + len(rows.missed_labels),
                      f"{what}: no labelled fruit in {rows.scenes_read} readable scenes"
                      + (f" ({len(rows.skipped)} skipped, listed above)" if rows.skipped else ""))
