@@ -117,9 +117,9 @@ def test_validate_counts_the_scenes_of_data_path_against_the_split(smoke_runs, c
     scenes = smoke_runs("fruit") / "data" / "scenes"
     code, out, err = cli(capsys, "validate", RECIPE, f"data.path={scenes}", "data.split=[0.9,0.1,0.0]")
     assert code == 2 and errors(err) == [
-        f"error: override 'data.split=[0.9,0.1,0.0]': data.split: [0.9, 0.1, 0.0] of the 120 scene folders of "
+        "error: override 'data.split=[0.9,0.1,0.0]': data.split: [0.9, 0.1, 0.0] of the 120 scene folders of "
         f"data.path leaves test without scenes ({{'train': 108, 'val': 12, 'test': 0}}); to test on another folder "
-        f"whole, set data.test_path to it and the test fraction to 0"]
+        "whole, set data.test_path to it and the test fraction to 0"]
     assert cli(capsys, "validate", RECIPE, f"data.path={scenes}")[0] == 0
 
 
