@@ -118,7 +118,7 @@ def test_validate_counts_the_scenes_of_data_path_against_the_split(smoke_runs, c
     code, out, err = cli(capsys, "validate", RECIPE, f"data.path={scenes}", "data.split=[0.9,0.1,0.0]")
     assert code == 2 and errors(err) == [
         "error: override 'data.split=[0.9,0.1,0.0]': data.split: [0.9, 0.1, 0.0] of the 120 scene folders of "
-        f"data.path leaves test without scenes ({{'train': 108, 'val': 12, 'test': 0}}); to test on another folder "
+        "data.path leaves test without scenes ({'train': 108, 'val': 12, 'test': 0}); to test on another folder "
         "whole, set data.test_path to it and the test fraction to 0"]
     assert cli(capsys, "validate", RECIPE, f"data.path={scenes}")[0] == 0
 
