@@ -76,6 +76,7 @@ train:
   epochs: 6000             # most epochs (full passes over the training split)
   batch_size: 0            # samples per step; 0 = the whole training split at once (batch training)
   patience: 500            # stop after this many epochs without a better validation loss
+  min_delta: 0.0           # how much lower a validation loss must be to count as better; 0 = any
   origin_shifts: 7         # extra copies of each training contour cut from random start points (the origin wanders on level edges); 0 = none
   checkpoint_every: 200    # epochs between checkpoints; a stopped run resumes from the last one
 

@@ -23,7 +23,7 @@ model:
   cfg: cfg/yolov3-tiny.cfg # Darknet cfg file, relative to this recipe's folder (Darknet's own file)
   size: 416                # network input width = height, pixels (a multiple of 32)
   width: 1.0               # width multiplier of the conv filters (the heads keep theirs)
-  anchors: cfg             # cfg (the cfg's anchors) or kmeans (fitted to the training boxes at this size)
+  anchors: auto            # auto (kmeans with data.path, else the cfg's), cfg (the cfg's anchors) or kmeans (fitted to the training boxes at this size)
   weights: null            # Darknet .weights to start from, relative to this recipe's folder; null = random
 
 data:
@@ -37,6 +37,7 @@ data:
 
 train:                     # Darknet's recipe: SGD with momentum and decay, burn-in warm-up
   epochs: 100              # passes over the training images
+  images: 0                # budget in images seen instead of epochs (the schedule scales to it); 0 = epochs
   batch_size: 64           # images per optimizer step, over all processes
   optimizer: sgd           # sgd (Darknet: momentum), adam or adamw
   lr: 0.02                 # peak learning rate after warm-up (the loss is per image, as Darknet's)
@@ -58,7 +59,16 @@ train:                     # Darknet's recipe: SGD with momentum and decay, burn
   exposure: 1.5            # Darknet exposure jitter (factor)
   scale: 0.25              # random zoom in 1 +- scale
   translate: 0.1           # random shift, fraction of the network size
+  brightness: 0.0          # brightness shift up to this fraction of full scale; 0 = off
+  contrast: 0.0            # contrast scaled by U(1 - c, 1 + c); 0 = off
+  gamma: 0.0               # gamma up to 1 + gamma or its inverse; 0 = off
+  temperature: 0.0         # colour temperature: R x (1 + t), B x (1 - t), |t| up to this; 0 = off
+  blur: 0.0                # Gaussian blur, sigma up to this many pixels; 0 = off
+  noise: 0.0               # sensor noise, sigma up to this many grey levels; 0 = off
+  occlusion: 0.0           # chance of one occluding rectangle; 0 = off
   eval_every: 10           # epochs between validation mAP checks (the best epoch is kept); 0 = keep the last
+  patience: 0              # stop after this many checks without an mAP@0.5 gain above min_delta; 0 = whole budget
+  min_delta: 0.0           # mAP@0.5 gain a check must make to count
   checkpoint_every: 5      # epochs between checkpoints (a stopped run resumes from the last)
   amp: auto                # mixed precision: auto (bf16 on CUDA), off, or bf16 (also on CPU)
   threads: 0               # torch threads per process; 0 = the cores it may use

@@ -75,3 +75,28 @@ def test_too_few_boxes_is_a_user_error():
     with pytest.raises(UserError, match="2 labelled boxes"):
         kmeans_anchors(np.array([[1.0, 2.0], [3.0, 4.0]]), 3)
 
+
+
+def test_anchors_default_to_kmeans_for_a_users_folder_and_to_the_cfg_for_rendered_scenes(smoke_runs):
+    """`model.anchors: auto` (the base recipe's): a data.path folder's boxes are not COCO's, so
+    its anchors are fitted to them; the rendered scenes keep the cfg's."""
+    from conftest import RECIPES
+    from toolchain import recipe as recipes
+    from toolchain.pipelines import SCHEMAS
+    from toolchain.pipelines.detector import build_model
+    from toolchain.pipelines.detector_folder import read_split
+    root = smoke_runs("tydet") / "data" / "dataset"
+    small = ["model.size=128", "model.width=0.25"]
+    mine = recipes.load(RECIPES / "yolov3-tiny.yaml", [*small, f"data.path={root}"], SCHEMAS)
+    rendered = recipes.load(RECIPES / "yolov3-tiny.yaml", small, SCHEMAS)
+    assert mine.model.anchors == rendered.model.anchors == "auto"
+    samples = read_split(mine, root, "train")
+    from toolchain.data import detection_formats
+    names = detection_formats.yolo_names(root)
+    model, info = build_model(mine, names, samples)
+    count = len(yolo_heads(read_cfg(RECIPES / "cfg" / "yolov3-tiny.cfg"))[0].all_anchors)
+    fitted = dataset_anchors(samples, count, 128, 128, mine.seed)
+    assert info["anchors"]["sizes"] == fitted.as_cfg_values(0)
+    assert yolo_heads(model.sections)[0].all_anchors != yolo_heads(read_cfg(RECIPES / "cfg" / "yolov3-tiny.cfg"))[0].all_anchors
+    _, plain = build_model(rendered, names, samples)
+    assert "anchors" not in plain

@@ -124,6 +124,29 @@ def detection_examples(samples, predictions, truths, names: list[str], path: Pat
     write_with(path, lambda tmp: Path(tmp).write_bytes(data.tobytes()))
 
 
+def augmented_batch(images, labels, path: Path) -> None:
+    """A JPEG grid (4 a row) of augmented training images (RGB uint8, network size) with their
+    boxes (YOLO labels [class, cx, cy, w, h] normalised), as the network sees them."""
+    import cv2
+
+    tiles = []
+    for image, boxes in zip(images, labels):
+        tile = np.ascontiguousarray(image[:, :, ::-1])
+        height, width = tile.shape[:2]
+        for _, cx, cy, w, h in boxes:
+            x1, y1 = int((cx - w / 2) * width), int((cy - h / 2) * height)
+            x2, y2 = int((cx + w / 2) * width), int((cy + h / 2) * height)
+            cv2.rectangle(tile, (x1, y1), (x2, y2), (0, 200, 0), 1)
+        tiles.append(tile)
+    if not tiles:
+        return
+    while len(tiles) % 4:
+        tiles.append(np.zeros_like(tiles[0]))
+    grid = np.vstack([np.hstack(tiles[i:i + 4]) for i in range(0, len(tiles), 4)])
+    ok, data = cv2.imencode(".jpg", grid, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    write_with(path, lambda tmp: Path(tmp).write_bytes(data.tobytes()))
+
+
 def pr_curves(report: dict, path: Path, title: str | None = None) -> None:
     """PNG of each class's precision-recall curve (Darknet points) from a `metrics.detection.evaluate`
     report, AP50 in the legend."""

@@ -27,6 +27,8 @@ so any image of any epoch comes out the same in any process and after a resume:
 - boxes are clipped to the image; a box is dropped when it ends narrower or lower than
   `min_box_pixels`, or keeps less than `min_box_kept` of its area (a sliver at the edge
   shows too little of its object to be learnt).
+- then, on the warped canvas, the photometric steps of `data/photometric.py` (brightness,
+  contrast, gamma, colour temperature, blur, sensor noise, occlusion; all off by default).
 Mosaic is left out: the scenes are full of objects already, and it costs a second warp.
 
 `DetectionImages.batch` gives images float [0, 1] NCHW in channels_last memory order (free:
@@ -44,7 +46,9 @@ import cv2
 import numpy as np
 import torch
 
+from toolchain.data import photometric
 from toolchain.data.detection_formats import LabelledImage
+from toolchain.data.photometric import NAMES as PHOTOMETRIC, Photometric
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, read_image
 from toolchain.errors import UserError
 
@@ -97,6 +101,17 @@ class Augment:
     translate: float = 0.1        # shift up to this fraction of the network size
     min_box_pixels: float = 2.0   # a box narrower or lower than this after augmentation is dropped
     min_box_kept: float = 0.2     # a box that keeps less of its area inside the image is dropped
+    # light, colour temperature, optics, sensor and occlusion after the warp (data/photometric.py; 0: off)
+    brightness: float = 0.0
+    contrast: float = 0.0
+    gamma: float = 0.0
+    temperature: float = 0.0
+    blur: float = 0.0
+    noise: float = 0.0
+    occlusion: float = 0.0
+
+    def photometric(self) -> Photometric:
+        return Photometric(**{name: getattr(self, name) for name in PHOTOMETRIC})
 
 
 class DetectionImages(torch.utils.data.Dataset):
@@ -153,6 +168,8 @@ class DetectionImages(torch.utils.data.Dataset):
             image_out = _distort_hsv(image, rng, self.augment)
             matrix = _random_affine(rng, self.augment, image.shape[1], image.shape[0], self.net_w, self.net_h)
         _warp(image_out, matrix, canvas)
+        if self.augment is not None:
+            photometric.apply(canvas, rng, self.augment.photometric())
         corners = _moved_corners(corners, matrix)
         # Without augmentation only the default box-keeping thresholds apply (nothing else is read).
         keep = _kept_boxes(corners, self.net_w, self.net_h, self.augment or Augment())

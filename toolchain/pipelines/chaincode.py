@@ -128,7 +128,8 @@ def train(recipe, out: Path) -> str:
     report = _report(model, encoded, test, recipe)
     report.update({
         "split_accuracy": {name: _report(model, encoded, index, recipe)["accuracy"] for name, index in split.items()},
-        "epochs": result.epochs_run, "best_epoch": result.best_epoch, "resumed_from": result.resumed_from,
+        "epochs": result.epochs_run, "best_epoch": result.best_epoch, "stop_reason": result.stop_reason,
+        "resumed_from": result.resumed_from,
         "preprocessing": {"images": len(found.paths), "misses": len(encoded.misses),
                           "skipped_unreadable": len(encoded.unreadable)},
         "history": result.history,
@@ -139,7 +140,8 @@ def train(recipe, out: Path) -> str:
     STAGES.record(folder, "train", recipe, report, inputs, ("model.pt",), provenance.user_folders(recipe))
     resumed = f", resumed at epoch {result.resumed_from}" if result.resumed_from else ""
     return (f"train: test accuracy {report['accuracy']:.4f} ({report['correct']}/{report['count']}), "
-            f"MSE {report['mse']:.4f}, best epoch {result.best_epoch} of {result.epochs_run}{resumed} -> {folder}")
+            f"MSE {report['mse']:.4f}, best epoch {result.best_epoch} of {result.epochs_run} "
+            f"({result.stop_reason}){resumed} -> {folder}")
 
 
 def _check_split(found: image_folder.ImageFolder, split: dict, recipe) -> None:

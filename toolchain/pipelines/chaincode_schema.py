@@ -116,7 +116,10 @@ SCHEMA = Section(
         loss=Key(str, "mse", "mse on one-hot targets (the paper's) or cross_entropy", choices=LOSSES),
         epochs=Key(int, 6000, "most epochs (full passes over the training split)", low=1),
         batch_size=Key(int, 0, "samples per step; 0 = the whole training split (batch training)", low=0),
-        patience=Key(int, 500, "stop after this many epochs without a better validation loss", low=1),
+        patience=Key(int, 500, "stop after this many epochs without a validation loss lower by more than "
+                     "train.min_delta (train/plateau.py, the detector's rule)", low=1),
+        min_delta=Key(float, 0.0, "how much lower a validation loss must be to count as better (train.patience); 0 = "
+                      "any", low=0.0),
         origin_shifts=Key(int, 7, "extra copies of each training contour cut from random start points; 0 = none",
                           low=0),
         checkpoint_every=Key(int, 200, "epochs between checkpoints (a stopped run resumes from the last)", low=1),

@@ -38,6 +38,7 @@ from toolchain.compress.degrade import degrade
 from toolchain.data import anchors as anchor_fit
 from toolchain.data import bin_scenes, detection_formats
 from toolchain.data.bin_scenes import SPLITS
+from toolchain.data.detection_batches import DetectionImages
 from toolchain.data.image_folder import split_order
 from toolchain.errors import RunFailure, UserError
 from toolchain.messages import say
@@ -52,7 +53,7 @@ from toolchain.pipelines.detector_schema import SCHEMA
 from toolchain.pipelines.timing import run_in_order
 from toolchain.train import checkpoint
 from toolchain.train.device import checked_device
-from toolchain.train.detector import init_head_priors, train_detector
+from toolchain.train.detector import detector_settings, init_head_priors, train_detector
 
 __all__ = ["SCHEMA", "COMMANDS"]
 
@@ -123,6 +124,14 @@ def _recipe_cfg(recipe) -> list:
     return sections
 
 
+def anchor_source(recipe) -> str:
+    """Where the model's anchors come from: model.anchors, with "auto" the k-means fit for a
+    user's folder (its boxes are not the cfg's COCO shapes) and the cfg's for the rendered scenes."""
+    if recipe.model.anchors == "auto":
+        return "kmeans" if recipe.data.path else "cfg"
+    return recipe.model.anchors
+
+
 def build_model(recipe, names: list[str], train_samples: list) -> tuple[darknet.DarknetModel, dict]:
     """The recipe's cfg edited for this dataset: classes, input size, width, anchors."""
     sections = _recipe_cfg(recipe)
@@ -134,7 +143,7 @@ def build_model(recipe, names: list[str], train_samples: list) -> tuple[darknet.
     if recipe.model.width != 1.0:
         sections = darknet_cfg.scale_width(sections, recipe.model.width)
     info = {}
-    if recipe.model.anchors == "kmeans":
+    if anchor_source(recipe) == "kmeans":
         count = len(darknet_cfg.yolo_heads(sections)[0].all_anchors)
         fitted = anchor_fit.dataset_anchors(train_samples, count, size, size, recipe.seed)
         sections = anchor_fit.set_anchors(sections, fitted)
@@ -158,7 +167,7 @@ def train(recipe, out: Path) -> str:
     folder = out / "train"
     checked_device(recipe.device)
     inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe))
-    STAGES.writable(folder, *_MODEL_FILES, "losses.png")
+    STAGES.writable(folder, *_MODEL_FILES, "losses.png", "augment.jpg")
     root = dataset_root(recipe, out)
     names = detection_formats.yolo_names(root)
     train_samples = read_split(recipe, root, "train")
@@ -168,6 +177,7 @@ def train(recipe, out: Path) -> str:
     model, info = build_model(recipe, names, train_samples)
     run_digest = checkpoint.digest({k: recipe.to_dict()[k] for k in ("seed", "model", "data", "train")},
                                    [str(s.image) for s in train_samples])
+    _show_augmentation(recipe, model, train_samples, folder / "augment.jpg")
     fit = train_detector(model, train_samples, val_samples, recipe.train.to_dict(), recipe.seed, folder / "last.pt",
                          run_digest, recipe.device)
     if not run_lock.main_process():         # under torchrun, rank 0 alone writes the run's files
@@ -175,7 +185,8 @@ def train(recipe, out: Path) -> str:
     model = model.cpu().eval()
     _write_model(model, folder)
     plots.detector_losses(fit.history, folder / "losses.png")
-    metrics = {"epochs": fit.epochs_run, "best_epoch": fit.best_epoch, "best_val_map50": fit.best_map50,
+    metrics = {"epochs": fit.epochs_run, "epochs_planned": fit.epochs_planned, "stop_reason": fit.stop_reason,
+               "best_epoch": fit.best_epoch, "best_val_map50": fit.best_map50,
                "images_per_second": fit.images_per_second, "train_seconds": fit.train_seconds,
                "resumed_from": fit.resumed_from, "parameters": darknet.count_parameters(model),
                "bflops": darknet_cfg.darknet_bflops(model.sections), "images": {"train": len(train_samples),
@@ -184,9 +195,25 @@ def train(recipe, out: Path) -> str:
     STAGES.record(folder, "train", recipe, metrics, inputs, ("model.cfg", "model.weights"),
                   provenance.user_folders(recipe))
     val = f", val mAP50 {fit.best_map50:.4f} (epoch {fit.best_epoch})" if fit.best_map50 is not None else ""
-    return (f"train: {fit.epochs_run} epochs on {len(train_samples)} images, {fit.images_per_second:.1f} images/s, "
+    return (f"train: {fit.epochs_run} of {fit.epochs_planned} epochs ({fit.stop_reason}) on {len(train_samples)} "
+            f"images, {fit.images_per_second:.1f} images/s, "
             f"{fit.train_seconds / 60:.1f} min{val}; {metrics['parameters']:,} parameters, "
             f"{metrics['bflops']:.3f} BFLOPs -> {folder}")
+
+
+AUGMENT_SHOWN = 8          # training images drawn in augment.jpg
+
+
+def _show_augmentation(recipe, model: darknet.DarknetModel, samples: list, path: Path) -> None:
+    """augment.jpg before training: the first training images as epoch 0 augments them (the
+    draws training makes, from the seed, the epoch and the image), boxes drawn, at network size."""
+    if not run_lock.main_process():
+        return
+    shown = DetectionImages(samples[:AUGMENT_SHOWN], model.net_width, model.net_height,
+                            detector_settings(recipe.train.to_dict()).augment(), recipe.seed,
+                            max_pixels=recipe.limits.image_pixels)
+    drawn = [shown[i] for i in range(len(shown))]
+    plots.augmented_batch([image for image, _ in drawn], [labels for _, labels in drawn], path)
 
 
 def _write_model(model: darknet.DarknetModel, folder: Path) -> None:
@@ -256,7 +283,8 @@ def prune(recipe, out: Path) -> str:
         "test": scores, "border_effect": border,
         "channels": {str(i): {"before": layer["before"], "after": layer["after"]}
                      for i, layer in (channels or {"layers": {}})["layers"].items()},
-        "fine_tune": {"epochs": fit.epochs_run, "best_epoch": fit.best_epoch, "resumed_from": fit.resumed_from,
+        "fine_tune": {"epochs": fit.epochs_run, "epochs_planned": fit.epochs_planned, "stop_reason": fit.stop_reason,
+                      "best_epoch": fit.best_epoch, "resumed_from": fit.resumed_from,
                       "history": fit.history} if fit else None,
     }
     failure = gate.check_metric("pruned test mAP@0.5", scores["fine_tuned"]["map50"], "the trained model",
@@ -276,11 +304,11 @@ def prune(recipe, out: Path) -> str:
 
 
 def fine_tune_settings(recipe) -> dict:
-    """The training settings of the pruned model: prune.epochs at prune.lr_scale x train.lr, no
-    warm-up, no sparsity penalty."""
+    """The training settings of the pruned model: prune.epochs (not train.images) at prune.lr_scale x
+    train.lr, no warm-up, no sparsity penalty; train.patience stops it on a plateau as training."""
     p = recipe.prune
-    return recipe.train.to_dict() | {"epochs": p.epochs, "lr": recipe.train.lr * p.lr_scale, "warmup_epochs": 0.0,
-                                     "sparsity": 0.0}
+    return recipe.train.to_dict() | {"epochs": p.epochs, "images": 0, "lr": recipe.train.lr * p.lr_scale,
+                                     "warmup_epochs": 0.0, "sparsity": 0.0}
 
 
 def map_scores(recipe, model: darknet.DarknetModel, samples: list, names: list[str]) -> dict:

@@ -90,8 +90,9 @@ SCHEMA = Section(
         cfg=Key(str, "cfg/yolov3-tiny.cfg", "Darknet cfg file, relative to the recipe's folder"),
         size=Key(int, 416, "network input width = height, pixels (a multiple of 32)", low=32),
         width=Key(float, 1.0, "width multiplier of the conv filters (heads keep theirs)", low=0.01, high=4.0),
-        anchors=Key(str, "cfg", "cfg (the cfg's anchors) or kmeans (fitted to the training boxes)",
-                    choices=("cfg", "kmeans")),
+        anchors=Key(str, "auto", "auto (kmeans for a user's folder, data.path; the cfg's for the rendered "
+                    "scenes), cfg (the cfg's anchors) or kmeans (fitted to the training boxes)",
+                    choices=("auto", "cfg", "kmeans")),
         weights=Key(str, None, "Darknet .weights to start from (relative to the recipe's folder); null = random",
                     nullable=True),
     ),
@@ -111,7 +112,10 @@ SCHEMA = Section(
     ),
     train=Section(
         "training (Darknet's recipe by default)",
-        epochs=Key(int, TRAIN.epochs, "passes over the training images", low=1),
+        epochs=Key(int, TRAIN.epochs, "passes over the training images (the budget unless train.images is set)",
+                   low=1),
+        images=Key(int, TRAIN.images, "budget in images seen instead of epochs: that many images over one epoch's, "
+                   "rounded up, so warm-up and decay scale to the dataset; 0 = train.epochs", low=0),
         batch_size=Key(int, TRAIN.batch_size, "images per optimizer step (over all processes)", low=1),
         optimizer=Key(str, TRAIN.optimizer, "sgd (Darknet: momentum), adam or adamw", choices=OPTIMIZERS),
         lr=Key(float, TRAIN.lr, "peak learning rate after warm-up (the loss is per image, as Darknet's)", low=0.0),
@@ -140,8 +144,22 @@ SCHEMA = Section(
         exposure=Key(float, TRAIN.exposure, "Darknet exposure jitter (factor)", low=1.0),
         scale=Key(float, TRAIN.scale, "random zoom in 1 +- scale", low=0.0, high=0.9),
         translate=Key(float, TRAIN.translate, "random shift, fraction of the network size", low=0.0, high=0.5),
+        brightness=Key(float, TRAIN.brightness, "brightness shift up to this fraction of full scale (data/photometric.py)",
+                       low=0.0, high=0.5),
+        contrast=Key(float, TRAIN.contrast, "contrast scaled by U(1 - contrast, 1 + contrast)", low=0.0, high=0.9),
+        gamma=Key(float, TRAIN.gamma, "gamma up to 1 + gamma or its inverse", low=0.0, high=2.0),
+        temperature=Key(float, TRAIN.temperature, "colour temperature: R x (1 + t), B x (1 - t), |t| up to this",
+                        low=0.0, high=0.5),
+        blur=Key(float, TRAIN.blur, "Gaussian blur, sigma up to this many pixels", low=0.0, high=5.0),
+        noise=Key(float, TRAIN.noise, "Gaussian sensor noise, sigma up to this many grey levels", low=0.0, high=50.0),
+        occlusion=Key(float, TRAIN.occlusion, "chance of one occluding rectangle (0.1-0.3 of the size on each side; "
+                      "boxes kept)", low=0.0, high=1.0),
         eval_every=Key(int, TRAIN.eval_every, "epochs between validation mAP checks (the best is kept); 0 = keep the "
                        "last", low=0),
+        patience=Key(int, TRAIN.patience, "stop after this many validation checks without an mAP@0.5 gain of more "
+                     "than train.min_delta (metrics.json: stop_reason); 0 = run the whole budget", low=0),
+        min_delta=Key(float, TRAIN.min_delta, "mAP@0.5 a validation check must gain to count as better (train.patience)",
+                      low=0.0, high=1.0),
         checkpoint_every=Key(int, TRAIN.checkpoint_every, "epochs between checkpoints (a stopped run resumes from "
                              "the last)", low=1),
         amp=Key(str, TRAIN.amp, "mixed precision: auto (bf16 on CUDA), off, or bf16 (also on CPU)", choices=AMPS),

@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 from toolchain.errors import RunFailure
 from toolchain.train import checkpoint
+from toolchain.train.plateau import Plateau
 from toolchain.train.stop_request import StopRequest, held_signals, stopped_at_once
 
 LOSSES = ("mse", "cross_entropy")
@@ -39,6 +40,7 @@ class Fit:
     best_val: float = float("inf")
     epochs_run: int = 0
     resumed_from: int | None = None
+    stop_reason: str = ""              # plateau.REASONS
 
 
 def loss_fn(name: str, outputs: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
@@ -78,8 +80,12 @@ def fit(model: torch.nn.Module, splits: dict, settings, seed: int, checkpoint_pa
         state.history, state.best_epoch, state.best_val = saved["history"], saved["best_epoch"], saved["best_val"]
         start = state.resumed_from = saved["epoch"]
     saved_at = start if saved is not None else None
-    # A run stopped at the epoch its patience ran out has no epoch left, as the straight run had not.
-    end = start if start and start - state.best_epoch >= settings.patience else settings.epochs
+    # The stop rule shared with the detector: `patience` epochs without a validation loss lower by
+    # more than `min_delta`. It reads the loss history, so a run stopped at the epoch its patience
+    # ran out has no epoch left when resumed, as the straight run had not.
+    plateau = Plateau(settings.patience, getattr(settings, "min_delta", 0.0), higher=False)
+    has_val = bool(len(data["val"][0]))
+    end = start if start and has_val and plateau.stops(state.history["val"]) else settings.epochs
 
     def save(epoch: int, finished: bool) -> None:
         nonlocal saved_at
@@ -126,7 +132,7 @@ def fit(model: torch.nn.Module, splits: dict, settings, seed: int, checkpoint_pa
                                      f"{checkpoint_path}; run the same command again to resume")
                 if (epoch + 1) % settings.checkpoint_every == 0:
                     save(epoch + 1, False)
-                if epoch + 1 - state.best_epoch >= settings.patience:
+                if has_val and plateau.stops(state.history["val"]):
                     break
             if stop.agreed():           # asked after the last epoch's check: the run is whole, and stops here
                 save(len(state.history["epoch"]), False)
@@ -137,6 +143,7 @@ def fit(model: torch.nn.Module, splits: dict, settings, seed: int, checkpoint_pa
     finally:
         bar.close()
     state.epochs_run = len(state.history["epoch"])
+    state.stop_reason = plateau.reason(state.history["val"]) if has_val else "no validation"
     model.load_state_dict(best_weights)
     save(state.epochs_run, True)
     return state

@@ -39,7 +39,10 @@ dataclass; what each recipe key means is in `pipelines/detector_schema.py` (the 
 reaches are explained where they are defined.
 
 The model ends holding the weights of its best validation epoch when `eval_every` is set
-(EMA weights when `ema` is on), else those of the last epoch.
+(EMA weights when `ema` is on), else those of the last epoch. The budget is `epochs`, or
+`images` seen (turned into epochs for this split, so the schedule scales to the dataset);
+with `patience` the run stops earlier on a plateau of validation mAP (`train/plateau.py`),
+and `Fit.stop_reason` says which ended it.
 """
 
 from __future__ import annotations
@@ -67,6 +70,7 @@ from toolchain.evaluation.detector import evaluate_images
 from toolchain.parallel import worker_count
 from toolchain.train import checkpoint
 from toolchain.train.device import checked_device
+from toolchain.train.plateau import Plateau
 from toolchain.train.stop_request import StopRequest, held_signals, stopped_at_once
 from toolchain.train.yolo_loss import BOX_LOSSES, YoloLoss
 
@@ -81,6 +85,9 @@ class DetectorSettings:
     """Training settings; the recipe keys are documented in `pipelines/detector_schema.py`."""
 
     epochs: int = 100
+    # a budget of images seen instead of `epochs` (0: use epochs): the epochs are that many
+    # images over the split's images per epoch, rounded up, so warm-up and decay scale to it
+    images: int = 0
     batch_size: int = 16              # over all processes
     optimizer: str = "sgd"            # SGD as Darknet's: momentum, no Nesterov
     lr: float = 0.02
@@ -107,7 +114,18 @@ class DetectorSettings:
     translate: float = Augment.translate
     min_box_pixels: float = Augment.min_box_pixels
     min_box_kept: float = Augment.min_box_kept
+    brightness: float = Augment.brightness
+    contrast: float = Augment.contrast
+    gamma: float = Augment.gamma
+    temperature: float = Augment.temperature
+    blur: float = Augment.blur
+    noise: float = Augment.noise
+    occlusion: float = Augment.occlusion
     eval_every: int = 0
+    # stop after `patience` validation checks (every eval_every epochs) without an mAP@0.5 gain of
+    # more than min_delta (train/plateau.py); 0: run the whole budget
+    patience: int = 0
+    min_delta: float = 0.0
     checkpoint_every: int = 5
     # auto: bf16 autocast on CUDA (fp16 where unsupported), fp32 on CPU; bf16 on an AMX CPU runs ~3x faster.
     amp: str = "auto"
@@ -142,6 +160,9 @@ def _check(settings: DetectorSettings) -> None:
                           ("amp", AMPS), ("box_loss", BOX_LOSSES)):
         if getattr(settings, name) not in choices:
             problems.append(f"train.{name}: {getattr(settings, name)!r} is not one of {', '.join(choices)}")
+    if settings.images < 0 or settings.patience < 0 or settings.min_delta < 0:
+        problems.append(f"train: images, patience and min_delta must be at least 0, not {settings.images}, "
+                        f"{settings.patience} and {settings.min_delta}")
     if settings.epochs < 1 or settings.batch_size < 1:
         problems.append(f"train: epochs and batch_size must be at least 1, not {settings.epochs} and "
                         f"{settings.batch_size}")
@@ -160,6 +181,8 @@ class Fit:
     resumed_from: tuple | None = None         # (epoch, step in epoch) the run went on from
     images_per_second: float = 0.0            # training steps only (data, forward, backward, update)
     train_seconds: float = 0.0                # time in training steps, over all epochs (resumed ones too)
+    epochs_planned: int = 0                   # the budget in epochs (train.epochs, or train.images turned into epochs)
+    stop_reason: str = ""                     # plateau.REASONS
 
 
 HISTORY = ("epoch", "loss", "box", "obj", "cls", "lr", "seconds", "images_per_second", "val_map50", "val_map50_95")
@@ -339,6 +362,15 @@ def make_tools(model: DarknetModel, settings: DetectorSettings, device: torch.de
                  autocast=dtype, scaler=torch.amp.GradScaler("cuda") if needs_scaler else None)
 
 
+def planned_epochs(settings: DetectorSettings, train_images: int) -> int:
+    """The run's budget in epochs: train.epochs, or train.images over the images one epoch
+    trains on (whole batches), rounded up."""
+    if not settings.images:
+        return settings.epochs
+    per_epoch = max(train_images // settings.batch_size, 1) * settings.batch_size
+    return max(1, -(-settings.images // per_epoch))
+
+
 def _train(model, train, val, settings, seed, checkpoint_path, run_digest, world, device, on_epoch) -> Fit:
     use_threads(settings.threads, world)
     if settings.batch_size % world.size:
@@ -355,10 +387,12 @@ def _train(model, train, val, settings, seed, checkpoint_path, run_digest, world
     tools = make_tools(model, settings, device)
     fit, progress = Fit(), Progress()
     steps_per_epoch = max(len(images) // settings.batch_size, 1)
-    total_steps = settings.epochs * steps_per_epoch
+    epochs = fit.epochs_planned = planned_epochs(settings, len(images))
+    plateau = Plateau(settings.patience, settings.min_delta)
+    total_steps = epochs * steps_per_epoch
     burn_in = round(settings.warmup_epochs * steps_per_epoch)
     saved = checkpoint.resumable(checkpoint_path, run_digest, lambda saved: checkpoint.expect_detector(
-        saved, model, tools.optimizer, tools.ema, tools.scaler, settings.epochs, steps_per_epoch, HISTORY,
+        saved, model, tools.optimizer, tools.ema, tools.scaler, epochs, steps_per_epoch, HISTORY,
         tuple(f.name for f in dataclasses.fields(Progress))))
     if saved is not None:
         _resume(saved, model, tools, fit, progress)
@@ -383,7 +417,8 @@ def _train(model, train, val, settings, seed, checkpoint_path, run_digest, world
                unit="step", leave=False, dynamic_ncols=True, mininterval=0.5, disable=not world.main)
     try:
         with StopRequest() as stop:
-            while progress.epoch < settings.epochs:
+            # the plateau rule reads the checks' history, so a resumed run that had stopped stays stopped
+            while progress.epoch < epochs and not plateau.stops(fit.history["val_map50"]):
                 epoch = progress.epoch
                 images.set_epoch(epoch)
                 order = epoch_order(len(images), seed, epoch)
@@ -398,13 +433,13 @@ def _train(model, train, val, settings, seed, checkpoint_path, run_digest, world
                     parts = _train_step(net, model, images, chosen[world.rank::world.size], tools, lr, settings, device)
                     _record_step(progress, parts, len(chosen), time.perf_counter() - started, bar)
                 last_lr = learning_rate(settings, (epoch + 1) * steps_per_epoch - 1, total_steps, burn_in)
-                _end_epoch(fit, progress, settings, world, device, last_lr, steps_per_epoch,
+                _end_epoch(fit, progress, settings, epochs, world, device, last_lr, steps_per_epoch,
                            tools.ema.model if tools.ema else model, val_images)
                 if on_epoch is not None:
                     on_epoch(epoch + 1)
                 if stop.agreed(world, device):          # asked during the epoch's last step or its evaluation
                     raise interrupted()
-                if (epoch + 1) % settings.checkpoint_every == 0 and progress.epoch < settings.epochs:
+                if (epoch + 1) % settings.checkpoint_every == 0 and progress.epoch < epochs:
                     save(False)
             if stop.agreed(world, device):              # asked during the last periodic save
                 raise interrupted()
@@ -414,6 +449,7 @@ def _train(model, train, val, settings, seed, checkpoint_path, run_digest, world
     finally:
         bar.close()
     _finish(fit, progress, model, tools.ema)
+    fit.stop_reason = plateau.reason(fit.history["val_map50"])
     _adopt_main_state(model, world)
     save(True)
     return fit
@@ -506,7 +542,7 @@ def _add_sparsity_gradient(model: torch.nn.Module, strength: float) -> None:
             module.weight.grad.add_(torch.sign(module.weight.detach()), alpha=strength)
 
 
-def _end_epoch(fit, progress, settings, world, device, lr, steps_per_epoch, scored_model, val_images) -> None:
+def _end_epoch(fit, progress, settings, epochs, world, device, lr, steps_per_epoch, scored_model, val_images) -> None:
     epoch = progress.epoch + 1
     sums = _mean_over_ranks(progress.sums, world, device)
     fit.history["epoch"].append(epoch)
@@ -516,7 +552,7 @@ def _end_epoch(fit, progress, settings, world, device, lr, steps_per_epoch, scor
     fit.history["seconds"].append(progress.seconds)
     fit.history["images_per_second"].append(progress.images / max(progress.seconds, 1e-9))
     scores = (None, None)
-    if settings.eval_every and (epoch % settings.eval_every == 0 or epoch == settings.epochs):
+    if settings.eval_every and (epoch % settings.eval_every == 0 or epoch == epochs):
         scores = _shared(_val_scores(scored_model, val_images, device), world)
     fit.history["val_map50"].append(scores[0])
     fit.history["val_map50_95"].append(scores[1])
