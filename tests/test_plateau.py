@@ -54,8 +54,11 @@ def test_the_detector_stops_on_a_plateau_and_stays_stopped_when_resumed(tmp_path
     stopping = tiny.settings(epochs=6, eval_every=1, patience=1, min_delta=1.0)
     straight = tiny.tiny_model()
     fit = train_detector(straight, train, val, stopping, 0, tmp_path / "b.pt", "b")
-    assert (fit.epochs_run, fit.epochs_planned, fit.stop_reason, fit.best_epoch) == (2, 6, "plateau", fit.best_epoch)
+    assert (fit.epochs_run, fit.epochs_planned, fit.stop_reason) == (2, 6, "plateau")
     assert len(fit.history["val_map50"]) == 2 and None not in fit.history["val_map50"]
+    # the weights kept are the best check's (strictly better), whatever min_delta says of improving
+    assert fit.best_map50 == max(fit.history["val_map50"])
+    assert fit.best_epoch == 1 + fit.history["val_map50"].index(fit.best_map50)
     # interrupted after the first epoch, then run again: the resumed run stops where the straight one did
     def stop_after_1(epoch):
         if epoch == 1:

@@ -113,6 +113,14 @@ def detection_examples(samples, predictions, truths, names: list[str], path: Pat
             cv2.putText(image, f"{names[int(cls)]} {score:.2f}", (int(x1), max(int(y1) - 3, 8)),
                         cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 255), 1, cv2.LINE_AA)
         tiles.append(cv2.resize(image, (320, int(320 * image.shape[0] / image.shape[1]))))
+    _write_grid(tiles, path)
+
+
+def _write_grid(tiles: list, path: Path) -> None:
+    """BGR tiles as one JPEG, 4 a row (shorter tiles padded below, the last row with black);
+    nothing written for no tile."""
+    import cv2
+
     if not tiles:
         return
     height = max(t.shape[0] for t in tiles)
@@ -138,13 +146,7 @@ def augmented_batch(images, labels, path: Path) -> None:
             x2, y2 = int((cx + w / 2) * width), int((cy + h / 2) * height)
             cv2.rectangle(tile, (x1, y1), (x2, y2), (0, 200, 0), 1)
         tiles.append(tile)
-    if not tiles:
-        return
-    while len(tiles) % 4:
-        tiles.append(np.zeros_like(tiles[0]))
-    grid = np.vstack([np.hstack(tiles[i:i + 4]) for i in range(0, len(tiles), 4)])
-    ok, data = cv2.imencode(".jpg", grid, [cv2.IMWRITE_JPEG_QUALITY, 90])
-    write_with(path, lambda tmp: Path(tmp).write_bytes(data.tobytes()))
+    _write_grid(tiles, path)
 
 
 def pr_curves(report: dict, path: Path, title: str | None = None) -> None:

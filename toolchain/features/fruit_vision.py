@@ -592,16 +592,17 @@ def join(labels: np.ndarray, mask: np.ndarray, colours: list[tuple[int, int, int
         depths, _ = _level_depths(alone, 254, shape)
         deepest = np.zeros(count + 1, np.int64)
         np.maximum.at(deepest, local.ravel(), depths.ravel().astype(np.int64))
-        necks = {}
+        pairs, levels = [], []                         # every side-by-side pixel pair of two labels
         for a, b, da, db in ((local[:, 1:], local[:, :-1], depths[:, 1:], depths[:, :-1]),
                              (local[1:], local[:-1], depths[1:], depths[:-1])):
             side = (a != b) & (a > 0) & (b > 0)
-            low, high = np.minimum(a[side], b[side]), np.maximum(a[side], b[side])
-            level = np.minimum(da[side], db[side]).astype(np.int64)
-            for pair in np.unique(low.astype(np.int64) * (count + 1) + high):
-                here = (low.astype(np.int64) * (count + 1) + high) == pair
-                necks[int(pair)] = max(necks.get(int(pair), 0), int(level[here].max()))
-        for pair, neck in sorted(necks.items()):
+            low, high = np.minimum(a[side], b[side]).astype(np.int64), np.maximum(a[side], b[side])
+            pairs.append(low * (count + 1) + high)
+            levels.append(np.minimum(da[side], db[side]).astype(np.int64))
+        found, where = np.unique(np.concatenate(pairs), return_inverse=True)
+        deepest_contact = np.zeros(len(found), np.int64)
+        np.maximum.at(deepest_contact, where, np.concatenate(levels))
+        for pair, neck in zip(found.tolist(), deepest_contact.tolist()):
             a, b = divmod(pair, count + 1)
             (ha, sa, va), (hb, sb, vb) = colours[a - 1], colours[b - 1]
             turn = abs(ha - hb) % 360
