@@ -32,7 +32,7 @@ data:
     count: 4000            # scenes rendered
     width: 416             # image width, pixels
     height: 416            # image height, pixels
-    style: lab             # lab (the training look) or shifted (other bins, light, camera height)
+    style: lab             # lab (the training look), shifted (other bins, light, camera height) or tote (held out: totes, pallets, other parts)
     split: [0.8, 0.05, 0.15]   # train / val / test fractions (also for data --convert)
 
 train:                     # Darknet's recipe: SGD with momentum and decay, burn-in warm-up
@@ -59,6 +59,9 @@ train:                     # Darknet's recipe: SGD with momentum and decay, burn
   exposure: 1.5            # Darknet exposure jitter (factor)
   scale: 0.25              # random zoom in 1 +- scale
   translate: 0.1           # random shift, fraction of the network size
+  aspect: 0.2              # random aspect change: width / height scaled by U(1 - aspect, 1 + aspect)
+  mosaic: 0.0              # chance of a four-image mosaic (each image at its own scale); 0 = off
+  multiscale: 0.0          # each batch at a multiple of 32 within size x (1 +- multiscale); 0 = off
   brightness: 0.0          # brightness shift up to this fraction of full scale; 0 = off
   contrast: 0.0            # contrast scaled by U(1 - c, 1 + c); 0 = off
   gamma: 0.0               # gamma up to 1 + gamma or its inverse; 0 = off

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from toolchain.data.detection_batches import Augment, DetectionImages, epoch_order, letterbox_geometry
+from toolchain.data.detection_batches import GREY, Augment, DetectionImages, epoch_order, letterbox_geometry
 from toolchain.data.detection_formats import LabelledImage
 
 RECT = (50, 30, 130, 70)    # x0, y0, x1, y1 pixel edges of the white rectangle in a 200 x 120 image
@@ -173,3 +173,49 @@ def test_detections_on_a_non_square_network_by_hand():
     assert (box.scale_x, box.scale_y, box.pad_x, box.pad_y) == (0.32, 0.32, 0, 16)
     found = detections([raw], [head], 96, 64, [box])[0]
     assert np.allclose(found[0, :4], [175, 75, 300, 100], atol=1e-3)
+
+
+MOSAIC_RECTS = [(10, 20, 50, 60), (30, 10, 90, 40), (5, 50, 45, 90), (60, 60, 92, 88)]
+
+
+def test_mosaic_tiles_four_images_at_their_own_scale_and_its_boxes_are_their_white_pixels(tmp_path):
+    # 96 x 96 images into a 96 x 96 network without zoom or stretch: each quarter shows a crop of an
+    # image whose inner corner sits at the centre, pixel for pixel, so the white pixels are exactly
+    # the union of the label boxes, and no box is larger than its rectangle.
+    samples = [rectangle_sample(tmp_path, f"m{k}.png", 96, 96, rect, cls=k) for k, rect in enumerate(MOSAIC_RECTS)]
+    flat = Augment(flip=0.0, hue=0.0, saturation=1.0, exposure=1.0, scale=0.0, aspect=0.0, translate=0.0,
+                   min_box_pixels=0.5, min_box_kept=0.0, mosaic=1.0)   # every sliver kept (edges are whole pixels)
+    data = DetectionImages(samples, 96, 96, flat, seed=4)
+    sizes = {k: (x1 - x0, y1 - y0) for k, (x0, y0, x1, y1) in enumerate(MOSAIC_RECTS)}
+    whole_boxes = 0
+    for epoch in range(3):
+        data.set_epoch(epoch)
+        for index in range(4):
+            image, labels = data[index]
+            white = image.min(-1) > 150
+            boxes = np.zeros_like(white)
+            for cls, cx, cy, w, h in labels:
+                x0, y0, x1, y1 = (round(v) for v in ((cx - w / 2) * 96, (cy - h / 2) * 96, (cx + w / 2) * 96,
+                                                     (cy + h / 2) * 96))
+                assert x1 - x0 <= sizes[int(cls)][0] and y1 - y0 <= sizes[int(cls)][1]
+                whole_boxes += (x1 - x0, y1 - y0) == sizes[int(cls)]
+                boxes[y0:y1, x0:x1] = True
+            assert np.array_equal(white, boxes)
+            # Between the images: black image background, and grey where a quarter reaches past its image.
+            assert set(np.unique(image)) <= {0, GREY, 255}
+            again, labels_again = data[index]
+            assert np.array_equal(image, again) and np.array_equal(labels, labels_again)
+    assert whole_boxes > 0
+
+
+def test_mosaic_draws_other_images_per_epoch_and_leaves_plain_augmentation_alone(tmp_path):
+    samples = [rectangle_sample(tmp_path, f"m{k}.png", 96, 96, rect, cls=k) for k, rect in enumerate(MOSAIC_RECTS)]
+    plain = DetectionImages(samples, 96, 96, Augment(), seed=2)
+    off = DetectionImages(samples, 96, 96, Augment(mosaic=0.0), seed=2)
+    assert all(np.array_equal(plain[i][0], off[i][0]) for i in range(4))
+    mixed = DetectionImages(samples, 96, 96, Augment(mosaic=1.0), seed=2)
+    classes = set()
+    for epoch in range(6):
+        mixed.set_epoch(epoch)
+        classes |= {tuple(sorted(set(mixed[0][1][:, 0].astype(int))))}
+    assert len(classes) > 1 and any(len(c) > 1 for c in classes)      # image 0 meets other images

@@ -19,6 +19,7 @@ from toolchain.models.darknet_cfg import read_cfg, scale_width, set_classes, set
 from toolchain.evaluation.detector import evaluate_images
 from toolchain.train import detector
 from toolchain.train.detector import DetectorSettings, init_head_priors, learning_rate, train_detector
+from toolchain.train.yolo_loss import YoloLoss
 
 STOCK = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")
 if not STOCK.exists():
@@ -66,10 +67,12 @@ def test_loss_falls_and_the_model_predicts(scenes, tmp_path):
     assert saved["finished"] and saved["cfg"] == model.cfg_text()
 
 
-def test_interrupt_mid_epoch_then_resume_gives_identical_weights(scenes, tmp_path, monkeypatch):
+# Mosaic and multi-scale draw from (seed, epoch, image) and (seed, epoch, step) too, so they resume exactly.
+@pytest.mark.parametrize("augment", [{}, {"mosaic": 0.5, "multiscale": 0.5}], ids=["plain", "mosaic-multiscale"])
+def test_interrupt_mid_epoch_then_resume_gives_identical_weights(scenes, tmp_path, monkeypatch, augment):
     train, val = scenes
     straight = tiny_model()
-    train_detector(straight, train, val, settings(), 0, tmp_path / "a.pt", "same")
+    train_detector(straight, train, val, settings(**augment), 0, tmp_path / "a.pt", "same")
 
     real_step, calls = detector._train_step, []
 
@@ -82,10 +85,10 @@ def test_interrupt_mid_epoch_then_resume_gives_identical_weights(scenes, tmp_pat
 
     monkeypatch.setattr(detector, "_train_step", step_then_ctrl_c)
     with pytest.raises(RunFailure, match="run the same command again to resume"):
-        train_detector(tiny_model(), train, val, settings(), 0, tmp_path / "b.pt", "same")
+        train_detector(tiny_model(), train, val, settings(**augment), 0, tmp_path / "b.pt", "same")
     monkeypatch.setattr(detector, "_train_step", real_step)
     resumed = tiny_model()
-    fit = train_detector(resumed, train, val, settings(), 0, tmp_path / "b.pt", "same")
+    fit = train_detector(resumed, train, val, settings(**augment), 0, tmp_path / "b.pt", "same")
     assert fit.resumed_from == (1, 1)
     assert same_weights(straight, resumed)
     other = train_detector(tiny_model(), train, val, settings(epochs=1), 0, tmp_path / "b.pt", "other digest")
@@ -119,6 +122,37 @@ def test_head_priors_start_objectness_at_objects_per_prediction_and_classes_at_o
             assert torch.sigmoid(bias[:, 4]).tolist() == pytest.approx([prior] * 3, rel=1e-5)
             assert torch.sigmoid(bias[:, 5:]).flatten().tolist() == pytest.approx([1 / len(CLASSES)] * 15, rel=1e-5)
             assert torch.equal(bias[:, :4], before[head.layer].view(3, -1)[:, :4])     # boxes untouched
+
+
+def test_multiscale_sizes_are_the_strides_multiples_in_range_and_the_same_for_a_step():
+    model = tiny_model()                                  # 64 x 64, coarsest [yolo] grid 2 x 2: stride 32
+    sizes = {detector.step_input_size(settings(multiscale=0.5), model, 0, epoch, step)
+             for epoch in range(4) for step in range(20)}
+    assert sizes == {(32, 32), (64, 64), (96, 96)}        # 64 x (1 +- 0.5) = 32 .. 96
+    assert detector.step_input_size(settings(), model, 0, 3, 7) == (64, 64)
+    draws = [detector.step_input_size(settings(multiscale=0.5), model, 5, 2, step) for step in range(12)]
+    assert draws == [detector.step_input_size(settings(multiscale=0.5), model, 5, 2, step) for step in range(12)]
+    # A 96 x 64 network keeps its aspect: width 128 (96 x 1.33) gives height round(64 x 128 / 96 / 32) x 32 = 96.
+    wide = DarknetModel(scale_width(set_input_size(set_classes(read_cfg(STOCK), 5), 96, 64), 0.125))
+    shapes = {detector.step_input_size(settings(multiscale=0.4), wide, 0, 0, step) for step in range(40)}
+    assert shapes == {(64, 32), (96, 64), (128, 96)}
+
+
+def test_a_multiscale_step_scores_its_boxes_at_the_size_it_ran():
+    # The same images and boxes at twice the input: the anchors stay in pixels, so a truth of w = 0.25
+    # (16 px at 64, 32 px at 128) is scored against log(size / anchor) at the size the batch ran at.
+    model = tiny_model()
+    targets = torch.tensor([[0, 1, 0.5, 0.5, 0.25, 0.25]])
+    loss = YoloLoss(model.yolo_heads, 64, 64)
+    raws_64 = [torch.zeros(1, len(h.mask) * (h.classes + 5), 64 // s, 64 // s) for h, s in
+               zip(model.yolo_heads, (32, 16))]
+    raws_128 = [torch.zeros(1, r.shape[1], r.shape[2] * 2, r.shape[3] * 2) for r in raws_64]
+    _, at_64 = loss(raws_64, targets)
+    _, at_128 = loss(raws_128, targets, (128, 128))
+    _, at_128_wrong = loss(raws_128, targets)
+    assert at_64["box"] != at_128["box"] and at_128["box"] != at_128_wrong["box"]
+    fresh = YoloLoss(model.yolo_heads, 128, 128)
+    assert fresh(raws_128, targets)[1] == at_128          # the same as a network built at 128
 
 
 def test_warmup_and_schedules():

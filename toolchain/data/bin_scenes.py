@@ -24,6 +24,10 @@ renders differently on purpose (other bins, harsher and dimmer light, another ca
 height and so another object scale, more clutter, more blur, stronger JPEG) to measure
 generalisation. Each image draws from its own generator seeded by (seed, index), so any
 subset of a dataset renders the same bytes in any order or process.
+
+`write_dataset` also writes style `"tote"`, the held-out renderer of `data/tote_scenes.py`
+(written apart from this one and never tuned to: plastic totes, pallets and cartons, bright
+machined parts of other shapes, clutter, an oblique camera), labelled by the same rules.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ import numpy as np
 import yaml
 
 from toolchain.artifacts import refuse_foreign, staged_folder
+from toolchain.data import tote_scenes
 from toolchain.data.detection_formats import yolo_label_text
 from toolchain.data.image_folder import split_counts
 from toolchain.errors import UserError
@@ -628,7 +633,12 @@ def _dust(image: np.ndarray, rng, amount: float) -> None:
 
 def _render_file(job) -> tuple[bytes, str]:
     index, seed, width, height, style = job
-    scene = render(np.random.default_rng([seed, index]), width, height, STYLES[style])
+    rng = np.random.default_rng([seed, index])
+    if style in tote_scenes.STYLES:
+        view = tote_scenes.render(rng, width, height)
+        scene = Scene(view.image, view.owner, visible_objects(view.owner, view.kinds, view.areas), view.jpeg_quality)
+    else:
+        scene = render(rng, width, height, STYLES[style])
     ok, data = cv2.imencode(".jpg", scene.image, [cv2.IMWRITE_JPEG_QUALITY, scene.jpeg_quality])
     return data.tobytes(), scene.label_lines()
 
@@ -642,8 +652,8 @@ def write_dataset(root: Path, count: int, splits, seed: int, width: int, height:
     train, val and test in index order. The folder is written beside its final place and
     moved there when complete.
     """
-    if style not in STYLES:
-        raise UserError(f"data.scenes.style: {style!r} is not one of {', '.join(STYLES)}")
+    if style not in STYLES and style not in tote_scenes.STYLES:
+        raise UserError(f"data.scenes.style: {style!r} is not one of {', '.join((*STYLES, *tote_scenes.STYLES))}")
     if count < 1 or width < 64 or height < 64:
         raise UserError(f"data.scenes: need at least 1 image of at least 64 x 64 pixels, not {count} of "
                         f"{width} x {height}")
@@ -667,10 +677,13 @@ def write_dataset(root: Path, count: int, splits, seed: int, width: int, height:
 
 def _card(counts: dict, width: int, height: int, style: str, seed: int) -> dict:
     """The data.yaml of a rendered dataset: what Darknet and Ultralytics read, and how it was made."""
+    tote = style in tote_scenes.STYLES
     return {
         "dataset": "bin-scenes",
-        "what": "synthetic top views into a bin of forged workpieces lying at random, dim uneven light, "
-                "sometimes a gloved hand reaching in (seed 001's bin-picking setting)",
+        "what": ("held-out scenes (data/tote_scenes.py): bright machined parts in a plastic tote, on a pallet or "
+                 "in a carton, with clutter, seen obliquely, sometimes a bare or gloved hand" if tote else
+                 "synthetic top views into a bin of forged workpieces lying at random, dim uneven light, "
+                 "sometimes a gloved hand reaching in (seed 001's bin-picking setting)"),
         "labels": f"YOLO boxes (class cx cy w h, normalised) of each object's visible pixels; objects less than "
                   f"{MIN_VISIBLE:.0%} visible are drawn but not labelled; a hand's box ends at the glove's cuff",
         "names": list(CLASSES),
@@ -682,5 +695,6 @@ def _card(counts: dict, width: int, height: int, style: str, seed: int) -> dict:
         "size": [width, height],
         "style": style,
         "seed": seed,
-        "generator": {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(STYLES[style]).items()},
+        "generator": {"renderer": "tote_scenes"} if tote else
+        {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(STYLES[style]).items()},
     }

@@ -27,9 +27,15 @@ so any image of any epoch comes out the same in any process and after a resume:
 - boxes are clipped to the image; a box is dropped when it ends narrower or lower than
   `min_box_pixels`, or keeps less than `min_box_kept` of its area (a sliver at the edge
   shows too little of its object to be learnt).
+- mosaic (with chance `mosaic`, off by default; YOLOv4's): the canvas is cut into four
+  rectangles at a centre drawn in the middle half of each side, and each shows an image (this
+  one, then three drawn from the same generator) HSV-distorted, zoomed, stretched and flipped
+  as above, placed with its inner corner at the centre, so each keeps its own scale; its boxes
+  are clipped to its rectangle and kept by the same two rules. A user's few images then show
+  objects in new company, cut at new edges and at new places;
 - then, on the warped canvas, the photometric steps of `data/photometric.py` (brightness,
   contrast, gamma, colour temperature, blur, sensor noise, occlusion; all off by default).
-Mosaic is left out: the scenes are full of objects already, and it costs a second warp.
+A strength of 0 draws nothing, so a recipe without a newer key draws the numbers it drew before.
 
 `DetectionImages.batch` gives images float [0, 1] NCHW in channels_last memory order (free:
 the uint8 batch is NHWC) and targets (K, 6) [batch_index, class, cx, cy, w, h] normalised
@@ -101,6 +107,7 @@ class Augment:
     translate: float = 0.1        # shift up to this fraction of the network size
     min_box_pixels: float = 2.0   # a box narrower or lower than this after augmentation is dropped
     min_box_kept: float = 0.2     # a box that keeps less of its area inside the image is dropped
+    mosaic: float = 0.0           # chance of a four-image mosaic instead of one image
     # light, colour temperature, optics, sensor and occlusion after the warp (data/photometric.py; 0: off)
     brightness: float = 0.0
     contrast: float = 0.0
@@ -161,19 +168,63 @@ class DetectionImages(torch.utils.data.Dataset):
     def render(self, index: int, canvas: np.ndarray) -> np.ndarray:
         """Draw image `index` into `canvas` (net_h x net_w x 3); return its labels."""
         image, corners, classes = self.images[index], *self.labels[index]
+        whole = (0, 0, self.net_w, self.net_h)
         if self.augment is None:
-            matrix, image_out = self._placement(index), image
+            matrix = self._placement(index)
+            _warp(image, matrix, canvas)
+            corners = _moved_corners(corners, matrix)
+            # Without augmentation only the default box-keeping thresholds apply (nothing else is read).
+            keep = _kept_boxes(corners, whole, Augment())
+            return _yolo_labels(corners[keep], classes[keep], self.net_w, self.net_h)
+        rng = np.random.default_rng([self.seed, self.epoch, index])
+        if self.augment.mosaic > 0 and rng.random() < self.augment.mosaic:
+            corners, classes = self._mosaic(index, rng, canvas)
         else:
-            rng = np.random.default_rng([self.seed, self.epoch, index])
-            image_out = _distort_hsv(image, rng, self.augment)
-            matrix = _random_affine(rng, self.augment, image.shape[1], image.shape[0], self.net_w, self.net_h)
-        _warp(image_out, matrix, canvas)
-        if self.augment is not None:
-            photometric.apply(canvas, rng, self.augment.photometric())
+            corners, classes = self._placed(index, rng, canvas, whole)
+        photometric.apply(canvas, rng, self.augment.photometric())
+        return _yolo_labels(corners, classes, self.net_w, self.net_h)
+
+    def _placed(self, index: int, rng: np.random.Generator, canvas: np.ndarray, region: tuple,
+                pin: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Image `index` HSV-distorted and warped into `region` (x0, y0, x1, y1) of `canvas`; its
+        boxes clipped to the region and kept by the two rules, and their classes.
+
+        `pin` (x, y, left, above) moves the warped image so that it ends at the point (x, y):
+        its right edge there when `left` (else its left edge), its bottom edge when `above`."""
+        image, corners, classes = self.images[index], *self.labels[index]
+        image = _distort_hsv(image, rng, self.augment)
+        height, width = image.shape[:2]
+        matrix = _random_affine(rng, self.augment, width, height, self.net_w, self.net_h)
+        if pin is not None:
+            x, y, left, above = pin
+            xs = (matrix[0, 2], matrix[0, 0] * width + matrix[0, 2])
+            ys = (matrix[1, 2], matrix[1, 1] * height + matrix[1, 2])
+            matrix[0, 2] += x - (max(xs) if left else min(xs))
+            matrix[1, 2] += y - (max(ys) if above else min(ys))
+        x0, y0, x1, y1 = region
+        if (x0, y0, x1, y1) == (0, 0, self.net_w, self.net_h):
+            _warp(image, matrix, canvas)
+        else:
+            part = np.empty((y1 - y0, x1 - x0, 3), np.uint8)
+            _warp(image, matrix - np.array([[0.0, 0.0, x0], [0.0, 0.0, y0]]), part)
+            canvas[y0:y1, x0:x1] = part
         corners = _moved_corners(corners, matrix)
-        # Without augmentation only the default box-keeping thresholds apply (nothing else is read).
-        keep = _kept_boxes(corners, self.net_w, self.net_h, self.augment or Augment())
-        return _yolo_labels(corners[keep], classes[keep], self.net_w, self.net_h)
+        keep = _kept_boxes(corners, region, self.augment)
+        return corners[keep], classes[keep]
+
+    def _mosaic(self, index: int, rng: np.random.Generator, canvas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Four images around a centre in the middle half of the canvas (see the module notes)."""
+        chosen = [index, *(int(i) for i in rng.integers(0, len(self.images), 3))]
+        xc = int(round(rng.uniform(0.25, 0.75) * self.net_w))
+        yc = int(round(rng.uniform(0.25, 0.75) * self.net_h))
+        regions = [(0, 0, xc, yc), (xc, 0, self.net_w, yc), (0, yc, xc, self.net_h), (xc, yc, self.net_w, self.net_h)]
+        corners, classes = [], []
+        for quadrant, (image, region) in enumerate(zip(chosen, regions)):
+            pin = (xc, yc, quadrant in (0, 2), quadrant in (0, 1))
+            kept, kinds = self._placed(image, rng, canvas, region, pin)
+            corners.append(kept)
+            classes.append(kinds)
+        return np.concatenate(corners), np.concatenate(classes)
 
     def _placement(self, index: int) -> np.ndarray:
         box = self.letterboxes[index]
@@ -263,11 +314,12 @@ def _moved_corners(corners: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     return np.column_stack([xs.min(1), ys.min(1), xs.max(1), ys.max(1)])
 
 
-def _kept_boxes(corners: np.ndarray, net_w: int, net_h: int, augment: Augment) -> np.ndarray:
-    """Clip `corners` in place to the image; True for the boxes worth keeping."""
+def _kept_boxes(corners: np.ndarray, region: tuple, augment: Augment) -> np.ndarray:
+    """Clip `corners` in place to `region` (x0, y0, x1, y1); True for the boxes worth keeping."""
     area = (corners[:, 2] - corners[:, 0]) * (corners[:, 3] - corners[:, 1])
-    np.clip(corners[:, 0::2], 0, net_w, out=corners[:, 0::2])
-    np.clip(corners[:, 1::2], 0, net_h, out=corners[:, 1::2])
+    x0, y0, x1, y1 = region
+    np.clip(corners[:, 0::2], x0, x1, out=corners[:, 0::2])
+    np.clip(corners[:, 1::2], y0, y1, out=corners[:, 1::2])
     w, h = corners[:, 2] - corners[:, 0], corners[:, 3] - corners[:, 1]
     return (w >= augment.min_box_pixels) & (h >= augment.min_box_pixels) & \
         (w * h >= augment.min_box_kept * np.maximum(area, 1e-12))

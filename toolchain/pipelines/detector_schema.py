@@ -9,6 +9,7 @@ CPU-sized `recipes/yolov3-tiny-cpu.yaml` changes the few that make it train on 2
 import re
 
 from toolchain.data.bin_scenes import STYLES
+from toolchain.data.tote_scenes import STYLES as TOTE_STYLES
 from toolchain.fixedpoint.exponents import NORMS
 from toolchain.fixedpoint.format import OVERFLOWS, ROUNDINGS
 from toolchain.messages import quote
@@ -105,8 +106,9 @@ SCHEMA = Section(
             count=Key(int, 1500, "scenes rendered", low=3),
             width=Key(int, 416, "image width, pixels", low=32),
             height=Key(int, 416, "image height, pixels", low=32),
-            style=Key(str, "lab", "lab (training look) or shifted (other bins, light, camera height)",
-                      choices=tuple(STYLES)),
+            style=Key(str, "lab", "lab (training look), shifted (other bins, light, camera height) or tote (the "
+                      "held-out renderer: totes, pallets, cartons, other parts, an oblique camera)",
+                      choices=(*STYLES, *TOTE_STYLES)),
             split=Key(list, [0.8, 0.1, 0.1], "train / val / test fractions", of=float, length=3, low=0.0),
         ),
     ),
@@ -144,6 +146,12 @@ SCHEMA = Section(
         exposure=Key(float, TRAIN.exposure, "Darknet exposure jitter (factor)", low=1.0),
         scale=Key(float, TRAIN.scale, "random zoom in 1 +- scale", low=0.0, high=0.9),
         translate=Key(float, TRAIN.translate, "random shift, fraction of the network size", low=0.0, high=0.5),
+        aspect=Key(float, TRAIN.aspect, "random aspect change: width / height scaled by U(1 - aspect, 1 + aspect)",
+                   low=0.0, high=0.9),
+        mosaic=Key(float, TRAIN.mosaic, "chance of a four-image mosaic (each image at its own scale, boxes clipped "
+                   "to its quarter); 0 = off", low=0.0, high=1.0),
+        multiscale=Key(float, TRAIN.multiscale, "multi-scale training: each batch resized to a multiple of the "
+                       "network's stride within model.size x (1 +- multiscale); 0 = off", low=0.0, high=0.9),
         brightness=Key(float, TRAIN.brightness, "brightness shift up to this fraction of full scale (data/photometric.py)",
                        low=0.0, high=0.5),
         contrast=Key(float, TRAIN.contrast, "contrast scaled by U(1 - contrast, 1 + contrast)", low=0.0, high=0.9),

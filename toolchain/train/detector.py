@@ -43,6 +43,11 @@ The model ends holding the weights of its best validation epoch when `eval_every
 `images` seen (turned into epochs for this split, so the schedule scales to the dataset);
 with `patience` the run stops earlier on a plateau of validation mAP (`train/plateau.py`),
 and `Fit.stop_reason` says which ended it.
+
+Multi-scale training (`multiscale`, as Darknet's `random=1`): each step's batch is rendered at
+the cfg's size and resized to a size drawn for that step (`step_input_size`); the anchors stay
+in pixels, so at a larger input an object covers more of them, as it does when a user's camera
+is nearer.
 """
 
 from __future__ import annotations
@@ -121,6 +126,10 @@ class DetectorSettings:
     blur: float = Augment.blur
     noise: float = Augment.noise
     occlusion: float = Augment.occlusion
+    mosaic: float = Augment.mosaic
+    # multi-scale training: each batch at a size drawn from the multiples of the network's stride
+    # within size x (1 +- multiscale) (`step_input_size`); 0: always the cfg's size
+    multiscale: float = 0.0
     eval_every: int = 0
     # stop after `patience` validation checks (every eval_every epochs) without an mAP@0.5 gain of
     # more than min_delta (train/plateau.py); 0: run the whole budget
@@ -160,6 +169,8 @@ def _check(settings: DetectorSettings) -> None:
                           ("amp", AMPS), ("box_loss", BOX_LOSSES)):
         if getattr(settings, name) not in choices:
             problems.append(f"train.{name}: {getattr(settings, name)!r} is not one of {', '.join(choices)}")
+    if not 0 <= settings.multiscale < 1:
+        problems.append(f"train.multiscale: {settings.multiscale} must be in [0, 1)")
     if settings.images < 0 or settings.patience < 0 or settings.min_delta < 0:
         problems.append(f"train: images, patience and min_delta must be at least 0, not {settings.images}, "
                         f"{settings.patience} and {settings.min_delta}")
@@ -430,7 +441,9 @@ def _train(model, train, val, settings, seed, checkpoint_path, run_digest, world
                     chosen = order[progress.step * settings.batch_size:(progress.step + 1) * settings.batch_size]
                     lr = learning_rate(settings, step, total_steps, burn_in)
                     started = time.perf_counter()
-                    parts = _train_step(net, model, images, chosen[world.rank::world.size], tools, lr, settings, device)
+                    size = step_input_size(settings, model, seed, epoch, progress.step)
+                    parts = _train_step(net, model, images, chosen[world.rank::world.size], tools, lr, settings, device,
+                                        size)
                     _record_step(progress, parts, len(chosen), time.perf_counter() - started, bar)
                 last_lr = learning_rate(settings, (epoch + 1) * steps_per_epoch - 1, total_steps, burn_in)
                 _end_epoch(fit, progress, settings, epochs, world, device, last_lr, steps_per_epoch,
@@ -503,14 +516,38 @@ def _adopt_main_state(model: torch.nn.Module, world: World) -> None:
             dist.broadcast(tensor, src=0)
 
 
-def _train_step(net, model, images, indices, tools: Tools, lr: float, settings, device) -> dict:
+def step_input_size(settings: DetectorSettings, model: DarknetModel, seed: int, epoch: int,
+                    step: int) -> tuple[int, int]:
+    """(width, height) of the input of one training step: the cfg's, or with `multiscale` a width
+    drawn from the multiples of the network's stride (its input over its coarsest [yolo] grid)
+    within net_w x (1 +- multiscale), and the height in the cfg's aspect, rounded to the stride.
+    Drawn from (seed, epoch, step), so a resumed run and every DDP rank draw the same."""
+    net_w, net_h = model.net_width, model.net_height
+    if not settings.multiscale:
+        return net_w, net_h
+    shapes = layer_shapes(model.sections)
+    stride = max(net_w // shapes[head.layer][2] for head in model.yolo_heads)
+    low = max(stride, math.ceil(net_w * (1 - settings.multiscale) / stride) * stride)
+    high = max(low, math.floor(net_w * (1 + settings.multiscale) / stride) * stride)
+    rng = np.random.default_rng([seed, epoch, step, 0x5CA1E])
+    width = int(low + stride * rng.integers(0, (high - low) // stride + 1))
+    return width, max(stride, round(net_h * width / net_w / stride) * stride)
+
+
+def _train_step(net, model, images, indices, tools: Tools, lr: float, settings, device,
+                size: tuple[int, int]) -> dict:
     batch, targets = images.batch(indices)
     batch = batch.to(device, non_blocking=True)
+    if size != (model.net_width, model.net_height):
+        # The boxes are normalised to the input, so they stay; the image is resized (Ultralytics does the same).
+        batch = torch.nn.functional.interpolate(batch, size=size[::-1], mode="bilinear", align_corners=False)
+        if settings.channels_last:
+            batch = batch.contiguous(memory_format=torch.channels_last)
     for group in tools.optimizer.param_groups:
         group["lr"] = lr
     with torch.autocast(device.type, dtype=tools.autocast, enabled=tools.autocast is not None):
         raws = net(batch)
-    loss, parts = tools.criterion(raws, targets.to(device))
+    loss, parts = tools.criterion(raws, targets.to(device), size)
     tools.optimizer.zero_grad(set_to_none=True)
     if tools.scaler is not None:
         tools.scaler.scale(loss).backward()

@@ -136,22 +136,26 @@ class YoloLoss:
         self.heads, self.net_w, self.net_h = list(heads), int(net_w), int(net_h)
         self.box_loss, self.iou_normalizer = box_loss, iou_normalizer
 
-    def __call__(self, raws: list[torch.Tensor], targets: torch.Tensor) -> tuple[torch.Tensor, dict]:
+    def __call__(self, raws: list[torch.Tensor], targets: torch.Tensor,
+                 net_size: tuple[int, int] | None = None) -> tuple[torch.Tensor, dict]:
+        """`net_size` (width, height): the input the raws came from, when not the cfg's (multi-scale
+        training; the anchors stay in pixels, as Darknet's do when `random=1` resizes the network)."""
         batch = raws[0].shape[0]
+        net_w, net_h = net_size or (self.net_w, self.net_h)
         targets = targets.to(raws[0].device, torch.float32)
         truths, real = padded_truths(targets, batch)
         parts = {"box": 0.0, "obj": 0.0, "cls": 0.0}
         for raw, head in zip(raws, self.heads):
-            for name, value in self._head_loss(raw.float(), head, targets, truths, real).items():
+            for name, value in self._head_loss(raw.float(), head, targets, truths, real, net_w, net_h).items():
                 parts[name] = parts[name] + value
         total = (parts["box"] + parts["obj"] + parts["cls"]) / batch
         return total, {name: float(value.detach()) / batch for name, value in parts.items()}
 
-    def _head_loss(self, raw, head, targets, truths, real) -> dict:
+    def _head_loss(self, raw, head, targets, truths, real, net_w: int, net_h: int) -> dict:
         p = split_head(raw, head)
         n, a, h, w, _ = p.shape
-        found = assign(head, targets, h, w, self.net_w, self.net_h)
-        boxes = decode_boxes(p, head, self.net_w, self.net_h, MAX_LOG_SCALE)
+        found = assign(head, targets, h, w, net_w, net_h)
+        boxes = decode_boxes(p, head, net_w, net_h, MAX_LOG_SCALE)
         ignore = self._ignored(boxes.detach(), truths, real, head)
         positive = (found.image, found.anchor, found.row, found.col)
         obj_target = torch.zeros(n, a, h, w, device=raw.device)
@@ -160,7 +164,7 @@ class YoloLoss:
         obj_weight[positive] = 1.0
         obj = (F.binary_cross_entropy_with_logits(p[..., 4], obj_target, reduction="none") * obj_weight).sum()
         cls = self._class_loss(p, found)
-        box = self._box_loss(p[positive], boxes[positive], found, head, h, w)
+        box = self._box_loss(p[positive], boxes[positive], found, head, h, w, net_w, net_h)
         return {"box": box, "obj": obj, "cls": cls}
 
     def _ignored(self, boxes, truths, real, head) -> torch.Tensor:
@@ -180,7 +184,8 @@ class YoloLoss:
         logits = p[tuple(unique.t())][:, 5:]
         return F.binary_cross_entropy_with_logits(logits, target, reduction="sum")
 
-    def _box_loss(self, pred, decoded, found: Assignment, head, h: int, w: int) -> torch.Tensor:
+    def _box_loss(self, pred, decoded, found: Assignment, head, h: int, w: int, net_w: int,
+                  net_h: int) -> torch.Tensor:
         if not len(found.image):
             return pred.sum() * 0.0
         if self.box_loss == "giou":
@@ -190,7 +195,7 @@ class YoloLoss:
         fraction = torch.stack([found.boxes[:, 0] * w - found.col, found.boxes[:, 1] * h - found.row], 1)
         target_xy = ((fraction + 0.5 * (s - 1)) / s).clamp(0, 1)
         anchors = torch.tensor(head.anchors, device=pred.device)[found.anchor]
-        size = found.boxes[:, 2:4].clamp(min=1e-9) * torch.tensor([self.net_w, self.net_h], device=pred.device)
+        size = found.boxes[:, 2:4].clamp(min=1e-9) * torch.tensor([net_w, net_h], device=pred.device)
         target_wh = torch.log(size / anchors)
         xy = F.binary_cross_entropy_with_logits(pred[:, 0:2], target_xy, reduction="none") - _entropy(target_xy)
         wh = 0.5 * (pred[:, 2:4] - target_wh) ** 2
