@@ -35,9 +35,13 @@ IMAGES, SPLIT, SEED, SIZE = 2000, (0.8, 0.1, 0.1), 7, 256
 
 
 def toolchain(*args) -> float:
-    """Run one toolchain command as a user would; its wall time in seconds."""
+    """Run one toolchain command as a user would; its wall time in seconds. A refusal (say, a run
+    folder made with another recipe) ends the script with the command's own message above."""
     started = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "toolchain", *map(str, args)], check=True)
+    done = subprocess.run([sys.executable, "-m", "toolchain", *map(str, args)])
+    if done.returncode:
+        sys.exit(f"benchmarks/detector_tote.py: `toolchain {args[0]}` exited {done.returncode} (see above); "
+                 f"remove its --out folder to start it again")
     return time.perf_counter() - started
 
 

@@ -3,8 +3,8 @@
 # The CPU recipe's network (Darknet's cfg at half width, 256 x 256) with what a dataset of one's
 # own needs: anchors fitted to your boxes (k-means), a budget of images seen instead
 # of a fixed epoch count (warm-up and decay scale to your dataset's size), validation every 2
-# epochs and a stop on a plateau. Mosaic, multi-scale and photometric augmentation are keys
-# here, off: at this budget they cost test mAP on the rendered scenes (README: "Your own images").
+# epochs and a stop on a plateau. Mosaic and multi-scale (here) and the photometric keys (the
+# stock recipe's) are off: at this budget they cost test mAP on the rendered scenes (README).
 # Without data.path it trains on the rendered scenes.
 #
 # Run it on a YOLO folder (data.yaml, images/, labels/; datasets/README.md):
@@ -25,7 +25,7 @@ data:
   path: null               # your YOLO dataset folder; null = render the CPU recipe's bin scenes
 
 train:
-  images: 48000            # budget in images seen: 30 epochs of 1,600 images, 96 of 500 (the schedule scales to it)
+  images: 48000            # budget in images seen: 30 epochs of 1,600 images, 97 of 500 (whole batches; the schedule scales)
   eval_every: 2            # epochs between validation mAP checks (the best check's weights are kept)
   patience: 5              # stop after 5 checks (10 epochs) without an mAP@0.5 gain of more than min_delta
   min_delta: 0.001         # mAP@0.5 a check must gain to count as better

@@ -4,6 +4,7 @@ models with random weights and batch-norm statistics, and each family's smoke ru
 session and copied for each test that changes it."""
 
 import shutil
+import signal
 from fractions import Fraction
 from pathlib import Path
 from types import SimpleNamespace
@@ -19,6 +20,19 @@ from toolchain.models.darknet import DarknetModel
 from toolchain.pipelines import SCHEMAS
 
 CHAINCODE_RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "chaincode-mlp.yaml"
+
+
+@pytest.fixture(autouse=True)
+def own_signal_handlers():
+    """Each test starts with Python's SIGINT / SIGTERM handlers and leaves them so: a test that
+    runs the CLI's interrupt path in-process installs the repeat absorber (stop_request.py),
+    which would swallow the next test's Ctrl-C for a few seconds."""
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    for sig, handler in saved.items():
+        if handler is not None:
+            signal.signal(sig, handler)
 
 
 def paper_core(**tensors):

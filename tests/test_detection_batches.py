@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from toolchain.data import detection_batches as batches, photometric
 from toolchain.data.detection_batches import GREY, Augment, DetectionImages, epoch_order, letterbox_geometry
 from toolchain.data.detection_formats import LabelledImage
 
@@ -179,11 +180,13 @@ MOSAIC_RECTS = [(10, 20, 50, 60), (30, 10, 90, 40), (5, 50, 45, 90), (60, 60, 92
 
 
 def test_mosaic_tiles_four_images_at_their_own_scale_and_its_boxes_are_their_white_pixels(tmp_path):
-    # 96 x 96 images into a 96 x 96 network without zoom or stretch: each quarter shows a crop of an
+    # 96 x 96 images into a 96 x 96 network without zoom or stretch (flipped or not; the shift is
+    # drawn but the pin decides the place): each quarter shows a crop of an
     # image whose inner corner sits at the centre, pixel for pixel, so the white pixels are exactly
     # the union of the label boxes, and no box is larger than its rectangle.
     samples = [rectangle_sample(tmp_path, f"m{k}.png", 96, 96, rect, cls=k) for k, rect in enumerate(MOSAIC_RECTS)]
-    flat = Augment(flip=0.0, hue=0.0, saturation=1.0, exposure=1.0, scale=0.0, aspect=0.0, translate=0.0,
+    flat = Augment(flip=0.5, flip_vertical=0.5, hue=0.0, saturation=1.0, exposure=1.0, scale=0.0, aspect=0.0,
+                   translate=0.3,
                    min_box_pixels=0.5, min_box_kept=0.0, mosaic=1.0)   # every sliver kept (edges are whole pixels)
     data = DetectionImages(samples, 96, 96, flat, seed=4)
     sizes = {k: (x1 - x0, y1 - y0) for k, (x0, y0, x1, y1) in enumerate(MOSAIC_RECTS)}
@@ -208,11 +211,26 @@ def test_mosaic_tiles_four_images_at_their_own_scale_and_its_boxes_are_their_whi
     assert whole_boxes > 0
 
 
-def test_mosaic_draws_other_images_per_epoch_and_leaves_plain_augmentation_alone(tmp_path):
+def test_without_mosaic_an_image_draws_what_it_drew_before_mosaic_existed(tmp_path):
+    # The draw order before mosaic, step by step from the generator of (seed, epoch, index): HSV,
+    # then the warp, then the photometric steps. A recipe without mosaic must still draw exactly this.
     samples = [rectangle_sample(tmp_path, f"m{k}.png", 96, 96, rect, cls=k) for k, rect in enumerate(MOSAIC_RECTS)]
-    plain = DetectionImages(samples, 96, 96, Augment(), seed=2)
-    off = DetectionImages(samples, 96, 96, Augment(mosaic=0.0), seed=2)
-    assert all(np.array_equal(plain[i][0], off[i][0]) for i in range(4))
+    augment = Augment(brightness=0.1, noise=3.0)
+    data = DetectionImages(samples, 96, 96, augment, seed=2)
+    for epoch in range(2):
+        data.set_epoch(epoch)
+        for index in range(4):
+            rng = np.random.default_rng([2, epoch, index])
+            image = batches._distort_hsv(data.images[index], rng, augment)
+            matrix = batches._random_affine(rng, augment, 96, 96, 96, 96)
+            expected = np.empty((96, 96, 3), np.uint8)
+            batches._warp(image, matrix, expected)
+            photometric.apply(expected, rng, augment.photometric())
+            assert np.array_equal(data[index][0], expected)
+
+
+def test_mosaic_draws_other_images_per_epoch(tmp_path):
+    samples = [rectangle_sample(tmp_path, f"m{k}.png", 96, 96, rect, cls=k) for k, rect in enumerate(MOSAIC_RECTS)]
     mixed = DetectionImages(samples, 96, 96, Augment(mosaic=1.0), seed=2)
     classes = set()
     for epoch in range(6):

@@ -30,7 +30,8 @@ so any image of any epoch comes out the same in any process and after a resume:
 - mosaic (with chance `mosaic`, off by default; YOLOv4's): the canvas is cut into four
   rectangles at a centre drawn in the middle half of each side, and each shows an image (this
   one, then three drawn from the same generator) HSV-distorted, zoomed, stretched and flipped
-  as above, placed with its inner corner at the centre, so each keeps its own scale; its boxes
+  as above (its shift is drawn too, and discarded), placed with its inner corner at the
+  centre, so each keeps its own scale; its boxes
   are clipped to its rectangle and kept by the same two rules. A user's few images then show
   objects in new company, cut at new edges and at new places;
 - then, on the warped canvas, the photometric steps of `data/photometric.py` (brightness,

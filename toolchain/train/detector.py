@@ -171,6 +171,8 @@ def _check(settings: DetectorSettings) -> None:
             problems.append(f"train.{name}: {getattr(settings, name)!r} is not one of {', '.join(choices)}")
     if not 0 <= settings.multiscale < 1:
         problems.append(f"train.multiscale: {settings.multiscale} must be in [0, 1)")
+    if not 0 <= settings.mosaic <= 1:
+        problems.append(f"train.mosaic: {settings.mosaic} must be a chance in [0, 1]")
     if settings.images < 0 or settings.patience < 0 or settings.min_delta < 0:
         problems.append(f"train: images, patience and min_delta must be at least 0, not {settings.images}, "
                         f"{settings.patience} and {settings.min_delta}")
