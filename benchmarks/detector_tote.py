@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 from toolchain.data.bin_scenes import write_dataset
+from toolchain.errors import UserError
 from toolchain.provenance import data_suffix
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -86,7 +87,11 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True, help="folder for the rendered data and the run")
     parser.add_argument("--cpu-run", type=Path, help="a finished run of recipes/yolov3-tiny-cpu.yaml to score on it")
     args = parser.parse_args()
-    data = tote_data(args.out / "data")
+    try:
+        data = tote_data(args.out / "data")
+    except UserError as exc:                # a foreign --out, say: one line, the folder untouched
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
     figures = {"trained_on_tote": train_on_tote(data, args.out / "user")}
     if args.cpu_run:
         figures["cpu_recipe_on_tote"] = cpu_model_on_tote(data, args.cpu_run)
