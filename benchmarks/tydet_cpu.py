@@ -2,7 +2,8 @@
 
     python benchmarks/tydet_cpu.py             # both recipes end to end (about 45 minutes on 2 cores)
     python benchmarks/tydet_cpu.py --rules     # also the three channel rules at one parameter budget
-    python benchmarks/tydet_cpu.py --stock     # only Darknet's stock width at 256 (about an hour)
+    python benchmarks/tydet_cpu.py --stock     # only Darknet's stock width at 256 (about two hours)
+    python benchmarks/tydet_cpu.py --stock --variant layer-distill   # one way of fine-tuning it
 
 It runs `toolchain run recipes/tydet-cpu.yaml` (data, train with sparsity, prune, eval) and
 `toolchain run recipes/yolov3-tiny-cpu.yaml` into run folders under --out (a folder whose
@@ -17,14 +18,19 @@ recipe's rule reached (the percentile of `gamma` and `a` found by bisection; `ab
 its thresholds give), and reports test mAP@0.5 before and after `prune.epochs` of fine-tuning.
 
 --stock trains the TYDET recipe at Darknet's own width (model.width=1, 8.7 M parameters at 256,
-16 epochs with the recipe's sparsity: `STOCK`), finds by bisection the global percentile of
-|a| that leaves at most a quarter of the parameters, prunes by it with 16 epochs of fine-tuning, and prints the parameter share and test mAP@0.5 before and after.
+16 epochs with the recipe's sparsity: `STOCK`) once, then for each way of pruning it
+(`STOCK_VARIANTS`: one |a| percentile over the whole network or one per layer, fine-tuned on
+the labels alone or with distillation from the unpruned model, `prune.distill`) finds by
+bisection the percentile that leaves at most a quarter of the parameters, prunes by it with 16
+epochs of fine-tuning in a run folder of its own (`stock-<variant>`, the trained stage copied),
+and prints the parameter share and test mAP@0.5 before and after.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import time
@@ -34,10 +40,11 @@ from toolchain import recipe as recipes
 from toolchain.compress import bn_prune
 from toolchain.compress.degrade import degrade
 from toolchain.data.bin_scenes import write_dataset
+from toolchain.errors import UserError
 from toolchain.models import darknet
 from toolchain.pipelines import SCHEMAS
 from toolchain.pipelines.detector import fine_tune_settings, map_scores
-from toolchain.pipelines.detector_folder import dataset_root, load_model, read_split
+from toolchain.pipelines.detector_folder import STAGES, dataset_root, load_model, read_split
 from toolchain.train.checkpoint import digest
 from toolchain.train.detector import train_detector
 from toolchain.provenance import data_suffix
@@ -45,7 +52,12 @@ from toolchain.provenance import data_suffix
 ROOT = Path(__file__).resolve().parents[1]
 TYDET, CPU = ROOT / "recipes" / "tydet-cpu.yaml", ROOT / "recipes" / "yolov3-tiny-cpu.yaml"
 SHIFTED_IMAGES = 300
-STOCK = ["model.width=1.0", "train.epochs=16", "prune.epochs=16", "prune.scope=global"]
+STOCK = ["model.width=1.0", "train.epochs=16", "prune.epochs=16"]
+STOCK_VARIANTS = {                 # prune keys of each way of cutting the stock width to a quarter
+    "global": ["prune.scope=global"],
+    "global-distill": ["prune.scope=global", "prune.distill=1.0"],
+    "layer-distill": ["prune.scope=layer", "prune.distill=1.0"],
+}
 STOCK_SHARE = 0.25             # at least 75% fewer parameters
 
 
@@ -90,7 +102,7 @@ def same_budget_rules(out: Path) -> list[dict]:
             pruned, _ = bn_prune.prune(degraded, rule, percentile=percentile, scope=p.scope, **guards)
         before = map_scores(recipe, pruned, test, names)["map50"]
         train_detector(pruned, train, val, fine_tune_settings(recipe), recipe.seed, out / f"rules-{rule}.pt",
-                       digest(rule, budget), recipe.device)
+                       digest(rule, budget), recipe.device, teacher=degraded)
         after = map_scores(recipe, pruned.cpu().eval(), test, names)["map50"]
         rows.append({"rule": rule, "parameters": darknet.count_parameters(pruned), "map50_pruned": before,
                      "map50_fine_tuned": after})
@@ -107,26 +119,41 @@ def percentile_for(model, rule: str, budget: int, **options) -> float:
     return high
 
 
-def stock_width(out: Path) -> dict:
-    """Darknet's width at 256: trained with sparsity, pruned to a quarter of its parameters, fine-tuned."""
-    started = time.perf_counter()
-    if not (out / "train" / "stage.json").exists():
-        toolchain("data", TYDET, *STOCK, "--out", out)
-        toolchain("train", TYDET, *STOCK, "--out", out)
-    recipe = recipes.load(TYDET, STOCK, SCHEMAS)
-    trained, _ = load_model(recipe, out, "train")
-    budget = int(darknet.count_parameters(trained) * STOCK_SHARE)
-    p = recipe.prune
-    percentile = percentile_for(trained, p.rule, budget, scope="global", min_channels=p.min_channels,
-                                multiple=p.multiple)
-    made = out / "prune" / "metrics.json"
-    if not made.exists() or json.loads(made.read_text())["fine_tune"]["epochs"] != recipe.prune.epochs:
-        # the recipe's gate (at most 0.03 below the trained model) may fail: that is a figure too
-        toolchain("prune", TYDET, *STOCK, f"prune.percentile={percentile:.4f}", "--out", out, check=False)
-    made = json.loads(made.read_text())
-    return {"seconds": time.perf_counter() - started, "percentile": percentile, "parameters": made["parameters"],
-            "parameter_share": made["parameters"]["pruned"] / made["parameters"]["trained"],
-            "bflops": made["bflops"], "test": made["test"], "gate": made["gate"]}
+def stock_width(out: Path, variants: list[str]) -> dict:
+    """Darknet's width at 256: trained with sparsity once, then pruned to a quarter of its
+    parameters and fine-tuned in each of `variants` (STOCK_VARIANTS' names)."""
+    trained_at = out / "stock"
+    if not (trained_at / "train" / "stage.json").exists():
+        toolchain("data", TYDET, *STOCK, "--out", trained_at)
+        toolchain("train", TYDET, *STOCK, "--out", trained_at)
+    rows = {}
+    for name in variants:
+        started = time.perf_counter()
+        keys = STOCK + STOCK_VARIANTS[name]
+        recipe = recipes.load(TYDET, keys, SCHEMAS)
+        trained, _ = load_model(recipe, trained_at, "train")
+        budget = int(darknet.count_parameters(trained) * STOCK_SHARE)
+        p = recipe.prune
+        percentile = percentile_for(trained, p.rule, budget, scope=p.scope, min_channels=p.min_channels,
+                                    multiple=p.multiple)
+        keys.append(f"prune.percentile={percentile:.4f}")
+        folder = out / f"stock-{name}"
+        for stage in ("data", "train"):
+            if not (folder / stage).exists():
+                shutil.copytree(trained_at / stage, folder / stage)
+        try:
+            STAGES.require(folder, recipes.load(TYDET, keys, SCHEMAS), "prune")
+        except UserError:
+            # the recipe's gate (at most 0.03 below the trained model) may fail: that is a figure too
+            toolchain("prune", TYDET, *keys, "--out", folder, check=False)
+        made = json.loads((folder / "prune" / "metrics.json").read_text())
+        rows[name] = {"keys": STOCK_VARIANTS[name], "seconds": time.perf_counter() - started,
+                      "percentile": percentile, "parameters": made["parameters"],
+                      "parameter_share": made["parameters"]["pruned"] / made["parameters"]["trained"],
+                      "bflops": made["bflops"], "test": made["test"],
+                      "fine_tune_minutes": sum(made["fine_tune"]["history"]["seconds"]) / 60,
+                      "best_epoch": made["fine_tune"]["best_epoch"], "gate": made["gate"]}
+    return rows
 
 
 def main() -> None:
@@ -135,9 +162,11 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=ROOT / "datasets" / "detector-bench")
     parser.add_argument("--rules", action="store_true", help="also the three rules at one parameter budget")
     parser.add_argument("--stock", action="store_true", help="only the stock-width pruning benchmark")
+    parser.add_argument("--variant", action="append", choices=sorted(STOCK_VARIANTS),
+                        help="with --stock: only this way of pruning it (repeatable; default all)")
     args = parser.parse_args()
     if args.stock:
-        print(json.dumps(stock_width(args.out / "stock"), indent=1))
+        print(json.dumps(stock_width(args.out, args.variant or list(STOCK_VARIANTS)), indent=1))
         return
     tydet, cpu = args.out / "tydet", args.out / "cpu"
     seconds = run_once(TYDET, tydet)

@@ -88,6 +88,7 @@ prune:                     # TYDET compression (toolchain prune): off while drop
   multiple: 8              # kept channels rounded up to a multiple of this (FPGA tiles)
   epochs: 10               # fine-tuning epochs after pruning (resumable); 0 = none
   lr_scale: 0.1            # fine-tuning learning rate, fraction of train.lr
+  distill: 0.0             # weight of distillation from the unpruned model while fine-tuning; 0 = the labels alone
 
 quantize:                  # dynamic fixed point of the deployed model (toolchain quantize; seed 001), BN folded
   norm: l2                 # error norm the per-tensor exponent search minimises: l1, l2 or linf

@@ -95,6 +95,38 @@ def test_interrupt_mid_epoch_then_resume_gives_identical_weights(scenes, tmp_pat
     assert other.resumed_from is None
 
 
+def test_distillation_resumes_bit_for_bit_changes_the_run_and_leaves_the_teacher_alone(scenes, tmp_path,
+                                                                                      monkeypatch):
+    train, val = scenes
+    teacher = tiny_model(seed=1)
+    before = {k: v.clone() for k, v in teacher.state_dict().items()}
+    straight = tiny_model()
+    train_detector(straight, train, val, settings(distill=1.0), 0, tmp_path / "a.pt", "kd", teacher=teacher)
+    assert all(torch.equal(before[k], v) for k, v in teacher.state_dict().items())
+    alone = tiny_model()
+    train_detector(alone, train, val, settings(), 0, tmp_path / "alone.pt", "kd")
+    assert not same_weights(straight, alone)
+
+    real_step, calls = detector._train_step, []
+
+    def step_then_ctrl_c(*args, **kwargs):
+        calls.append(1)
+        parts = real_step(*args, **kwargs)
+        if len(calls) == 3:
+            signal.raise_signal(signal.SIGINT)
+        return parts
+
+    monkeypatch.setattr(detector, "_train_step", step_then_ctrl_c)
+    with pytest.raises(RunFailure, match="run the same command again to resume"):
+        train_detector(tiny_model(), train, val, settings(distill=1.0), 0, tmp_path / "b.pt", "kd", teacher=teacher)
+    monkeypatch.setattr(detector, "_train_step", real_step)
+    resumed = tiny_model()
+    fit = train_detector(resumed, train, val, settings(distill=1.0), 0, tmp_path / "b.pt", "kd", teacher=teacher)
+    assert fit.resumed_from == (1, 1) and same_weights(straight, resumed)
+    with pytest.raises(ValueError, match="no teacher"):
+        train_detector(tiny_model(), train, val, settings(distill=1.0), 0, tmp_path / "c.pt", "kd")
+
+
 def test_a_second_ctrl_c_mid_step_saves_nothing(scenes, tmp_path, monkeypatch):
     train, val = scenes
     real_step = detector._train_step

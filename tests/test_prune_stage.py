@@ -1,6 +1,7 @@
 """`toolchain prune` end to end on the TYDET smoke recipe: files Darknet loads, the figures, the gate, resume."""
 
 import json
+import shutil
 from pathlib import Path
 
 import cv2
@@ -68,3 +69,18 @@ def test_the_gate_fails_the_pruned_model_with_exit_1(run_folder, capsys):
 def test_prune_without_a_prune_section_is_a_user_error(run_folder, capsys):
     code = main(["prune", SMOKE, "prune.drop_heads=[]", "prune.rule=none", "--out", str(run_folder)])
     assert code == 2 and "prune: nothing to do" in capsys.readouterr().err
+
+
+def test_fine_tuning_with_distillation_is_another_result_that_later_stages_tell_apart(run_folder, tmp_path, capsys):
+    out = tmp_path / "run"
+    for stage in ("data", "train"):
+        shutil.copytree(run_folder / stage, out / stage)
+    assert main(["prune", SMOKE, "prune.distill=1.0", "--out", str(out)]) == 0
+    made = recipes.load(out / "prune" / "recipe.yaml", [], SCHEMAS)
+    assert made.prune.distill == 1.0
+    ours, plain = (folder / "prune" / "model.weights" for folder in (out, run_folder))
+    assert ours.read_bytes() != plain.read_bytes(), "the teacher's term changed the fine-tuned weights"
+    assert main(["eval", SMOKE, "prune.distill=1.0", "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["eval", SMOKE, "--out", str(out)]) == 2
+    assert "was made with prune.distill=1.0, the recipe now says 0.0" in capsys.readouterr().err

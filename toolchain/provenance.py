@@ -25,6 +25,7 @@ import json
 from pathlib import Path
 
 from toolchain import artifacts
+from toolchain.recipe import NO_DEFAULT
 from toolchain.errors import UserError
 
 RECORD = "stage.json"
@@ -59,7 +60,8 @@ class Stages:
             lines = []
             for key, old in saved.get("keys", {}).items():
                 lines += [f"{folder} was made with {path}={_short(a)}, the recipe now says {_short(b)}"
-                          for path, a, b in _differences(key, old, _lookup(now, key)) if path not in self.ignored]
+                          for path, a, b in _differences(key, old, _lookup(now, key), _default_of(recipe))
+                          if path not in self.ignored]
             if len(lines) > MOST_LISTED:
                 lines = lines[:MOST_LISTED] + [f"{folder}: and {len(lines) - MOST_LISTED} more keys differ"]
             if lines:
@@ -161,11 +163,23 @@ def _lookup(values: dict, key: str):
     return values
 
 
-def _differences(path: str, old, new):
-    """(key path, old, new) for every leaf where the recorded and present values differ."""
+def _default_of(recipe):
+    return getattr(recipe, "default", lambda path: NO_DEFAULT)
+
+
+def _differences(path: str, old, new, default_of):
+    """(key path, old, new) for every leaf where the recorded and present values differ.
+
+    A key the record does not have, set now to its schema default, is not a difference: it was
+    added to the toolchain after the record was made, and a new key's default is what the
+    toolchain did before it existed.
+    """
     if isinstance(old, dict) and isinstance(new, dict):
         for key in sorted(set(old) | set(new)):
-            yield from _differences(f"{path}.{key}", old.get(key), new.get(key))
+            sub = f"{path}.{key}"
+            if key not in old and new[key] == default_of(sub):
+                continue
+            yield from _differences(sub, old.get(key), new.get(key), default_of)
     elif old != new:
         yield path, old, new
 

@@ -27,6 +27,7 @@ import yaml
 from toolchain.errors import UserError
 
 MAX_VALUES = 100_000       # values a recipe may expand to through YAML aliases (a "billion laughs" file has 10^9)
+NO_DEFAULT = object()      # what Recipe.default gives for a path that is not one of its schema's keys
 QUOTE = 60                 # characters of a value read from a file that a message quotes
 MOST_PROBLEMS = 30         # problems listed for one recipe; the rest are counted
 
@@ -151,9 +152,18 @@ class Node(Mapping):
 class Recipe(Node):
     """A checked recipe with its source file, name and the overrides applied to it."""
 
-    def __init__(self, values: dict, source: Path, overrides: list[str]):
+    def __init__(self, values: dict, source: Path, overrides: list[str], schema: Section | None = None):
         super().__init__(values)
-        self._source, self._overrides = source, overrides
+        self._source, self._overrides, self._schema = source, overrides, schema
+
+    def default(self, path: str) -> Any:
+        """The schema's default of key `path` (`prune.distill`), or NO_DEFAULT where it names no key."""
+        node = self._schema
+        for part in path.split("."):
+            if not isinstance(node, Section) or part not in node.children:
+                return NO_DEFAULT
+            node = node.children[part]
+        return node.default if isinstance(node, Key) else NO_DEFAULT
 
     @property
     def source(self) -> Path:
@@ -198,7 +208,7 @@ def load(path: str | Path, overrides: list[str], schemas: Mapping[str, Section])
                      for key, what in rule(values)]
     if problems:
         raise UserError(*_at_most(problems))
-    return Recipe(resolved.values, path, list(overrides))
+    return Recipe(resolved.values, path, list(overrides), schemas[task])
 
 
 def _at_most(problems: list[str]) -> list[str]:

@@ -266,8 +266,7 @@ def prune(recipe, out: Path) -> str:
         run_digest = checkpoint.digest({k: recipe.to_dict()[k] for k in ("seed", "model", "data", "train", "prune")},
                                        [str(s.image) for s in train_samples])
         fit = train_detector(pruned, train_samples, val_samples, fine_tune_settings(recipe), recipe.seed,
-                             folder / "last.pt",
-                             run_digest, recipe.device)
+                             folder / "last.pt", run_digest, recipe.device, teacher=degraded)
     if not run_lock.main_process():
         return "prune: done on this rank"
     pruned = pruned.cpu().eval()
@@ -305,10 +304,11 @@ def prune(recipe, out: Path) -> str:
 
 def fine_tune_settings(recipe) -> dict:
     """The training settings of the pruned model: prune.epochs (not train.images) at prune.lr_scale x
-    train.lr, no warm-up, no sparsity penalty; train.patience stops it on a plateau as training."""
+    train.lr, no warm-up, no sparsity penalty, prune.distill's weight of distillation from the
+    unpruned model; train.patience stops it on a plateau as training."""
     p = recipe.prune
     return recipe.train.to_dict() | {"epochs": p.epochs, "images": 0, "lr": recipe.train.lr * p.lr_scale,
-                                     "warmup_epochs": 0.0, "sparsity": 0.0}
+                                     "warmup_epochs": 0.0, "sparsity": 0.0, "distill": p.distill}
 
 
 def map_scores(recipe, model: darknet.DarknetModel, samples: list, names: list[str]) -> dict:

@@ -204,6 +204,9 @@ SCHEMA = Section(
         multiple=Key(int, 8, "kept channels are rounded up to a multiple of this (FPGA tiles)", low=1),
         epochs=Key(int, 10, "fine-tuning epochs after pruning (resumable, as training); 0 = none", low=0),
         lr_scale=Key(float, 0.1, "fine-tuning learning rate as a fraction of train.lr", low=0.0),
+        distill=Key(float, 0.0, "weight of distillation from the unpruned (head-degraded) model during "
+                    "fine-tuning (train/distillation.py: objectness, and class and box where the teacher sees an "
+                    "object); 0 = the labels alone", low=0.0),
     ),
     quantize=Section(
         "dynamic fixed point of the network (seed 001): per-layer power-of-two exponents, BN folded",

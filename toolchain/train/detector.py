@@ -48,6 +48,11 @@ Multi-scale training (`multiscale`, as Darknet's `random=1`): each step's batch 
 the cfg's size and resized to a size drawn for that step (`step_input_size`); the anchors stay
 in pixels, so at a larger input an object covers more of them, as it does when a user's camera
 is nearer.
+
+Distillation (`teacher`, `distill`): the prune stage fine-tunes the pruned model with the
+unpruned one as a frozen teacher; each step runs it on the same batch (after the multi-scale
+resize) and adds `distill` x train/distillation.py's term to the loss (the logged loss
+includes it; box, obj and cls are the labels' terms alone).
 """
 
 from __future__ import annotations
@@ -75,6 +80,7 @@ from toolchain.evaluation.detector import evaluate_images
 from toolchain.parallel import worker_count
 from toolchain.train import checkpoint
 from toolchain.train.device import checked_device
+from toolchain.train.distillation import distillation_loss
 from toolchain.train.plateau import Plateau
 from toolchain.train.stop_request import StopRequest, held_signals, stopped_at_once
 from toolchain.train.yolo_loss import BOX_LOSSES, YoloLoss
@@ -145,6 +151,9 @@ class DetectorSettings:
     # Network slimming's L1 penalty on every batch-norm scale (gamma): drives the channels that
     # do not matter to |gamma| ~ 0, so that pruning them (compress/bn_prune.py) costs little.
     sparsity: float = 0.0
+    # weight of the distillation term (train/distillation.py) when train_detector is given a
+    # teacher; the prune stage's fine-tuning sets it from prune.distill
+    distill: float = 0.0
 
     def augment(self) -> Augment:
         names = {f.name for f in dataclasses.fields(Augment)}
@@ -173,6 +182,8 @@ def _check(settings: DetectorSettings) -> None:
         problems.append(f"train.multiscale: {settings.multiscale} must be in [0, 1)")
     if not 0 <= settings.mosaic <= 1:
         problems.append(f"train.mosaic: {settings.mosaic} must be a chance in [0, 1]")
+    if settings.distill < 0:
+        problems.append(f"prune.distill: {settings.distill} must be at least 0")
     if settings.images < 0 or settings.patience < 0 or settings.min_delta < 0:
         problems.append(f"train: images, patience and min_delta must be at least 0, not {settings.images}, "
                         f"{settings.patience} and {settings.min_delta}")
@@ -343,13 +354,17 @@ class Progress:
 
 def train_detector(model: DarknetModel, train: list[LabelledImage], val: list[LabelledImage], settings, seed: int,
                    checkpoint_path: Path, run_digest: str, device: str = "cpu",
-                   on_epoch: Callable[[int], None] | None = None) -> Fit:
-    """Train `model` on `train`; check mAP50 on `val` every `eval_every` epochs. See the module notes."""
+                   on_epoch: Callable[[int], None] | None = None, teacher: DarknetModel | None = None) -> Fit:
+    """Train `model` on `train`; check mAP50 on `val` every `eval_every` epochs. See the module notes.
+    With `teacher` and `settings.distill` > 0 the loss has the distillation term of
+    train/distillation.py added, from the teacher (frozen) on the same batches."""
     settings = detector_settings(settings)
+    if settings.distill and teacher is None:
+        raise ValueError("train_detector: distill is set but no teacher was given")
     world = join_world(device)
     try:
         return _train(model, train, val, settings, seed, Path(checkpoint_path), run_digest, world,
-                      local_device(device, world), on_epoch)
+                      local_device(device, world), on_epoch, teacher if settings.distill else None)
     finally:
         if world.owns_group:
             dist.destroy_process_group()
@@ -364,15 +379,21 @@ class Tools:
     ema: WeightEMA | None
     autocast: torch.dtype | None
     scaler: torch.amp.GradScaler | None
+    teacher: DarknetModel | None = None
 
 
-def make_tools(model: DarknetModel, settings: DetectorSettings, device: torch.device) -> Tools:
+def make_tools(model: DarknetModel, settings: DetectorSettings, device: torch.device,
+               teacher: DarknetModel | None = None) -> Tools:
     dtype, needs_scaler = autocast_for(settings.amp, device)
+    if teacher is not None:
+        teacher = copy.deepcopy(teacher).to(device).eval().requires_grad_(False)
+        if settings.channels_last:
+            teacher.to(memory_format=torch.channels_last)
     return Tools(optimizer=make_optimizer(settings, model),
                  criterion=YoloLoss(model.yolo_heads, model.net_width, model.net_height, settings.box_loss,
                                     settings.iou_normalizer),
                  ema=WeightEMA(model, settings.ema, settings.ema_ramp) if settings.ema else None,
-                 autocast=dtype, scaler=torch.amp.GradScaler("cuda") if needs_scaler else None)
+                 autocast=dtype, scaler=torch.amp.GradScaler("cuda") if needs_scaler else None, teacher=teacher)
 
 
 def planned_epochs(settings: DetectorSettings, train_images: int) -> int:
@@ -384,7 +405,8 @@ def planned_epochs(settings: DetectorSettings, train_images: int) -> int:
     return max(1, -(-settings.images // per_epoch))
 
 
-def _train(model, train, val, settings, seed, checkpoint_path, run_digest, world, device, on_epoch) -> Fit:
+def _train(model, train, val, settings, seed, checkpoint_path, run_digest, world, device, on_epoch,
+           teacher) -> Fit:
     use_threads(settings.threads, world)
     if settings.batch_size % world.size:
         raise UserError(f"train.batch_size {settings.batch_size} must be a multiple of the {world.size} processes")
@@ -397,7 +419,7 @@ def _train(model, train, val, settings, seed, checkpoint_path, run_digest, world
     val_images = None
     if settings.eval_every and val and world.main:
         val_images = DetectionImages(val, model.net_width, model.net_height)
-    tools = make_tools(model, settings, device)
+    tools = make_tools(model, settings, device, teacher)
     fit, progress = Fit(), Progress()
     steps_per_epoch = max(len(images) // settings.batch_size, 1)
     epochs = fit.epochs_planned = planned_epochs(settings, len(images))
@@ -549,7 +571,12 @@ def _train_step(net, model, images, indices, tools: Tools, lr: float, settings, 
         group["lr"] = lr
     with torch.autocast(device.type, dtype=tools.autocast, enabled=tools.autocast is not None):
         raws = net(batch)
+        if tools.teacher is not None:
+            with torch.no_grad():
+                taught = tools.teacher(batch)
     loss, parts = tools.criterion(raws, targets.to(device), size)
+    if tools.teacher is not None:
+        loss = loss + settings.distill * distillation_loss(raws, taught, model.yolo_heads)
     tools.optimizer.zero_grad(set_to_none=True)
     if tools.scaler is not None:
         tools.scaler.scale(loss).backward()
