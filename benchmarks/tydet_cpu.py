@@ -102,7 +102,7 @@ def same_budget_rules(out: Path) -> list[dict]:
             pruned, _ = bn_prune.prune(degraded, rule, percentile=percentile, scope=p.scope, **guards)
         before = map_scores(recipe, pruned, test, names)["map50"]
         train_detector(pruned, train, val, fine_tune_settings(recipe), recipe.seed, out / f"rules-{rule}.pt",
-                       digest(rule, budget), recipe.device, teacher=degraded)
+                       digest(rule, budget, fine_tune_settings(recipe)), recipe.device, teacher=degraded)
         after = map_scores(recipe, pruned.cpu().eval(), test, names)["map50"]
         rows.append({"rule": rule, "parameters": darknet.count_parameters(pruned), "map50_pruned": before,
                      "map50_fine_tuned": after})
@@ -139,7 +139,9 @@ def stock_width(out: Path, variants: list[str]) -> dict:
         keys.append(f"prune.percentile={percentile:.4f}")
         folder = out / f"stock-{name}"
         for stage in ("data", "train"):
-            if not (folder / stage).exists():
+            record = (trained_at / stage / "stage.json").read_bytes()
+            if not (folder / stage / "stage.json").is_file() or (folder / stage / "stage.json").read_bytes() != record:
+                shutil.rmtree(folder / stage, ignore_errors=True)     # stock/ trained again since: copy it anew
                 shutil.copytree(trained_at / stage, folder / stage)
         try:
             STAGES.require(folder, recipes.load(TYDET, keys, SCHEMAS), "prune")

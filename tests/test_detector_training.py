@@ -125,6 +125,10 @@ def test_distillation_resumes_bit_for_bit_changes_the_run_and_leaves_the_teacher
     assert fit.resumed_from == (1, 1) and same_weights(straight, resumed)
     with pytest.raises(ValueError, match="no teacher"):
         train_detector(tiny_model(), train, val, settings(distill=1.0), 0, tmp_path / "c.pt", "kd")
+    three_classes = DarknetModel(scale_width(set_input_size(set_classes(read_cfg(STOCK), 3), SIZE, SIZE), 0.125))
+    with pytest.raises(ValueError, match="heads"):
+        train_detector(tiny_model(), train, val, settings(distill=1.0), 0, tmp_path / "d.pt", "kd",
+                       teacher=three_classes)
 
 
 def test_a_second_ctrl_c_mid_step_saves_nothing(scenes, tmp_path, monkeypatch):

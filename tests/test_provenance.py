@@ -1,4 +1,4 @@
-"""Stage records across toolchain versions: a key added after a record was made, at its default, is no difference."""
+"""Stage records across toolchain versions: a key added after a record was made, at its `before` value, is no difference."""
 
 import json
 
@@ -7,10 +7,12 @@ import pytest
 from toolchain import recipe as recipes
 from toolchain.errors import UserError
 from toolchain.provenance import Stages
-from toolchain.recipe import NO_DEFAULT, Key, Section
+from toolchain.recipe import NOT_ADDED, Key, Section
 
 SCHEMAS = {"toy": Section("a toy pipeline", task=Key(str, "toy", "the family"), train=Section(
-    "training", lr=Key(float, 0.1, "learning rate"), distill=Key(float, 0.0, "a key added in a later version")))}
+    "training", lr=Key(float, 0.1, "learning rate"),
+    distill=Key(float, 0.5, "added in a later version; 0 did what the toolchain did before", before=0.0),
+    other=Key(int, 0, "added later without saying what it was before")))}
 STAGES = Stages({"train": ("train",)})
 
 
@@ -20,34 +22,41 @@ def load(tmp_path, *overrides):
     return recipes.load(path, list(overrides), SCHEMAS)
 
 
-def older_record(tmp_path):
-    """A train stage recorded by a toolchain that had no train.distill yet."""
+def older_record(tmp_path, *later):
+    """A train stage recorded by a toolchain that had none of the train keys `later` yet."""
     out = tmp_path / "run"
     (out / "train").mkdir(parents=True)
     STAGES.record(out / "train", "train", load(tmp_path), {}, {})
     record = out / "train" / "stage.json"
     saved = json.loads(record.read_text())
-    del saved["keys"]["train"]["distill"]
+    for key in later:
+        del saved["keys"]["train"][key]
     record.write_text(json.dumps(saved))
     return out
 
 
-def test_a_recipe_knows_its_schemas_defaults(tmp_path):
+def test_a_recipe_knows_what_its_later_keys_were_before(tmp_path):
     recipe = load(tmp_path)
-    assert recipe.default("train.distill") == 0.0 and recipe.default("train.lr") == 0.1
-    assert recipe.default("train.nothing") is NO_DEFAULT and recipe.default("train") is NO_DEFAULT
+    assert recipe.before("train.distill") == 0.0
+    assert all(recipe.before(path) is NOT_ADDED for path in ("train.lr", "train.other", "train.nothing", "train"))
 
 
-def test_a_key_added_later_at_its_default_is_accepted(tmp_path):
-    out = older_record(tmp_path)
-    assert set(STAGES.require(out, load(tmp_path), "train")) == {"train"}
+def test_a_key_added_later_at_its_before_value_is_accepted(tmp_path):
+    out = older_record(tmp_path, "distill")
+    assert set(STAGES.require(out, load(tmp_path, "train.distill=0.0"), "train")) == {"train"}
 
 
 def test_a_key_added_later_set_otherwise_and_a_changed_key_are_refused(tmp_path):
-    out = older_record(tmp_path)
+    out = older_record(tmp_path, "distill", "other")
+    # its default (0.5) is not what the record was made with (nothing, that is 0.0)
+    for given, says in (([], "0.5"), (["train.distill=1.0"], "1.0")):
+        with pytest.raises(UserError) as refused:
+            STAGES.require(out, load(tmp_path, "train.other=0", *given), "train")
+        assert f"{out / 'train'} was made with train.distill=null, the recipe now says {says}" in str(refused.value)
+    # a later key without `before` is a difference even at its default
     with pytest.raises(UserError) as refused:
-        STAGES.require(out, load(tmp_path, "train.distill=1.0"), "train")
-    assert f"{out / 'train'} was made with train.distill=null, the recipe now says 1.0" in str(refused.value)
+        STAGES.require(out, load(tmp_path, "train.distill=0.0"), "train")
+    assert "train.other=null, the recipe now says 0" in str(refused.value)
     with pytest.raises(UserError) as refused:
-        STAGES.require(out, load(tmp_path, "train.lr=0.3"), "train")
+        STAGES.require(out, load(tmp_path, "train.lr=0.3", "train.distill=0.0"), "train")
     assert "train.lr=0.2, the recipe now says 0.3" in str(refused.value)

@@ -25,7 +25,7 @@ import json
 from pathlib import Path
 
 from toolchain import artifacts
-from toolchain.recipe import NO_DEFAULT
+from toolchain.recipe import NOT_ADDED
 from toolchain.errors import UserError
 
 RECORD = "stage.json"
@@ -60,7 +60,7 @@ class Stages:
             lines = []
             for key, old in saved.get("keys", {}).items():
                 lines += [f"{folder} was made with {path}={_short(a)}, the recipe now says {_short(b)}"
-                          for path, a, b in _differences(key, old, _lookup(now, key), _default_of(recipe))
+                          for path, a, b in _differences(key, old, _lookup(now, key), _before_of(recipe))
                           if path not in self.ignored]
             if len(lines) > MOST_LISTED:
                 lines = lines[:MOST_LISTED] + [f"{folder}: and {len(lines) - MOST_LISTED} more keys differ"]
@@ -163,23 +163,23 @@ def _lookup(values: dict, key: str):
     return values
 
 
-def _default_of(recipe):
-    return getattr(recipe, "default", lambda path: NO_DEFAULT)
+def _before_of(recipe):
+    return getattr(recipe, "before", lambda path: NOT_ADDED)
 
 
-def _differences(path: str, old, new, default_of):
+def _differences(path: str, old, new, before_of):
     """(key path, old, new) for every leaf where the recorded and present values differ.
 
-    A key the record does not have, set now to its schema default, is not a difference: it was
-    added to the toolchain after the record was made, and a new key's default is what the
-    toolchain did before it existed.
+    A key the record does not have is a difference, unless the schema says it was added later
+    (`Key.before`) and the recipe now sets it to the value that does what the toolchain did
+    before it existed. (A whole section added later is always a difference.)
     """
     if isinstance(old, dict) and isinstance(new, dict):
         for key in sorted(set(old) | set(new)):
             sub = f"{path}.{key}"
-            if key not in old and new[key] == default_of(sub):
+            if key not in old and before_of(sub) is not NOT_ADDED and new[key] == before_of(sub):
                 continue
-            yield from _differences(sub, old.get(key), new.get(key), default_of)
+            yield from _differences(sub, old.get(key), new.get(key), before_of)
     elif old != new:
         yield path, old, new
 

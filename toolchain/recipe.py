@@ -27,7 +27,7 @@ import yaml
 from toolchain.errors import UserError
 
 MAX_VALUES = 100_000       # values a recipe may expand to through YAML aliases (a "billion laughs" file has 10^9)
-NO_DEFAULT = object()      # what Recipe.default gives for a path that is not one of its schema's keys
+NOT_ADDED = object()       # Recipe.before of a path that is not a key added after the toolchain's first stage records
 QUOTE = 60                 # characters of a value read from a file that a message quotes
 MOST_PROBLEMS = 30         # problems listed for one recipe; the rest are counted
 
@@ -43,14 +43,18 @@ class Key:
 
     `kind` is int, float, bool, str or list (then `of` is the element type and `length`
     an exact length or a (min, max) pair). `nullable` admits `null`. A float key accepts an
-    int and a numeric string such as `1e-3` (which YAML 1.1 reads as a string).
+    int and a numeric string such as `1e-3` (which YAML 1.1 reads as a string). A key added
+    to a schema after stages were already recorded without it names in `before` the value that
+    gives what the toolchain did before it existed, so those records stay valid at that value
+    (provenance.py).
     """
 
     def __init__(self, kind, default, doc: str, *, of=None, length=None, choices=None,
-                 low=None, high=None, nullable: bool = False):
+                 low=None, high=None, nullable: bool = False, before=NOT_ADDED):
         self.kind, self.default, self.doc = kind, default, doc
         self.of, self.length, self.choices = of, length, choices
         self.low, self.high, self.nullable = low, high, nullable
+        self.before = before
 
     def check(self, value: Any) -> tuple[Any, str | None]:
         """Return (value coerced to the key's type, None) or (None, what is wrong)."""
@@ -156,14 +160,15 @@ class Recipe(Node):
         super().__init__(values)
         self._source, self._overrides, self._schema = source, overrides, schema
 
-    def default(self, path: str) -> Any:
-        """The schema's default of key `path` (`prune.distill`), or NO_DEFAULT where it names no key."""
+    def before(self, path: str) -> Any:
+        """For key `path` (`prune.distill`) added to the schema later, the value that does what the
+        toolchain did before it (`Key.before`); NOT_ADDED for any other path."""
         node = self._schema
         for part in path.split("."):
             if not isinstance(node, Section) or part not in node.children:
-                return NO_DEFAULT
+                return NOT_ADDED
             node = node.children[part]
-        return node.default if isinstance(node, Key) else NO_DEFAULT
+        return node.before if isinstance(node, Key) else NOT_ADDED
 
     @property
     def source(self) -> Path:

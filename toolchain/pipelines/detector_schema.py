@@ -206,7 +206,7 @@ SCHEMA = Section(
         lr_scale=Key(float, 0.1, "fine-tuning learning rate as a fraction of train.lr", low=0.0),
         distill=Key(float, 0.0, "weight of distillation from the unpruned (head-degraded) model during "
                     "fine-tuning (train/distillation.py: objectness, and class and box where the teacher sees an "
-                    "object); 0 = the labels alone", low=0.0),
+                    "object); 0 = the labels alone", low=0.0, before=0.0),
     ),
     quantize=Section(
         "dynamic fixed point of the network (seed 001): per-layer power-of-two exponents, BN folded",

@@ -386,6 +386,8 @@ def make_tools(model: DarknetModel, settings: DetectorSettings, device: torch.de
                teacher: DarknetModel | None = None) -> Tools:
     dtype, needs_scaler = autocast_for(settings.amp, device)
     if teacher is not None:
+        if teacher.yolo_heads != model.yolo_heads:
+            raise ValueError("distillation: the teacher's [yolo] heads (masks, anchors, classes) are not the student's")
         teacher = copy.deepcopy(teacher).to(device).eval().requires_grad_(False)
         if settings.channels_last:
             teacher.to(memory_format=torch.channels_last)

@@ -7,11 +7,12 @@ it is that an object is there, what class, and where. Per [yolo] head, on the sa
 - objectness: every prediction pulled to the teacher's sigmoid(o_t),
 - classes and box: only where the teacher sees an object, weighted by sigmoid(o_t), so the
   teacher's noise on background (where its box and class outputs mean nothing) is not taught;
-  x, y and the classes to the teacher's sigmoids, w, h (log-space, as the loss's) to its raw
-  values.
+  x, y and the classes to the teacher's sigmoids, w, h to its raw (log-space) values.
 
 The logistic terms are BCE against the teacher's probability minus that probability's
-entropy (a KL divergence: 0 when the student matches), w, h the loss's half squared error.
+entropy (a KL divergence: 0 when the student matches), w, h a half squared error on the raw
+outputs, whichever `box_loss` the labels' term uses, and without its 2 - w x h weight (the
+teacher's sureness weights the cell instead).
 Like `YoloLoss`, each term is summed over cells, anchors and heads and divided by the images
 in the batch; training minimises loss + `distill` x this. The teacher's heads must be the
 student's (same masks and output channels), which pruning and head degradation keep: the
