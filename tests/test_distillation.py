@@ -75,3 +75,16 @@ def test_the_teacher_gets_no_gradient_and_mismatched_heads_are_refused():
         distillation_loss([student], [torch.zeros(1, 6, 2, 2)], [ONE_CLASS])
     with pytest.raises(ValueError, match="one output per head"):
         distillation_loss([student], [], [ONE_CLASS])
+
+
+def test_a_saturated_teacher_or_student_stays_finite():
+    """Logits past +-17 give sigmoid 1.0 or 0.0 in fp32: an entropy taken from the probabilities is 0 x log 0."""
+    teacher = cell(30.0, -30.0, 2.0, -2.0, 40.0, -90.0)
+    student = cell(-50.0, 60.0, 0.0, 0.0, -30.0, 80.0).requires_grad_(True)
+    loss = distillation_loss([student], [teacher], [ONE_CLASS])
+    loss.backward()
+    assert torch.isfinite(loss) and torch.isfinite(student.grad).all()
+    assert distillation_loss([teacher], [teacher], [ONE_CLASS]).item() == pytest.approx(0.0, abs=1e-5)
+    # a saturated term is softplus of the student's logit on the wrong side: objectness 30, x 50, y 60,
+    # class 80; w, h 0.5 x (2^2 + 2^2); the teacher is sure (sigmoid(40) = 1), so all count
+    assert loss.item() == pytest.approx(30 + 50 + 60 + 80 + 4, rel=1e-6)

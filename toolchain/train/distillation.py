@@ -40,16 +40,18 @@ def distillation_loss(student: list[torch.Tensor], teacher: list[torch.Tensor], 
             raise ValueError(f"teacher and student heads differ: {tuple(raw_t.shape)} and {tuple(raw_s.shape)}")
         s, t = split_head(raw_s.float(), head), split_head(raw_t.float().detach(), head)
         sure = torch.sigmoid(t[..., 4])
-        objectness = _kl_logistic(s[..., 4], sure)
-        classes = _kl_logistic(s[..., 5:], torch.sigmoid(t[..., 5:])).sum(-1)
-        xy = _kl_logistic(s[..., 0:2], torch.sigmoid(t[..., 0:2])).sum(-1)
+        objectness = _kl_logistic(s[..., 4], t[..., 4])
+        classes = _kl_logistic(s[..., 5:], t[..., 5:]).sum(-1)
+        xy = _kl_logistic(s[..., 0:2], t[..., 0:2]).sum(-1)
         wh = 0.5 * ((s[..., 2:4] - t[..., 2:4]) ** 2).sum(-1)
         total = total + objectness.sum() + (sure * (classes + xy + wh)).sum()
     return total / batch
 
 
-def _kl_logistic(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """BCE(sigmoid(logits), target) - H(target), elementwise: 0 where the student's probability is the target."""
-    q = target.clamp(1e-12, 1 - 1e-12)
-    entropy = -(q * torch.log(q) + (1 - q) * torch.log(1 - q))
-    return F.binary_cross_entropy_with_logits(logits, target, reduction="none") - entropy
+def _kl_logistic(student: torch.Tensor, teacher: torch.Tensor) -> torch.Tensor:
+    """KL(sigmoid(teacher) || sigmoid(student)) of logits, elementwise: BCE against the teacher's
+    probability minus its entropy, both from logits, so a saturated teacher (sigmoid 1.0 in fp32)
+    stays finite."""
+    q = torch.sigmoid(teacher)
+    return (F.binary_cross_entropy_with_logits(student, q, reduction="none")
+            - F.binary_cross_entropy_with_logits(teacher, q, reduction="none"))
