@@ -54,9 +54,10 @@ TYDET, CPU = ROOT / "recipes" / "tydet-cpu.yaml", ROOT / "recipes" / "yolov3-tin
 SHIFTED_IMAGES = 300
 STOCK = ["model.width=1.0", "train.epochs=16", "prune.epochs=16"]
 STOCK_VARIANTS = {                 # prune keys of each way of cutting the stock width to a quarter
-    "global": ["prune.scope=global"],
+    "global": ["prune.scope=global"],             # the order they run in without --variant
     "global-distill": ["prune.scope=global", "prune.distill=1.0"],
     "layer-distill": ["prune.scope=layer", "prune.distill=1.0"],
+    "layer": ["prune.scope=layer"],
 }
 STOCK_SHARE = 0.25             # at least 75% fewer parameters
 
