@@ -22,7 +22,8 @@ its thresholds give), and reports test mAP@0.5 before and after `prune.epochs` o
 (`STOCK_VARIANTS`: one |a| percentile over the whole network or one per layer, fine-tuned on
 the labels alone or with distillation from the unpruned model, `prune.distill`) finds by
 bisection the percentile that leaves at most a quarter of the parameters, prunes by it with 16
-epochs of fine-tuning in a run folder of its own (`stock-<variant>`, the trained stage copied),
+epochs of fine-tuning in a run folder of its own (`stock-<variant>`, the trained stage copied; a copy that no longer
+matches stock/ is refused, never deleted),
 and prints the parameter share and test mAP@0.5 before and after.
 """
 
@@ -140,10 +141,14 @@ def stock_width(out: Path, variants: list[str]) -> dict:
         keys.append(f"prune.percentile={percentile:.4f}")
         folder = out / f"stock-{name}"
         for stage in ("data", "train"):
-            record = (trained_at / stage / "stage.json").read_bytes()
-            if not (folder / stage / "stage.json").is_file() or (folder / stage / "stage.json").read_bytes() != record:
-                shutil.rmtree(folder / stage, ignore_errors=True)     # stock/ trained again since: copy it anew
-                shutil.copytree(trained_at / stage, folder / stage)
+            copied = folder / stage
+            if not copied.exists():
+                shutil.copytree(trained_at / stage, copied)
+            elif not (copied / "stage.json").is_file() or \
+                    (copied / "stage.json").read_bytes() != (trained_at / stage / "stage.json").read_bytes():
+                # never deleted here: it may hold someone's files, or a run worth keeping
+                raise UserError(f"{copied}: not a copy of {trained_at / stage} (stock/ was trained again, or the "
+                                f"folder is not ours); remove {folder} or choose another --out")
         try:
             STAGES.require(folder, recipes.load(TYDET, keys, SCHEMAS), "prune")
         except UserError:
@@ -169,7 +174,10 @@ def main() -> None:
                         help="with --stock: only this way of pruning it (repeatable; default all)")
     args = parser.parse_args()
     if args.stock:
-        print(json.dumps(stock_width(args.out, args.variant or list(STOCK_VARIANTS)), indent=1))
+        try:
+            print(json.dumps(stock_width(args.out, args.variant or list(STOCK_VARIANTS)), indent=1))
+        except UserError as exc:
+            sys.exit(f"tydet_cpu.py: error: {exc}")
         return
     tydet, cpu = args.out / "tydet", args.out / "cpu"
     seconds = run_once(TYDET, tydet)

@@ -60,7 +60,7 @@ class Stages:
             lines = []
             for key, old in saved.get("keys", {}).items():
                 lines += [f"{folder} was made with {path}={_short(a)}, the recipe now says {_short(b)}"
-                          for path, a, b in _differences(key, old, _lookup(now, key), _before_of(recipe))
+                          for path, a, b in _differences(key, old, _lookup(now, key), recipe.before)
                           if path not in self.ignored]
             if len(lines) > MOST_LISTED:
                 lines = lines[:MOST_LISTED] + [f"{folder}: and {len(lines) - MOST_LISTED} more keys differ"]
@@ -161,10 +161,6 @@ def _lookup(values: dict, key: str):
     for part in key.split("."):
         values = values.get(part) if isinstance(values, dict) else None
     return values
-
-
-def _before_of(recipe):
-    return getattr(recipe, "before", lambda path: NOT_ADDED)
 
 
 def _differences(path: str, old, new, before_of):
