@@ -2,9 +2,9 @@
 
 Words are carried in float32 or float64 tensors, which hold integers exactly below 2^24 and
 2^53 (`exact_dtype` picks the narrowest type for a bound, int64 beyond); `fit` saturates or
-wraps words into a format and counts the ones that did not fit; `shift_round` and
-`requantize` move words between exponents with each rounding, exactly in every one of those
-types; `partial_sum_bound` bounds a multiply-accumulate so a kernel can pick its type.
+wraps words into a format and counts the ones that did not fit; `requantize` moves words
+between exponents with each rounding (`format.shift_round`, the one rounding), exactly in
+every one of those types; `partial_sum_bound` bounds a multiply-accumulate so a kernel can pick its type.
 `engine` (the MLP ops) and `cnn_ops` (the CNN ops) both build on these.
 """
 
@@ -13,8 +13,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from toolchain.fixedpoint import format
-from toolchain.fixedpoint.format import Fixed
+from toolchain.fixedpoint.format import Fixed, shift_round
 
 EXACT_FLOAT32 = 2 ** 24
 EXACT_FLOAT64 = 2 ** 53
@@ -63,26 +62,6 @@ def wrap(words: torch.Tensor, fmt: Fixed) -> torch.Tensor:
     if fmt.signed:
         low = torch.where(low >= span // 2, low - span, low)
     return low
-
-
-def shift_round(words: torch.Tensor, shift: int, rounding: str) -> torch.Tensor:
-    """words * 2^-shift, rounded; exact for integers held in any of the exact types."""
-    if not words.is_floating_point():           # int64: the format's own integer shifts
-        return torch.from_numpy(format.shift_round(words.numpy(), shift, rounding))
-    if shift <= 0:
-        return words * float(2 ** -shift)
-    # Scaling by a power of two is exact, and so is adding 1/2 to a value below 2^23
-    # (float32) or 2^52 (float64), which the exact types guarantee.
-    scaled = words * float(2.0 ** -shift)
-    if rounding == "floor":
-        return torch.floor(scaled)
-    if rounding == "half_up":
-        return torch.floor(scaled + 0.5)
-    if rounding == "toward_zero":
-        return torch.trunc(scaled)
-    if rounding == "half_even":
-        return torch.round(scaled)
-    raise ValueError(f"unknown rounding {rounding!r}")
 
 
 def round_in_place(values: torch.Tensor, rounding: str) -> torch.Tensor:

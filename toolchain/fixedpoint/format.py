@@ -123,9 +123,26 @@ class Fixed:
         return patterns
 
 
-def shift_round(words: np.ndarray, shift: int, rounding: str) -> np.ndarray:
-    """words * 2^-shift rounded by `rounding`; a left shift (shift < 0) is exact."""
-    words = np.asarray(words, np.int64)
+def shift_round(words, shift: int, rounding: str):
+    """words * 2^-shift rounded by `rounding`; a left shift (shift < 0) is exact.
+
+    The one rounding of the toolchain, for NumPy integers (made int64) and for the engine's
+    torch tensors: int64 ones by the same integer shifts, float32/float64 ones (integers held
+    exactly, `exact.exact_dtype`) by scaling with a power of two, which is exact, and rounding
+    the scaled value, whose + 1/2 is exact below 2^23 (2^52), as the engine guarantees."""
+    floating = getattr(words, "is_floating_point", None)
+    if floating is None:
+        words = np.asarray(words, np.int64)
+    elif floating():
+        if shift <= 0:
+            return words * float(2 ** -shift)
+        scaled = words * float(2.0 ** -shift)
+        rounded = {"floor": lambda: scaled.floor(), "half_up": lambda: (scaled + 0.5).floor(),
+                   "toward_zero": lambda: scaled.trunc(), "half_even": lambda: scaled.round()}.get(rounding)
+        if rounded is None:
+            raise ValueError(f"unknown rounding {rounding!r}")
+        return rounded()
+    # integers, NumPy's or torch's: operators both kinds of array share
     if shift <= 0:
         return words << (-shift)
     if rounding == "floor":
@@ -133,11 +150,12 @@ def shift_round(words: np.ndarray, shift: int, rounding: str) -> np.ndarray:
     if rounding == "half_up":
         return (words + (1 << (shift - 1))) >> shift
     if rounding == "toward_zero":
-        return np.where(words < 0, -((-words) >> shift), words >> shift)
+        magnitude = abs(words) >> shift
+        return magnitude - 2 * magnitude * (words < 0)
     if rounding == "half_even":
         floor = words >> shift
         remainder = words - (floor << shift)
         half = 1 << (shift - 1)
-        up = (remainder > half) | ((remainder == half) & (floor & 1 == 1))
+        up = (remainder > half) | ((remainder == half) & ((floor & 1) == 1))
         return floor + up
     raise ValueError(f"unknown rounding {rounding!r}")
