@@ -11,7 +11,7 @@ as the 300 shifted scenes of benchmarks/tydet_cpu.py):
   the exported weights.bin and from the C header, over every test image; against the
   engine's int64 path (per-tap integer products in int64, no float kernels) on the first
   --reference-images images; and against the slow literal reference the tests use
-  (tests/literal_reference.py: nested Python loops over every output word, Python ints) on
+  (`engine.run_reference`, the ops' own literal references: nested Python loops over every output word, Python ints) on
   the first --literal-images images (about a minute each);
 - the time of the bit-true engine over float32 PyTorch on the same images (one run each,
   same threads) and the wall time of `toolchain verify`;
@@ -75,12 +75,11 @@ def int64_mismatches(graph: IntegerGraph, images, indices) -> int:
 
 def literal_mismatches(graph: IntegerGraph, images, indices) -> int:
     sys.path.insert(0, str(TESTS))
-    from literal_reference import run_graph
-
+    
     count = 0
     for i in indices:
         words = darknet_accelerator.image_words(images, [i])
-        expected, _ = run_graph(graph, {"image": words})
+        expected, _ = engine.run_reference(graph, {"image": words})
         count += sum(int((np.asarray(expected[name]) != got).sum())
                      for name, got in zip(graph.outputs, heads(graph, images, [i])))
     return count

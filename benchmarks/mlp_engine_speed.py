@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from toolchain import recipe as recipes
-from toolchain.fixedpoint import engine
+from toolchain.fixedpoint import engine, exact
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.hw import mlp_core
 from toolchain.models.mlp import MLP, build
@@ -43,12 +43,12 @@ def load(out: Path) -> tuple[IntegerGraph, MLP, str]:
 
 def int64_reference(graph: IntegerGraph, codes: np.ndarray) -> np.ndarray:
     """The same graph with every op computing in int64, no float kernels."""
-    keep = engine.exact_dtype
-    engine.exact_dtype = lambda bound: torch.int64
+    keep = exact.exact_dtype
+    exact.exact_dtype = lambda bound: torch.int64
     try:
         return engine.run(graph, {"codes": codes}).words("class")
     finally:
-        engine.exact_dtype = keep
+        exact.exact_dtype = keep
 
 
 def best_of(repeats: int, fn) -> float:

@@ -1,8 +1,8 @@
 """The CNN's integer ops (conv2d, leaky, maxpool, upsample, concat) in the integer graph.
 
 What this proves: the engine's fast kernels compute exactly the integer semantics that
-`toolchain/fixedpoint/cnn_ops.py` states, word for word and saturation event for event,
-against a slow literal reference written here from that docstring alone (nested Python loops
+each op's module in `toolchain/fixedpoint/ops/` states, word for word and saturation event
+for event, against the op's slow literal reference written from that text alone (nested Python loops
 over output positions, Python ints, no torch): on random layers of odd sizes, kernels 1 and
 3, strides 1 and 2, asymmetric padding, every rounding and overflow, narrow accumulators that
 do saturate or wrap, signed and unsigned words, and in each of the engine's exact types
@@ -21,7 +21,7 @@ from literal_reference import ref_concat, ref_conv2d, ref_leaky, ref_maxpool, re
 
 from toolchain.errors import UserError
 from toolchain.fixedpoint import engine, exact
-from toolchain.fixedpoint.cnn_ops import leaky_slope
+from toolchain.fixedpoint.ops.leaky import leaky_slope
 from toolchain.fixedpoint.format import OVERFLOWS, ROUNDINGS, Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
 

@@ -17,7 +17,6 @@ import pytest
 import torch
 import torch.nn.functional as F
 from conftest import randomised
-from literal_reference import run_graph
 
 from toolchain import recipe as recipes
 from toolchain.errors import UserError
@@ -212,7 +211,7 @@ def test_the_engine_equals_the_literal_reference_on_the_whole_graph():
                            "quantize.layers.layer4.overflow=wrap", "quantize.default.rounding=half_even")
     x = images(2, seed=9)
     result = engine.run(graph, {"image": x}, chunk=1)
-    expected, events = run_graph(graph, {"image": x})
+    expected, events = engine.run_reference(graph, {"image": x})
     for name in graph.tensors:
         if name != "image":
             assert result.words(name).tolist() == expected[name], name

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from toolchain.fixedpoint import engine
+
 from toolchain.fixedpoint.exponents import best_exponent, quantization_error
 from toolchain.fixedpoint.format import ROUNDINGS, Fixed, shift_round
 
@@ -55,14 +55,14 @@ def test_left_shift_is_exact_and_saturates():
     assert words.tolist() == [127] and count == 1
 
 
-@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])     # int64 runs format.shift_round itself
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.int64])
 @pytest.mark.parametrize("rounding", ROUNDINGS)
-def test_engine_float_shifts_equal_integer_shifts(dtype, rounding):
+def test_tensor_shifts_equal_numpy_integer_shifts(dtype, rounding):
     words = np.random.default_rng(0).integers(-(1 << 20), 1 << 20, 5000)
     words[:8] = [0, 1, -1, 2, -2, 3, -3, 1 << 19]
     for shift in (1, 2, 5, 9):
         expected = shift_round(words, shift, rounding)
-        got = engine.shift_round(torch.as_tensor(words).to(dtype), shift, rounding).to(torch.int64).numpy()
+        got = shift_round(torch.as_tensor(words).to(dtype), shift, rounding).to(torch.int64).numpy()
         assert np.array_equal(got, expected), (shift, rounding, dtype)
 
 

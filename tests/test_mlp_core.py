@@ -7,7 +7,7 @@ import torch
 from conftest import core_graph, paper_core, random_core, ref_shift
 
 from toolchain.errors import UserError
-from toolchain.fixedpoint import engine
+from toolchain.fixedpoint import engine, exact
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Param
 from toolchain.hw import mlp_core
@@ -110,7 +110,7 @@ def test_engine_equals_the_literal_reference_on_random_formats(seed):
 @pytest.mark.parametrize("seed", range(0, 40, 4))
 def test_engine_in_int64_equals_the_literal_reference(seed, monkeypatch):
     # The path for sums beyond 2^53, forced here on every op.
-    monkeypatch.setattr(engine, "exact_dtype", lambda bound: torch.int64)
+    monkeypatch.setattr(exact, "exact_dtype", lambda bound: torch.int64)
     check_against_reference(seed)
 
 

@@ -9,7 +9,7 @@ described in one line, and `mutant.apply(graph)` returns a mutated copy and an i
 permutation (or None) that the bit-true engine runs like any graph; the input graph is never
 changed. A mutant that no input can tell from the true core (for example wrap instead of
 saturate on an accumulator whose partial sums all fit it) carries the proof as `equivalent`;
-the proofs are exact integer bounds (`engine.partial_sum_bound`, the reachable address
+the proofs are exact integer bounds (`exact.partial_sum_bound`, the reachable address
 range, the pre-loads under each rounding), and a core with at most EXHAUSTIVE inputs is
 simply run on all of them. The engine's argmax runs the tie-rule mutant (`ties: last`); the
 one it does not model, a max circuit that compares unsigned (`compare: unsigned`), has
@@ -28,7 +28,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from toolchain.fixedpoint import engine
+from toolchain.fixedpoint import engine, exact
 from toolchain.fixedpoint.format import ROUNDINGS, Fixed, shift_round
 from toolchain.fixedpoint.graph import IntegerGraph, Op
 from toolchain.hw.mlp_core import OPS as CORE_OPS
@@ -144,14 +144,14 @@ def _layer_input_bound(graph: IntegerGraph, core: CoreOps, dense: Op) -> int:
     """The largest |input word| of a dense layer: the table's words after the LUT, else its format's."""
     if dense is core.output:
         return int(np.max(np.abs(graph.param(core.lut, "table").words), initial=0))
-    return engine.largest_word(graph.tensors[dense.inputs[0]].format)
+    return exact.largest_word(graph.tensors[dense.inputs[0]].format)
 
 
 def _sum_bound(graph: IntegerGraph, core: CoreOps, dense: Op) -> int:
-    """`engine.partial_sum_bound` with the layer's real input bound (after the LUT: its table's words)."""
+    """`exact.partial_sum_bound` with the layer's real input bound (after the LUT: its table's words)."""
     acc = graph.tensors[dense.output].format
     bias, weight = graph.param(dense, "bias"), graph.param(dense, "weight")
-    return engine.partial_sum_bound(_layer_input_bound(graph, core, dense), weight.words,
+    return exact.partial_sum_bound(_layer_input_bound(graph, core, dense), weight.words,
                                     _preload(bias.words, bias.format, acc))
 
 

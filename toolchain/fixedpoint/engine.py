@@ -1,5 +1,8 @@
 """The bit-true engine: runs an integer graph exactly as the hardware computes it.
 
+Each op is computed by its kernel in `fixedpoint/ops/` (looked up by kind); this module
+carries the words from op to op, in chunks of samples, and drops what no later op reads.
+
 Words are carried in float64 (or float32) tensors, which hold integers exactly while every
 partial sum stays below 2^53 (2^24): each op checks the bound its formats imply and uses the
 narrowest exact type, so PyTorch's fast kernels do the arithmetic and no result differs
@@ -25,11 +28,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from toolchain.fixedpoint import cnn_ops, conv_pool, interval_ops
-# the exact-integer primitives, also this module's public names (`engine.partial_sum_bound`, ...)
-from toolchain.fixedpoint.exact import (exact_dtype, fit, largest_word, partial_sum_bound, requantize,  # noqa: F401
-                                        shift_round)
-from toolchain.fixedpoint.graph import IntegerGraph, Op
+from toolchain.fixedpoint import exact
+from toolchain.fixedpoint.graph import IntegerGraph
+from toolchain.fixedpoint.ops import REGISTRY
 
 @dataclass
 class Run:
@@ -73,85 +74,24 @@ def _run_chunk(graph: IntegerGraph, inputs: dict[str, torch.Tensor], keep: set[s
     values = {}
     for name in graph.inputs:
         fmt = graph.tensors[name].format
-        values[name] = inputs[name].to(exact_dtype(largest_word(fmt) + 1))
+        values[name] = inputs[name].to(exact.exact_dtype(exact.largest_word(fmt) + 1))
     saturated = {}
     for i, op in enumerate(graph.ops):
         out_fmt = graph.tensors[op.output].format
-        values[op.output], saturated[op.output] = KERNELS[op.kind](graph, op, [values[n] for n in op.inputs], out_fmt)
+        values[op.output], saturated[op.output] = REGISTRY[op.kind].kernel(graph, op, [values[n] for n in op.inputs],
+                                                                             out_fmt)
         for name in set(op.inputs):
             if last_read[name] == i and name not in keep:
                 del values[name]
     return Run(values, saturated)
 
 
-def _offset(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
-    (x,) = args
-    dtype = exact_dtype(largest_word(graph.tensors[op.inputs[0]].format) + abs(op.attrs["offset"]) + 1)
-    return fit(x.to(dtype) - op.attrs["offset"], fmt)
-
-
-def _requantize(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
-    (x,) = args
-    return requantize(x, graph.tensors[op.inputs[0]].format.exp, fmt)
-
-
-def _lut(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
-    (x,) = args
-    table = graph.param(op, "table")
-    address_fmt = graph.tensors[op.inputs[0]].format
-    # The word's bit pattern is the address: x & (2^bits - 1) picks the same entry as
-    # x - min_int does in the table reordered by value, which needs no bit operation.
-    by_value = np.roll(table.words, -address_fmt.min_int) if address_fmt.signed else table.words
-    values = torch.as_tensor(by_value).to(exact_dtype(largest_word(fmt) + 1))
-    address = (x - address_fmt.min_int).to(torch.int64)
-    return values.index_select(0, address.reshape(-1)).reshape(x.shape), 0   # faster than values[address]
-
-
-def _argmax(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
-    (x,) = args
-    # torch.argmax returns the first of equal maxima: the lowest index wins a tie ("first");
-    # for "last", the first maximum of the reversed outputs is the last one.
-    if op.attrs.get("ties", "first") == "last":
-        return (x.shape[-1] - 1 - torch.argmax(x.flip(-1), dim=-1)).to(torch.float32), 0
-    return torch.argmax(x, dim=-1).to(torch.float32), 0
-
-
-def _argmin(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
-    (x,) = args
-    return torch.argmin(x, dim=-1).to(torch.float32), 0       # the first of equal minima: the lowest index
-
-
-def _dense(graph, op: Op, args, fmt) -> tuple[torch.Tensor, int]:
-    (x,) = args
-    x_fmt = graph.tensors[op.inputs[0]].format
-    weight, bias = graph.param(op, "weight"), graph.param(op, "bias")
-    acc_exp = x_fmt.exp + weight.format.exp
-    if fmt.exp != acc_exp:
-        raise ValueError(f"op {op.name}: accumulator exponent {fmt.exp} is not input + weight = {acc_exp}")
-    # Pre-loading the bias aligns it to the accumulator's step (rounding if it has more fraction bits).
-    preload, preload_saturated = fmt.requantize(bias.words, bias.format.exp)
-    bound = float(partial_sum_bound(largest_word(x_fmt), weight.words, preload))
-    dtype = exact_dtype(bound + 1)
-    w = torch.as_tensor(weight.words).to(dtype)
-    b = torch.as_tensor(preload).to(dtype)
-    x = x.to(dtype)
-    if fmt.overflow == "wrap" or (fmt.min_int <= -bound and bound <= fmt.max_int):
-        # Partial sums never leave the range (or wrap, which is order-free): one product.
-        # (An unsigned accumulator can dip below 0 mid-sum with a negative weight.)
-        acc = b + x @ w
-        acc, count = fit(acc, fmt)
-        return acc, count + preload_saturated * len(x)
-    # A saturating accumulator that can overflow: clamp after each input, as the MACs do.
-    acc = b.expand(len(x), -1).clone()
-    hit = torch.zeros_like(acc, dtype=torch.bool)
-    for i in range(w.shape[0]):
-        acc = acc + x[:, i:i + 1] * w[i]
-        hit |= (acc < fmt.min_int) | (acc > fmt.max_int)
-        acc = acc.clamp(fmt.min_int, fmt.max_int)
-    return acc, int(hit.sum()) + preload_saturated * len(x)
-
-
-KERNELS = {"offset": _offset, "dense": _dense, "requantize": _requantize, "lut": _lut, "argmax": _argmax,
-           "argmin": _argmin,
-           **cnn_ops.KERNELS,       # conv2d, leaky, maxpool, upsample, concat: see cnn_ops
-           conv_pool.KIND: conv_pool.kernel, **{kind: interval_ops.kernel for kind in interval_ops.KINDS}}
+def run_reference(graph: IntegerGraph, inputs: dict[str, np.ndarray]) -> tuple[dict, dict]:
+    """Every tensor as nested lists of Python ints, and its saturation events, op after op by
+    the ops' slow literal references (`reference` in each op's module): what `run` must equal
+    word for word and event for event, on any graph."""
+    values = {name: np.asarray(words).tolist() for name, words in inputs.items()}
+    events = {}
+    for op in graph.ops:
+        values[op.output], events[op.output] = REGISTRY[op.kind].reference(graph, op, [values[n] for n in op.inputs])
+    return values, events

@@ -5,7 +5,7 @@ Words are carried in float32 or float64 tensors, which hold integers exactly bel
 wraps words into a format and counts the ones that did not fit; `requantize` moves words
 between exponents with each rounding (`format.shift_round`, the one rounding), exactly in
 every one of those types; `partial_sum_bound` bounds a multiply-accumulate so a kernel can pick its type.
-`engine` (the MLP ops) and `cnn_ops` (the CNN ops) both build on these.
+Every op's kernel (`fixedpoint/ops/`) builds on these.
 """
 
 from __future__ import annotations

@@ -3,32 +3,17 @@
 The quantize stage writes it, the exporter turns its parameters into ROM images, and the
 bit-true engine runs it; `verify` rebuilds the same graph from the exported files. It is a
 list of ops in execution order over named tensors, every tensor and every parameter with
-its own `Fixed` format (word length, exponent, rounding, overflow):
+its own `Fixed` format (word length, exponent, rounding, overflow). What each op computes,
+exactly, is stated in its own module of `fixedpoint/ops/` (one per kind, found by name in
+`ops.REGISTRY`):
 
-    offset      y = x - attrs.offset                 (e.g. a code's top bit inverted)
-    dense       y = preload(bias) + sum_i x_i * w_i  (serial MACs, input i at step i;
-                weight words are stored input-major: w[i, j] feeds output j from input i)
-    requantize  y = x shifted to the output exponent, rounded and saturated/wrapped
-    lut         y = table[x & (2^bits - 1)]          (the word's bit pattern is the address)
-    argmax      y = index of the largest x (attrs.ties: first = the lowest index wins)
-    argmin      y = index of the smallest x (the lowest index of equal minima)
+    offset, dense, requantize, lut, argmax, argmin       the MLP core's vectors
+    conv2d, leaky, maxpool, upsample, concat, conv_pool  the CNN's (C, H, W) feature maps
+    interval_votes, interval_distance                    the threshold classifier's features
 
-and the CNN's ops on (C, H, W) tensors, whose exact integer semantics `cnn_ops` states:
-
-    conv2d      y = fit(preload(bias) + sum_{ci,ky,kx} x * w)   (attrs stride, pad [t, l, b, r];
-                weight (Cout, Cin, K, K); a wide accumulator, saturated/wrapped once at the end)
-    leaky       y = requantize(x * 2^shift if x >= 0 else x * multiplier)   (slope m / 2^s)
-    maxpool     y = max over the window's in-image positions (attrs size, stride, pad)
-    upsample    y = each word repeated stride x stride (nearest neighbour)
-    concat      y = the inputs on the channel axis (a route; one format for all of them)
-    conv_pool   conv2d, leaky and a 2x2 stride-2 maxpool as one op (`conv_pool`: the
-                accelerator's fused output buffer; the same words as the three apart)
-
-and the threshold classifier's `interval_votes` (`interval_ops`): per class, how many
-features lie in its trained intervals, or its `interval_distance`: per class, how far the
-features lie outside them in units of each interval's width (with a rank, for `argmin`).
-
-`check` verifies for these the attributes, the output tensor's shape and the format rules.
+`check` verifies what holds for every op (tensors exist, are written before they are read,
+parameters are present and their words in range), then asks the op's own spec for its
+attributes, the output tensor's shape and the format rules.
 
 On disk: `graph.json` (tensors, ops, parameter formats, where it came from) beside
 `graph.npz` (the parameter words).
@@ -45,8 +30,6 @@ from toolchain import artifacts
 from toolchain.errors import UserError
 from toolchain.fixedpoint.format import Fixed
 
-OPS = ("offset", "dense", "requantize", "lut", "argmax", "argmin", "conv2d", "leaky", "maxpool", "upsample",
-       "concat", "conv_pool", "interval_votes", "interval_distance")
 VERSION = 1
 
 
@@ -143,15 +126,15 @@ class IntegerGraph:
         return cls.from_description(data, words, str(folder / "graph.json"))
 
     def check(self) -> str | None:
-        """The first inconsistency (unknown op, missing tensor, word out of range; for a CNN op
+        """The first inconsistency (unknown op, missing tensor, word out of range; the op's own:
         bad attributes, an output shape its inputs do not give, a format rule broken), or None."""
-        from toolchain.fixedpoint import cnn_ops, conv_pool, interval_ops   # they import torch, the graph does not
+        from toolchain.fixedpoint.ops import REGISTRY     # the ops import torch, the graph does not
         known = set(self.inputs)
         for name in self.inputs:
             if name not in self.tensors:
                 return f"input {name} has no tensor entry"
         for op in self.ops:
-            if op.kind not in OPS:
+            if op.kind not in REGISTRY:
                 return f"op {op.name}: unknown op {op.kind!r}"
             for name in op.inputs:
                 if name not in known:
@@ -161,15 +144,9 @@ class IntegerGraph:
             for role, pname in op.params.items():
                 if pname not in self.params:
                     return f"op {op.name}: parameter {pname} ({role}) is missing"
-            if op.kind in interval_ops.KINDS:
-                problem = interval_ops.check_op(op, self.tensors, self.params)
-                if problem:
-                    return problem
-            if op.kind in cnn_ops.KINDS or op.kind == conv_pool.KIND:
-                problem = (cnn_ops.check_op(op, self.tensors, self.params) if op.kind in cnn_ops.KINDS
-                           else conv_pool.check_op(op, self))
-                if problem:
-                    return problem
+            problem = REGISTRY[op.kind].check(self, op)
+            if problem:
+                return problem
             known.add(op.output)
         for name, p in self.params.items():
             if p.words.size and (p.words.min() < p.format.min_int or p.words.max() > p.format.max_int):

@@ -1,10 +1,11 @@
 """What the accelerator spends per layer: multiplications, words, cycles, frames per second.
 
-A first-order model of seed 001's accelerator, read from the integer graph alone:
+A first-order model of seed 001's accelerator, read from the integer graph alone; each op's
+own compute comes from its spec (`cost` in its module of `fixedpoint/ops/`):
 
 - multiplications per image: a direct conv K x K per output word and input channel; a
   Winograd F(2x2, 3x3) conv 16 per 2x2 output tile and input channel (tiles past the edge
-  count, the circuit computes them);
+  count, the circuit computes them); a fused conv + pool those of the full-size map;
 - weight words and bits (the parameters' words x their word length; a Winograd layer stores
   U', 16 words of `u_bits` per kernel), feature-map words in and out;
 - cycles: the array has Tcout x Tcin multipliers (`export.tiles`), each doing one product per
@@ -24,8 +25,8 @@ from __future__ import annotations
 
 import math
 
-from toolchain.fixedpoint import conv_pool
 from toolchain.fixedpoint.graph import IntegerGraph
+from toolchain.fixedpoint.ops import spec
 
 
 def _bytes(bits: int) -> int:
@@ -37,57 +38,35 @@ def _words(shape) -> int:
 
 
 def layer_costs(graph: IntegerGraph, tiles: tuple[int, int], bytes_per_cycle: float) -> list[dict]:
-    """One row per op that moves or computes feature maps (requantize aligns are folded into
-    the route they feed)."""
-    tcout, tcin = tiles
+    """One row per op the accelerator runs as a layer (its spec's `cost`; requantize aligns and
+    activations are folded into the layer they belong to)."""
     rows = []
     for op in graph.ops:
-        if op.kind not in ("conv2d", "conv_pool", "maxpool", "upsample", "concat"):
+        cost = spec(op.kind).cost(graph, op, tiles)
+        if cost is None:
             continue
         out = graph.tensors[op.output]
         row = {"op": op.name, "kind": op.kind, "output": list(out.shape),
                "in_words": sum(_words(graph.tensors[n].shape) for n in op.inputs), "out_words": _words(out.shape)}
         traffic = sum(_words(graph.tensors[n].shape) * _bytes(graph.tensors[n].format.bits) for n in op.inputs)
-        compute = 0
-        if op.kind in ("conv2d", "conv_pool"):
-            weight = graph.param(op, "weight")
-            cout, cin, k, _ = weight.words.shape
-            attrs = op.attrs.get("conv", op.attrs) if op.kind == "conv_pool" else op.attrs
-            # a fused conv + pool computes the full-size map, then stores only the pooled one
-            _, h, w = out.shape if op.kind == "conv2d" else _conv_shape(graph, op)
-            form = attrs.get("algorithm", "direct")
-            direct = cout * cin * k * k * h * w
-            tiles_out, tiles_in = math.ceil(cout / tcout), math.ceil(cin / tcin)
-            if form == "winograd":
-                per_pair = 16 * math.ceil(h / 2) * math.ceil(w / 2)
-                weight_words, weight_bits = cout * cin * 16, attrs["u_bits"]
-            else:
-                per_pair = k * k * h * w
-                weight_words, weight_bits = cout * cin * k * k, weight.format.bits
-            multiplications = cout * cin * per_pair
-            compute = tiles_out * tiles_in * per_pair       # Tcout x Tcin products per clock
-            traffic += weight_words * _bytes(weight_bits)
-            row |= {"form": form + (" + pool" if op.kind == "conv_pool" else ""), "multiplications": multiplications,
-                    "direct_multiplications": direct,
-                    "weight_words": weight_words, "weight_bits": weight_words * weight_bits,
-                    "compute_cycles": compute}
-        # the conv's output leaves as the layer's feature map, after its activation
-        stored = next((o.output for o in graph.ops if o.inputs == [op.output] and o.kind in ("leaky", "requantize")),
+        if cost.computes:
+            traffic += cost.weight_words * _bytes(cost.word_bits)
+            row |= {"form": cost.form, "multiplications": cost.multiplications,
+                    "direct_multiplications": cost.direct_multiplications,
+                    "weight_words": cost.weight_words, "weight_bits": cost.weight_words * cost.word_bits,
+                    "compute_cycles": cost.compute_cycles}
+        # the layer's map leaves after its activation, in the activation's format
+        stored = next((o.output for o in graph.ops if o.inputs == [op.output] and spec(o.kind).activation),
                       op.output)
         traffic += _words(out.shape) * _bytes(graph.tensors[stored].format.bits)
         row["memory_cycles"] = math.ceil(traffic / bytes_per_cycle)
-        row["cycles"] = max(compute, row["memory_cycles"])
+        row["cycles"] = max(cost.compute_cycles, row["memory_cycles"])
         rows.append(row)
     return rows
 
 
-def _conv_shape(graph: IntegerGraph, op) -> tuple:
-    sub, parts = conv_pool.parts(graph, op)
-    return sub.tensors[parts[0].output].shape
-
-
 def summary(rows: list[dict], clock_mhz: float) -> dict:
-    convs = [r for r in rows if r["kind"] in ("conv2d", "conv_pool")]
+    convs = [r for r in rows if "multiplications" in r]
     cycles = sum(r["cycles"] for r in rows)
     return {"multiplications": sum(r["multiplications"] for r in convs),
             "direct_multiplications": sum(r["direct_multiplications"] for r in convs),
@@ -103,7 +82,7 @@ def table(rows: list[dict], total: dict) -> list[str]:
     lines = [f"  {'layer':>14} {'form':>15} {'mult':>12} {'direct':>12} {'weight bits':>12} {'fmap out':>10} "
              f"{'cycles':>10}"]
     for r in rows:
-        if r["kind"] not in ("conv2d", "conv_pool"):
+        if "multiplications" not in r:
             continue
         lines.append(f"  {r['op']:>14} {r['form']:>15} {r['multiplications']:>12,} {r['direct_multiplications']:>12,} "
                      f"{r['weight_bits']:>12,} {r['out_words']:>10,} {r['cycles']:>10,}")

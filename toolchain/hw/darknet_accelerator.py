@@ -12,7 +12,7 @@ names start with `layer<i>`:
                    for a linear (head) layer, requantize -> `layer<i>`. Batch norm folded:
                    w' = w * g / sqrt(var + eps), b' = beta - mean * g / sqrt(var + eps).
                    Leaky's 0.1 is m / 2^s with an m of `quantize.leaky_bits` bits
-                   (`cnn_ops.leaky_slope`: 8 bits 205/2048, 2 bits the shift-add 3/32, 1 bit
+                   (`ops.leaky.leaky_slope`: 8 bits 205/2048, 2 bits the shift-add 3/32, 1 bit
                    the single shift 1/8); the float model keeps 0.1, so the difference shows.
     maxpool        maxpool with Darknet's windows (from -(padding // 2); outside is -inf)
     upsample       upsample (nearest neighbour)
@@ -42,10 +42,12 @@ import numpy as np
 import torch
 
 from toolchain.errors import UserError
-from toolchain.fixedpoint import cnn_ops, conv_pool, engine, winograd
+from toolchain.fixedpoint import winograd
 from toolchain.fixedpoint.exponents import best_exponent
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
+from toolchain.fixedpoint.ops import conv_pool, spec
+from toolchain.fixedpoint.ops.leaky import leaky_slope
 from toolchain.models.darknet import LEAKY_SLOPE, ConvLayer, DarknetModel
 from toolchain.models.darknet_cfg import conv_padding, layer_sections, maxpool_geometry, resolve_references
 
@@ -123,10 +125,10 @@ class _Builder:
         self.tensors[op.output] = Tensor(fmt, tuple(int(s) for s in shape))
         self.ops.append(op)
         graph = self.graph([], {})
-        problem = cnn_ops.check_op(op, self.tensors, self.params) if op.kind in cnn_ops.KINDS else None
+        problem = spec(op.kind).check(graph, op)
         if problem:
             raise ValueError(problem)
-        words, count = engine.KERNELS[op.kind](graph, op, [self.values[n] for n in op.inputs], fmt)
+        words, count = spec(op.kind).kernel(graph, op, [self.values[n] for n in op.inputs], fmt)
         self.values[op.output] = words
         self.saturated[op.output] = count
         return words
@@ -160,13 +162,13 @@ class _Builder:
                                                     winograd.transform_weights(words))
             roles["transformed"] = f"{name}.winograd"
         conv = Op(f"{name}.conv", "conv2d", [source], f"{name}.acc", roles, attrs)
-        shape = cnn_ops.output_shape(conv, [self.tensors[source].shape],
+        shape = spec(conv.kind).output_shape(conv, [self.tensors[source].shape],
                                      {role: self.params[pname] for role, pname in roles.items()})
         self.add(conv, acc_fmt, shape)
         acc = self.real(f"{name}.acc")
         if layer.activation == "leaky":
             reference = torch.where(acc >= 0, acc, acc * LEAKY_SLOPE)
-            m, shift = cnn_ops.leaky_slope(LEAKY_SLOPE, int(self.q.leaky_bits))
+            m, shift = leaky_slope(LEAKY_SLOPE, int(self.q.leaky_bits))
             out_fmt = _format(s["activation_bits"], _sample(reference), s, self.q.norm)
             self.add(Op(f"{name}.leaky", "leaky", [f"{name}.acc"], name, attrs={"multiplier": m, "shift": shift}),
                      out_fmt, shape)
@@ -193,14 +195,15 @@ class _Builder:
             target = f"{name}.in{k}"
             self.add(Op(f"{name}.align{k}", "requantize", [source], target), out_fmt, self.tensors[source].shape)
             aligned.append(target)
-        shape = cnn_ops.output_shape(Op(name, "concat", aligned, name), [self.tensors[n].shape for n in aligned], {})
+        shape = spec("concat").output_shape(Op(name, "concat", aligned, name), [self.tensors[n].shape for n in aligned],
+                                            {})
         self.add(Op(f"{name}.concat", "concat", aligned, name), out_fmt, shape)
         return name
 
     def same_format(self, index: int, kind: str, source: str, attrs: dict) -> str:
         name = layer_name(index)
         op = Op(f"{name}.{kind}", kind, [source], name, attrs=attrs)
-        shape = cnn_ops.output_shape(op, [self.tensors[source].shape], {})
+        shape = spec(kind).output_shape(op, [self.tensors[source].shape], {})
         self.add(op, self.tensors[source].format, shape)
         return name
 

@@ -34,7 +34,7 @@ from toolchain.features import fruit_vision
 from toolchain.features.fruit_dataset import FEATURES, FrontEnd
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
-from toolchain.fixedpoint import interval_ops
+from toolchain.fixedpoint.ops import interval_distance
 from toolchain.train import threshold_classifier as tc
 from toolchain.train.threshold_classifier import HUE, Intervals
 
@@ -139,10 +139,10 @@ def build_graph(intervals: Intervals, front: FrontEnd, feature_bits: int) -> Int
                                      f"outside it costs this much distance")
         params["class_rank"] = Param(feature_format(class_bits), tc.ranks(intervals.classes))
         notes["class_rank"] = "each kind's place when the names are sorted: of equal distances the first name wins"
-        op = Op("distance", interval_ops.DISTANCE, ["features"], "distances",
+        op = Op("distance", interval_distance.KIND, ["features"], "distances",
                 {"low": "threshold_low", "high": "threshold_high", "weight": "threshold_weight", "rank": "class_rank"},
                 {"wrap": wrap, "period": tc.HUE_PERIOD})
-        largest = interval_ops.largest_key(op, Tensor(fmt, (count,)), low, weight)
+        largest = interval_distance.largest_key(op, Tensor(fmt, (count,)), low, weight)
         tensors["distances"] = Tensor(feature_format(max(1, largest.bit_length())), (kinds,))
         ops = [op, Op("decide", "argmin", ["distances"], "class")]
     else:

@@ -30,6 +30,7 @@ from toolchain.evaluation.detector import evaluate_images
 from toolchain.export import hardware_files, test_vectors
 from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.graph import IntegerGraph
+from toolchain.fixedpoint.ops import leaky
 from toolchain.hw import accelerator_cost, darknet_accelerator
 from toolchain.messages import say
 from toolchain.metrics.detection import evaluate, without_curves
@@ -254,7 +255,7 @@ def layer_formats(graph: IntegerGraph) -> list[dict]:
 
 
 def _slope(graph: IntegerGraph) -> str:
-    op = next((op for op in graph.ops if op.kind == "leaky"), None)
+    op = next((op for op in graph.ops if op.kind == leaky.KIND), None)
     return f"{op.attrs['multiplier']}/2^{op.attrs['shift']}" if op else "none"
 
 
