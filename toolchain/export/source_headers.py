@@ -6,6 +6,9 @@ and the same arithmetic constants (`contract.constants`: every tensor's bits, ex
 signedness, rounding, overflow and range, every op's shifts, offset, LUT depth and tie rule,
 the bus and the cycle count), so software can run the same integer arithmetic. Both open
 with the memory-image header comment, and both are read back by `read_c` / `read_vhdl`.
+Their fixed text is `templates/graph_constants.h` and `templates/graph_constants_pkg.vhd`, with
+one `templates/graph_constants_array.*` per parameter; the lines made per constant, per op and
+per row of words are made here.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from toolchain.errors import UserError
+from toolchain.export import templates
 from toolchain.export.contract import constants, identifier as _identifier
 from toolchain.export.memory_files import MAGIC, read_tagged
 from toolchain.fixedpoint.graph import IntegerGraph
@@ -68,51 +72,44 @@ def _notes(graph: IntegerGraph) -> dict[str, str]:
     return {name: graph.meta.get("param_notes", {}).get(name, "") for name in graph.params}
 
 
+def _array_values(pname: str, param, note: str) -> dict:
+    """What the array templates state of one parameter (its rows are filled by the caller)."""
+    p, f = _identifier(pname), param.format
+    return {"PARAM": pname, "ID": p, "DEPTH": param.words.size, "BITS": f.bits, "EXP": f.exp, "FORMAT": f,
+            "NOTE": f"; {note}" if note else ""}
+
+
 def c_header(graph: IntegerGraph, name: str, version: str) -> str:
-    guard = f"{_identifier(name)}_H"
-    lines = [f"/* {MAGIC}: {name} integer graph constants (toolchain {version}; generated, do not edit) */",
-             f"#ifndef {guard}", f"#define {guard}", "", "#include <stdint.h>", "",
-             "/* The integer graph, op by op (toolchain/fixedpoint/graph.py defines each op):"]
-    lines += [f" *   {op.name}: {op.kind} {', '.join(op.inputs)} -> {op.output}"
-              + (f" with {', '.join(f'{r}={p}' for r, p in op.params.items())}" if op.params else "") for op in graph.ops]
-    lines += [" */", "", "/* The arithmetic (manifest.json's arithmetic section): formats of every tensor, a word w",
-              " * standing for w * 2^-EXP; shifts are right shifts, a negative one shifts left. */"]
+    """`templates/graph_constants.h` filled from the graph: a #define per constant, an array per parameter."""
     # a negative value in parentheses, so that `a-X_MIN` cannot read as a decrement
-    lines += [f"#define {n} {v if v >= 0 else f'({v})'}" + (f"  /* {_comment(c)} */" if c else "")
-              for n, v, c in constants(graph)]
+    declarations = [f"#define {n} {v if v >= 0 else f'({v})'}" + (f"  /* {_comment(c)} */" if c else "")
+                    for n, v, c in constants(graph)]
+    notes = _notes(graph)
     for pname, param in graph.params.items():
-        p = _identifier(pname)
-        note = _notes(graph)[pname]
-        lines += ["", f"/* {pname}: {param.words.size} x {param.format.bits} bits, {param.format}"
-                  + (f"; {note}" if note else "") + " */",
-                  f"#define {p}_DEPTH {param.words.size}", f"#define {p}_BITS {param.format.bits}",
-                  f"#define {p}_EXP {param.format.exp}",
-                  f"static const {_c_type(param.format.bits)} {p}[{param.words.size}] = {{"]
-        lines += [f"    {row}," for row in _rows(param.words)]
-        lines += ["};"]
-    return "\n".join(lines + ["", f"#endif /* {guard} */", ""])
+        values = {**_array_values(pname, param, notes[pname]), "C_TYPE": _c_type(param.format.bits),
+                  "ROWS": "\n".join(f"    {row}," for row in _rows(param.words))}
+        declarations += ["", templates.fill("graph_constants_array.h", values).removesuffix("\n")]
+    op_lines = [f" *   {op.name}: {op.kind} {', '.join(op.inputs)} -> {op.output}"
+                + (f" with {', '.join(f'{r}={p}' for r, p in op.params.items())}" if op.params else "")
+                for op in graph.ops]
+    return templates.fill("graph_constants.h", {"MAGIC": MAGIC, "NAME": name, "VERSION": version,
+                                                "GUARD": f"{_identifier(name)}_H", "OP_LINES": "\n".join(op_lines),
+                                                "DECLARATIONS": "\n".join(declarations)})
 
 
 def vhdl_package(graph: IntegerGraph, name: str, version: str) -> str:
-    package = _identifier(name).lower()
-    lines = [f"-- {MAGIC}: {name} integer graph constants (toolchain {version}; generated, do not edit)",
-             "library ieee;", "use ieee.numeric_std.all;", "", f"package {package} is",
-             "  -- The arithmetic (manifest.json's arithmetic section): formats of every tensor, a word w",
-             "  -- standing for w * 2**(-EXP); shifts are right shifts, a negative one shifts left."]
-    lines += [_vhdl_constant(n, v, c) for n, v, c in constants(graph)]
+    """`templates/graph_constants_pkg.vhd` filled from the graph: a constant per number, an array per parameter."""
+    declarations = [_vhdl_constant(n, v, c) for n, v, c in constants(graph)]
+    notes = _notes(graph)
     for pname, param in graph.params.items():
-        p, f = _identifier(pname), param.format
-        note = _notes(graph)[pname]
-        lines += ["", f"  -- {pname}: {param.words.size} x {f.bits} bits, {f}" + (f"; {note}" if note else ""),
-                  f"  constant {p}_DEPTH : natural := {param.words.size};",
-                  f"  constant {p}_BITS : natural := {f.bits};",
-                  f"  constant {p}_EXP : integer := {f.exp};",
-                  f"  type {p.lower()}_words is array (0 to {param.words.size - 1}) of integer range {f.min_int} to {f.max_int};",
-                  f"  constant {p} : {p.lower()}_words := ("]
         rows = _rows(param.words)
-        lines += [f"    {row}{',' if i < len(rows) - 1 else ''}" for i, row in enumerate(rows)]
-        lines += ["  );"]
-    return "\n".join(lines + [f"end package {package};", ""])
+        values = {**_array_values(pname, param, notes[pname]), "LOWER_ID": _identifier(pname).lower(),
+                  "LAST": param.words.size - 1, "MIN": param.format.min_int, "MAX": param.format.max_int,
+                  "ROWS": "\n".join(f"    {row}{',' if i < len(rows) - 1 else ''}" for i, row in enumerate(rows))}
+        declarations += ["", templates.fill("graph_constants_array.vhd", values).removesuffix("\n")]
+    return templates.fill("graph_constants_pkg.vhd", {"MAGIC": MAGIC, "NAME": name, "VERSION": version,
+                                                      "PACKAGE": _identifier(name).lower(),
+                                                      "DECLARATIONS": "\n".join(declarations)})
 
 
 def _parse_numbers(path: Path, text: str, start: int, body_start: int, body: str, depth: int,

@@ -1,0 +1,15 @@
+/* @@MAGIC@@: @@NAME@@ integer graph constants (toolchain @@VERSION@@; generated, do not edit) */
+#ifndef @@GUARD@@
+#define @@GUARD@@
+
+#include <stdint.h>
+
+/* The integer graph, op by op (toolchain/fixedpoint/graph.py defines each op):
+@@OP_LINES@@
+ */
+
+/* The arithmetic (manifest.json's arithmetic section): formats of every tensor, a word w
+ * standing for w * 2^-EXP; shifts are right shifts, a negative one shifts left. */
+@@DECLARATIONS@@
+
+#endif /* @@GUARD@@ */
