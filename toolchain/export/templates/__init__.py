@@ -44,16 +44,21 @@ def placeholders(name: str) -> set[str]:
 
 def fill(name: str, values: dict[str, object]) -> str:
     """The template `name` with every `@@KEY@@` replaced by `str(values[KEY])`."""
-    template = text(name)
-    wanted = set(PLACEHOLDER.findall(template))
-    stray = PLACEHOLDER.sub("", template).find("@@")
+    return fill_text(text(name), values, f"template {name}")
+
+
+def fill_text(template: str, values: dict[str, object], what: str = "template") -> str:
+    """`template` with every `@@KEY@@` replaced by `str(values[KEY])`; `what` names it in a refusal."""
+    bare = PLACEHOLDER.sub("", template)
+    stray = bare.find("@@")
     if stray >= 0:
-        line = PLACEHOLDER.sub("", template).count("\n", 0, stray) + 1
-        raise TemplateMismatch(f"template {name}: a stray '@@' near line {line} (a placeholder is @@UPPER_CASE@@)")
+        raise TemplateMismatch(f"{what}: a stray '@@' on line {bare.count(chr(10), 0, stray) + 1} "
+                               "(a placeholder is @@UPPER_CASE@@)")
+    wanted = set(PLACEHOLDER.findall(template))
     missing = sorted(wanted - set(values))
     if missing:
-        raise TemplateMismatch(f"template {name}: no value for {', '.join(f'@@{key}@@' for key in missing)}")
+        raise TemplateMismatch(f"{what}: no value for {', '.join(f'@@{key}@@' for key in missing)}")
     unused = sorted(set(values) - wanted)
     if unused:
-        raise TemplateMismatch(f"template {name}: no placeholder for the value(s) {', '.join(unused)}")
+        raise TemplateMismatch(f"{what}: no placeholder for the value(s) {', '.join(unused)}")
     return PLACEHOLDER.sub(lambda match: str(values[match.group(1)]), template)
