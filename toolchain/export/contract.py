@@ -26,9 +26,6 @@ from __future__ import annotations
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.fixedpoint.ops import spec
-# the contract's identifiers and the bias pre-load are the ops' own (also named here: the
-# header writers and the Verilog core read them as the contract's)
-from toolchain.fixedpoint.ops.accumulator import bias_alignment  # noqa: F401
 from toolchain.fixedpoint.ops.spec import identifier
 
 ROUNDING_RULES = {

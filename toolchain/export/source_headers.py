@@ -20,7 +20,8 @@ import numpy as np
 
 from toolchain.errors import UserError
 from toolchain.export import templates
-from toolchain.export.contract import constants, identifier as _identifier
+from toolchain.export.contract import constants
+from toolchain.fixedpoint.ops.spec import identifier as _identifier
 from toolchain.export.memory_files import MAGIC, read_tagged
 from toolchain.fixedpoint.graph import IntegerGraph
 

@@ -49,6 +49,7 @@ from toolchain.export import contract, source_headers, templates
 from toolchain.export.memory_files import MAGIC
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph
+from toolchain.fixedpoint.ops.accumulator import bias_alignment
 from toolchain.hw import mlp_core, rom_layout
 from toolchain.hw.mlp_core import OPS as OP_CHAIN
 from toolchain.hw.rtl_simulation import ANSWERS_NAME, BENCH_SUFFIX, CORE_SUFFIX
@@ -159,8 +160,8 @@ def _describe(fmt: Fixed) -> str:
 
 
 def _alignment(name: str, bias: Fixed, acc: Fixed) -> str:
-    """The pre-load rule of a bias, as `contract.bias_alignment` states it."""
-    rule = contract.bias_alignment(bias, acc)
+    """The pre-load rule of a bias, as the contract states it (`ops.accumulator.bias_alignment`)."""
+    rule = bias_alignment(bias, acc)
     if rule["direction"] == "right":
         return f"{acc.overflow}(round_{acc.rounding}({name} >> {rule['shift']}))"
     if rule["direction"] == "left":
