@@ -1,1 +1,6 @@
-"""Scoring trained models on images (above the models and the data)."""
+"""Scoring a model on images: runs it (float or integer graph) and hands its predictions on.
+
+This package reads images and runs models; `metrics/` below it only turns predictions and
+labels into figures (accuracy, mAP), reading neither a model nor an image, so train, eval and
+verify report every figure alike.
+"""
