@@ -25,6 +25,7 @@ from typing import Any, Iterator, Mapping
 import yaml
 
 from toolchain.errors import UserError
+from toolchain.yaml_lines import key_lines
 
 MAX_VALUES = 100_000       # values a recipe may expand to through YAML aliases (a "billion laughs" file has 10^9)
 NOT_ADDED = object()       # Recipe.before of a path that is not a key added after the toolchain's first stage records
@@ -366,21 +367,11 @@ def key_paths(section: Section, prefix: str = "") -> list[str]:
     return paths
 
 
-def _duplicate_keys(node, source: Path, places: dict, prefix: str = "") -> list[str]:
+def _duplicate_keys(node, source: Path, places: dict) -> list[str]:
     """Record each key's line in `places`; report keys a mapping lists twice."""
-    problems = []
-    if not isinstance(node, yaml.MappingNode):
-        return problems
-    seen = set()
-    for key_node, value_node in node.value:
-        full = prefix + str(key_node.value)
-        line = f"{source}:{key_node.start_mark.line + 1}"
-        if full in seen:
-            problems.append(f"{line}: {full}: listed twice")
-        seen.add(full)
-        places[full] = line
-        problems += _duplicate_keys(value_node, source, places, full + ".")
-    return problems
+    lines, repeated = key_lines(node)
+    places.update((key, f"{source}:{line}") for key, line in lines.items())
+    return [f"{source}:{line}: {key}: listed twice" for key, line in repeated]
 
 
 def _apply_override(data: dict, item: str, places: dict) -> list[str]:

@@ -44,6 +44,7 @@ from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, IMAGE_SUFFIXES, read
 from toolchain.errors import UserError
 from toolchain.messages import quote
 from toolchain.parallel import ordered_map
+from toolchain.yaml_lines import key_lines
 
 TOLERANCE = 0.01      # how far a box may overhang the image, fraction of its width / height, before it is an error
 SKIPPED = " (image skipped)"
@@ -156,9 +157,7 @@ def _load_with_lines(text: str) -> tuple[object, dict]:
         config = loader.construct_document(node) if node is not None else None
     finally:
         loader.dispose()
-    if not isinstance(node, yaml.MappingNode):
-        return config, {}
-    return config, {key.value: key.start_mark.line + 1 for key, _ in node.value if isinstance(key, yaml.ScalarNode)}
+    return config, key_lines(node, nested=False)[0]
 
 
 def _data_yaml(root: Path) -> tuple[Path, Path, dict, dict]:
