@@ -46,6 +46,7 @@ from toolchain.artifacts import refuse_foreign, staged_folder
 from toolchain.data import tote_scenes
 from toolchain.data.detection_formats import yolo_label_text
 from toolchain.data.image_folder import split_counts
+from toolchain.data.scene_noise import expose, opencv_normal, value_noise
 from toolchain.errors import UserError
 from toolchain.parallel import ordered_map
 
@@ -323,20 +324,13 @@ def pixel_grid(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
     return yy, xx
 
 
-def _smooth_noise(rng, height: int, width: int, cell: float, stretch: float = 1.0) -> np.ndarray:
-    """Unit value noise with features about `cell` pixels across (`stretch` times longer along x)."""
-    small = np.empty((max(2, int(height / cell)), max(2, int(width / (cell * stretch)))), np.float32)
-    cv2.randn(small, 0, 1)
-    return cv2.resize(small, (width, height), interpolation=cv2.INTER_LINEAR)
-
-
 def _floor(kind: str, rng, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
     """(BGR colour, per-pixel brightness) of the bin floor and walls before the light."""
-    blotch = _smooth_noise(rng, height, width, 24)
+    blotch = value_noise(opencv_normal, height, width, 24)
     if rng.random() < 0.5:                     # brushed along x or along y
-        streak = _smooth_noise(rng, height, width, 4, 12)
+        streak = value_noise(opencv_normal, height, width, 4, 4 * 12)
     else:
-        streak = _smooth_noise(rng, width, height, 4, 12).T
+        streak = value_noise(opencv_normal, width, height, 4, 4 * 12).T
     if kind == "steel":
         colour = np.float32([118, 114, 108]) * rng.uniform(0.85, 1.15)
         shade = 1 + 0.06 * blotch + 0.05 * streak
@@ -350,9 +344,8 @@ def _floor(kind: str, rng, height: int, width: int) -> tuple[np.ndarray, np.ndar
         shade = 1 + 0.08 * blotch + 0.03 * streak
     elif kind == "galvanised":                 # bright zinc spangle: flat cells of different grey
         colour = np.float32([150, 150, 146]) * rng.uniform(0.9, 1.1)
-        cells = np.empty((max(2, height // 10), max(2, width // 10)), np.float32)
-        cv2.randn(cells, 0, 1)
-        shade = 1 + 0.07 * cv2.resize(cells, (width, height), interpolation=cv2.INTER_NEAREST) + 0.03 * blotch
+        cells = value_noise(opencv_normal, height, width, 10, interpolation=cv2.INTER_NEAREST)
+        shade = 1 + 0.07 * cells + 0.03 * blotch
     elif kind == "dark":                       # sooty black steel
         colour = np.float32([74, 72, 70]) * rng.uniform(0.9, 1.2)
         shade = 1 + 0.18 * blotch + 0.05 * streak
@@ -402,6 +395,9 @@ def _bin(kind: str, rng, style: Style, width: int, height: int) -> tuple[np.ndar
 
 # ---- drawing ---------------------------------------------------------------------------------
 
+_REACH = 2.5         # sigmas at which a float image's Gaussian blur is cut
+
+
 def _soften(image: np.ndarray, sigma: float) -> np.ndarray:
     """Gaussian-like blur that stays fast for soft shadows.
 
@@ -412,7 +408,7 @@ def _soften(image: np.ndarray, sigma: float) -> np.ndarray:
     if image.dtype == np.uint8:
         size = 2 * round((math.sqrt(6 * sigma * sigma + 1) - 1) / 2) + 1
         return cv2.blur(cv2.blur(image, (size, size)), (size, size))
-    size = 2 * math.ceil(2.5 * sigma) + 1
+    size = 2 * math.ceil(_REACH * sigma) + 1
     return cv2.GaussianBlur(image, (size, size), sigma)
 
 
@@ -566,7 +562,7 @@ def render(rng: np.random.Generator, width: int = 256, height: int = 256, style:
     unit = min(width, height) * rng.uniform(*style.scale)
     image, floor = _bin(style.bins[rng.integers(len(style.bins))], rng, style, width, height)
     light, light_at, level = _lighting(rng, style, width, height)
-    texture = 1 + 0.15 * _smooth_noise(rng, height, width, 3)
+    texture = 1 + 0.15 * value_noise(opencv_normal, height, width, 3)
     bodies = _place_workpieces(rng, style, unit, floor, width, height)
     for body in bodies:
         if rng.random() < style.hot_chance:
@@ -607,14 +603,12 @@ def _camera(image: np.ndarray, rng, style: Style, level: float) -> np.ndarray:
     height, width = image.shape[:2]
     _dust(image, rng, rng.uniform(*style.dust))
     sigma = rng.uniform(*style.blur) * min(width, height) / 256
-    if sigma > 0.3:
-        image = _soften(image, sigma)
     # Sensor noise grows as the light dims (more gain). One field for all three channels:
     # demosaicing and JPEG's chroma subsampling leave little colour noise, and one channel
     # costs a fifth of three.
     noise = np.empty((height, width), np.float32)
     cv2.randn(noise, 0, rng.uniform(*style.noise) / math.sqrt(min(level, 1.0)))
-    return cv2.add(image, cv2.merge([noise, noise, noise]), dtype=cv2.CV_8U)    # rounds and saturates
+    return expose(image, sigma, noise[..., None], reach=_REACH)     # cut as _soften cuts a float image
 
 
 def _dust(image: np.ndarray, rng, amount: float) -> None:
@@ -622,7 +616,7 @@ def _dust(image: np.ndarray, rng, amount: float) -> None:
     if amount <= 0:
         return
     height, width = image.shape[:2]
-    haze = np.clip(_smooth_noise(rng, height, width, 40), 0, None) * np.float32(0.35 * amount)
+    haze = np.clip(value_noise(opencv_normal, height, width, 40), 0, None) * np.float32(0.35 * amount)
     specks = np.empty((height, width), np.uint8)
     cv2.randu(specks, 0, 256)
     dark = 1 - haze - (specks > 255 - int(12 * amount)).astype(np.float32) * np.float32(0.5)

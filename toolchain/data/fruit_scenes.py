@@ -80,6 +80,7 @@ import numpy as np
 import yaml
 
 from toolchain.artifacts import refuse_foreign, staged_folder, write_bytes, write_json, write_text
+from toolchain.data.scene_noise import expose, value_noise
 from toolchain.errors import UserError
 from toolchain.parallel import ordered_map
 
@@ -361,8 +362,10 @@ def _fruit(kind: str, rng, pixels_per_cm: float) -> Fruit:
 # ---- scenes -----------------------------------------------------------------------------------
 
 def _smooth_noise(rng, height: int, width: int, cell: float) -> np.ndarray:
-    small = rng.standard_normal((max(2, int(height / cell) + 2), max(2, int(width / cell) + 2))).astype(np.float32)
-    return cv2.resize(small, (width, height), interpolation=cv2.INTER_CUBIC)
+    """Unit value noise from the scene's generator, on a grid two cells wider, smoothed bicubically."""
+    def draw(shape):
+        return rng.standard_normal(shape).astype(np.float32)
+    return value_noise(draw, height, width, cell, margin=2, interpolation=cv2.INTER_CUBIC)
 
 
 def _platform(rng, style: Style, height: int, width: int) -> np.ndarray:
@@ -385,13 +388,6 @@ def _light(rng, style: Style, height: int, width: int) -> np.ndarray:
     level = gain * (1 + style.gradient * rng.uniform(0.5, 1.0) * along)
     tint = rng.uniform(0.5, 1.0) * style.tint * (1 if rng.random() < 0.5 else -1)
     return level[..., None] * np.float32([1 - tint, 1.0, 1 + tint])
-
-
-def _camera(image: np.ndarray, rng, sigma_blur: float, sigma_noise: float) -> np.ndarray:
-    if sigma_blur > 0.3:
-        image = cv2.GaussianBlur(image, (0, 0), sigma_blur)
-    noise = rng.standard_normal(image.shape, dtype=np.float32) * np.float32(sigma_noise)
-    return np.clip(np.rint(image + noise), 0, 255).astype(np.uint8)
 
 
 def _shading(fruit: Fruit, rng) -> np.ndarray:
@@ -515,8 +511,12 @@ def render_pair(rng: np.random.Generator, kinds_in_scene, width: int = 320, heig
     blur = rng.uniform(*look.blur) * short / 240
     noise = rng.uniform(*look.noise)
     drift = 1 + rng.uniform(-look.drift, look.drift)
-    background = _camera(platform * light, rng, blur, noise)
-    frame = _camera(scene * light * np.float32(drift), rng, blur, noise)
+
+    def sensor_noise():          # per pixel and channel, from the scene's generator
+        return rng.standard_normal(platform.shape, dtype=np.float32) * np.float32(noise)
+
+    background = expose(platform * light, blur, sensor_noise())
+    frame = expose(scene * light * np.float32(drift), blur, sensor_noise())
     return background, frame, objects
 
 

@@ -25,6 +25,7 @@ import yaml
 
 from toolchain.artifacts import refuse_foreign, staged_folder
 from toolchain.data.bin_scenes import pixel_grid
+from toolchain.data.scene_noise import expose
 from toolchain.errors import UserError
 from toolchain.parallel import ordered_map
 
@@ -273,15 +274,13 @@ def _render_once(shape, rng, width, height, target, distractors, style) -> Scene
         image = cv2.warpPerspective(image, warp, (width, height), borderMode=cv2.BORDER_REFLECT)
         target_top = cv2.warpPerspective(target_top.astype(np.uint8), warp, (width, height)) > 0
 
-    sigma = rng.uniform(*style.blur)
-    if sigma > 0.3:
-        image = cv2.GaussianBlur(image, (0, 0), sigma)
+    blur = rng.uniform(*style.blur)
     # Sensor noise grows as the light dims (more gain).
     sigma = rng.uniform(*style.noise) / math.sqrt(min(level, 1.0))
     noise = np.empty_like(image)
     cv2.setRNGSeed(int(rng.integers(2**31)))     # OpenCV's generator is 3x faster than NumPy's here
     cv2.randn(noise, (0, 0, 0), (sigma,) * 3)
-    image = np.clip(np.rint(image + noise), 0, 255).astype(np.uint8)
+    image = expose(image, blur, noise)
     return Scene(image, target_top, int(rng.integers(style.jpeg[0], style.jpeg[1] + 1)))
 
 
