@@ -50,9 +50,14 @@ def box_shapes(samples: list[LabelledImage], net_w: int, net_h: int) -> np.ndarr
     return np.concatenate(shapes) if shapes else np.zeros((0, 2))
 
 
-def shape_iou(shapes: np.ndarray, centres: np.ndarray) -> np.ndarray:
-    """(n, k) IoU of w, h pairs placed on a common centre."""
-    inter = np.minimum(shapes[:, None, 0], centres[None, :, 0]) * np.minimum(shapes[:, None, 1], centres[None, :, 1])
+def shape_iou(shapes, centres):
+    """(n, k) IoU of (n, 2) and (k, 2) w, h pairs placed on a common centre.
+
+    Written with what NumPy arrays and torch tensors both have (broadcasting, `clip`, `prod`),
+    so the k-means here and the loss's anchor assignment (`train.yolo_loss.assign`, tensors on
+    any device) share it. `clip(max=)` picks the smaller value exactly, as `minimum` does.
+    """
+    inter = shapes[:, None, 0].clip(max=centres[None, :, 0]) * shapes[:, None, 1].clip(max=centres[None, :, 1])
     union = shapes[:, None].prod(-1) + centres[None].prod(-1) - inter
     return inter / union
 

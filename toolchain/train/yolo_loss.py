@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from toolchain.data.anchors import shape_iou
 from toolchain.models.darknet import decode_boxes, split_head
 from toolchain.models.darknet_cfg import YoloHead
 
@@ -53,12 +54,6 @@ class Assignment:
     boxes: torch.Tensor     # (P, 4) cx, cy, w, h normalised
     classes: torch.Tensor   # (K,) class of every truth of the head (before dedup), for the class targets
     class_cells: tuple      # (image, anchor, row, col) of those truths
-
-
-def shape_iou(wh: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
-    """(K, A) IoU of (K, 2) and (A, 2) widths and heights placed on a common centre."""
-    inter = torch.minimum(wh[:, None, 0], anchors[None, :, 0]) * torch.minimum(wh[:, None, 1], anchors[None, :, 1])
-    return inter / (wh[:, None].prod(-1) + anchors[None].prod(-1) - inter)
 
 
 def _corners(boxes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
