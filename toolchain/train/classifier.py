@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 from toolchain.errors import RunFailure
 from toolchain.train import checkpoint
+from toolchain.train.optimizer import make_optimizer
 from toolchain.train.plateau import Plateau
 from toolchain.train.stop_request import StopRequest, held_signals, stopped_at_once
 
@@ -51,14 +52,6 @@ def loss_fn(name: str, outputs: torch.Tensor, labels: torch.Tensor) -> torch.Ten
     raise ValueError(f"unknown loss {name!r}")
 
 
-def make_optimizer(settings, params) -> torch.optim.Optimizer:
-    if settings.optimizer == "gd":
-        return torch.optim.SGD(params, lr=settings.lr, momentum=settings.momentum, weight_decay=settings.weight_decay)
-    if settings.optimizer == "adam":
-        return torch.optim.Adam(params, lr=settings.lr, weight_decay=settings.weight_decay)
-    raise ValueError(f"unknown optimizer {settings.optimizer!r}")
-
-
 def fit(model: torch.nn.Module, splits: dict, settings, seed: int, checkpoint_path: Path, run_digest: str,
         device: str = "cpu", on_epoch: Callable[[int], None] | None = None) -> Fit:
     """Train `model` on splits {"train": (x, y), "val": (x, y), "test": (x, y)}.
@@ -67,7 +60,9 @@ def fit(model: torch.nn.Module, splits: dict, settings, seed: int, checkpoint_pa
     """
     model.to(device)
     data = {name: (x.to(device), y.to(device)) for name, (x, y) in splits.items()}
-    optimizer = make_optimizer(settings, model.parameters())
+    kind = "sgd" if settings.optimizer == "gd" else settings.optimizer      # gd: the recipes' name for SGD
+    optimizer = make_optimizer(kind, model.parameters(), settings.lr, settings.momentum,
+                               weight_decay=settings.weight_decay)
     state = Fit()
     best_weights = copy.deepcopy(model.state_dict())
     start = 0

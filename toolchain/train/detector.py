@@ -81,6 +81,7 @@ from toolchain.parallel import worker_count
 from toolchain.train import checkpoint
 from toolchain.train.device import checked_device
 from toolchain.train.distillation import distillation_loss
+from toolchain.train.optimizer import make_optimizer
 from toolchain.train.plateau import Plateau
 from toolchain.train.stop_request import StopRequest, held_signals, stopped_at_once
 from toolchain.train.yolo_loss import BOX_LOSSES, YoloLoss
@@ -266,17 +267,11 @@ def autocast_for(amp: str, device: torch.device):
 
 # ---------------------------------------------------------------- optimisation
 
-def make_optimizer(settings: DetectorSettings, model: torch.nn.Module) -> torch.optim.Optimizer:
+def _decay_groups(settings: DetectorSettings, model: torch.nn.Module) -> list[dict]:
     """Weight decay on conv weights only: Darknet decays weights, not BN scales or biases."""
     decayed = [p for p in model.parameters() if p.ndim == 4]
     others = [p for p in model.parameters() if p.ndim != 4]
-    groups = [{"params": decayed, "weight_decay": settings.weight_decay}, {"params": others, "weight_decay": 0.0}]
-    if settings.optimizer == "sgd":
-        return torch.optim.SGD(groups, lr=settings.lr, momentum=settings.momentum)
-    betas = (settings.momentum, 0.999)
-    if settings.optimizer == "adam":
-        return torch.optim.Adam(groups, lr=settings.lr, betas=betas)
-    return torch.optim.AdamW(groups, lr=settings.lr, betas=betas)
+    return [{"params": decayed, "weight_decay": settings.weight_decay}, {"params": others, "weight_decay": 0.0}]
 
 
 def learning_rate(settings: DetectorSettings, step: int, total_steps: int, burn_in: int) -> float:
@@ -391,7 +386,8 @@ def make_tools(model: DarknetModel, settings: DetectorSettings, device: torch.de
         teacher = copy.deepcopy(teacher).to(device).eval().requires_grad_(False)
         if settings.channels_last:
             teacher.to(memory_format=torch.channels_last)
-    return Tools(optimizer=make_optimizer(settings, model),
+    return Tools(optimizer=make_optimizer(settings.optimizer, _decay_groups(settings, model), settings.lr,
+                                          settings.momentum, betas=(settings.momentum, 0.999)),
                  criterion=YoloLoss(model.yolo_heads, model.net_width, model.net_height, settings.box_loss,
                                     settings.iou_normalizer),
                  ema=WeightEMA(model, settings.ema, settings.ema_ramp) if settings.ema else None,
