@@ -307,15 +307,6 @@ def read_scene(folder: Path, kinds: list[str], max_pixels: int = DEFAULT_MAX_PIX
     return truth, pair[0], pair[1]
 
 
-def scene_problem(folder: Path, kinds: list[str], max_pixels: int = DEFAULT_MAX_PIXELS) -> str | None:
-    """"path: reason" when a scene folder cannot be used, else None."""
-    try:
-        read_scene(folder, kinds, max_pixels)
-    except (UserError, OSError) as exc:
-        return f"{folder}: {exc}"
-    return None
-
-
 def _scene_rows(job) -> dict:
     """One scene's rows, misses and unlabelled objects, or the reason it was skipped."""
     folder, name, kinds, front, max_pixels = job
