@@ -5,10 +5,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from toolchain.data.anchors import box_shapes, dataset_anchors, kmeans_anchors, mean_iou, set_anchors, shape_iou
+from toolchain.data.anchors import box_shapes, dataset_anchors, kmeans_anchors, mean_iou, shape_iou
 from toolchain.data.detection_formats import LabelledImage
 from toolchain.errors import UserError
-from toolchain.models.darknet_cfg import parse_cfg, read_cfg, write_cfg, yolo_heads
+from toolchain.models.darknet_cfg import parse_cfg, read_cfg, set_anchors, write_cfg, yolo_heads
 
 STOCK = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")
 if not STOCK.exists():
@@ -63,12 +63,12 @@ def test_shapes_follow_the_letterbox_and_anchors_go_into_the_cfg():
     samples = [LabelledImage(Path("b.jpg"), np.column_stack([np.full((300, 2), 0.5), shapes / 416]).astype(np.float32),
                              np.zeros(300, np.int64), 416, 416)]
     anchors = dataset_anchors(samples, 6, 416, 416, seed=0)
-    sections = set_anchors(read_cfg(STOCK), anchors)
+    sections = set_anchors(read_cfg(STOCK), anchors.as_cfg_values())
     for head in yolo_heads(sections):
         assert head.all_anchors == tuple(map(tuple, np.round(anchors.sizes).tolist()))
     assert yolo_heads(parse_cfg(write_cfg(sections)))[0].num == 6
     with pytest.raises(UserError, match="mask"):
-        set_anchors(read_cfg(STOCK), kmeans_anchors(shapes, 3))
+        set_anchors(read_cfg(STOCK), kmeans_anchors(shapes, 3).as_cfg_values())
 
 
 def test_too_few_boxes_is_a_user_error():

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from toolchain import artifacts
-from toolchain.metrics.detection import darknet_average_precision, evaluate, nms, without_curves
+from toolchain.metrics.detection import darknet_average_precision, evaluate, without_curves
+from toolchain.models.yolo_postprocess import nms
 from toolchain.plots import pr_curves
 
 

@@ -20,7 +20,6 @@ import numpy as np
 from toolchain.data.detection_batches import letterbox_geometry
 from toolchain.data.detection_formats import LabelledImage
 from toolchain.errors import UserError
-from toolchain.models.darknet_cfg import Section, yolo_heads
 
 RESTARTS = 5
 MAX_ITERATIONS = 300
@@ -32,7 +31,8 @@ class Anchors:
     mean_iou: float         # mean over boxes of the IoU with their best anchor
 
     def as_cfg_values(self, decimals: int = 0) -> list[float]:
-        """Flat w, h list as a [yolo] anchors= line holds them (Darknet prints whole pixels)."""
+        """Flat w, h list as a [yolo] anchors= line holds them (Darknet prints whole pixels);
+        `models.darknet_cfg.set_anchors` writes it into a cfg."""
         return [float(v) for v in np.round(self.sizes, decimals).reshape(-1)]
 
 
@@ -112,15 +112,3 @@ def _cluster(shapes: np.ndarray, centres: np.ndarray, rng: np.random.Generator) 
             centres[k] = members.mean(0) if len(members) else shapes[rng.integers(len(shapes))]
     return centres
 
-
-def set_anchors(sections: list[Section], anchors: Anchors) -> list[Section]:
-    """The cfg with every [yolo] given these anchors (num = their count); masks must still fit."""
-    values = anchors.as_cfg_values()
-    count = len(anchors.sizes)
-    edited = list(sections)
-    for head in yolo_heads(sections):
-        if max(head.mask) >= count:
-            raise UserError(f"{sections[head.layer + 1].where('mask')}: [yolo] mask {list(head.mask)} needs more "
-                            f"than the {count} anchors computed")
-        edited[head.layer + 1] = edited[head.layer + 1].with_options(anchors=values, num=count)
-    return edited

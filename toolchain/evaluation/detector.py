@@ -20,10 +20,10 @@ import torch
 
 from toolchain.data.detection_batches import DetectionImages
 from toolchain.errors import UserError
-from toolchain.metrics.detection import DARKNET_CONF_THRESHOLD, DARKNET_MAP_SCORE_FLOOR, DARKNET_NMS_IOU, evaluate
+from toolchain.metrics.detection import DARKNET_CONF_THRESHOLD, evaluate
 from toolchain.models.darknet import DarknetModel
 from toolchain.models.darknet_cfg import layer_shapes
-from toolchain.models.yolo_postprocess import detections
+from toolchain.models.yolo_postprocess import DARKNET_MAP_SCORE_FLOOR, DARKNET_NMS_IOU, detections
 
 
 def predict_images(model: DarknetModel, images: DetectionImages, batch_size: int = 16,

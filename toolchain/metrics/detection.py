@@ -45,8 +45,8 @@ Darknet rules (``map50``, per-class ``ap50``, TP/FP/P/R/F1/avg IoU):
    which is Darknet's order for a one-class model and makes the figures independent of row
    order. Undefined ratios (0/0) are None, where Darknet prints nan (and 0 for the
    average IoU).
-7. Darknet gathers predictions at score > 0.005 after NMS 0.45 (``DARKNET_MAP_SCORE_FLOOR``,
-   ``DARKNET_NMS_IOU``); producing them that way is the caller's job.
+7. Darknet gathers predictions at score > 0.005 after NMS 0.45; producing them that way is
+   the caller's job (``models.yolo_postprocess``: ``DARKNET_MAP_SCORE_FLOOR``, ``DARKNET_NMS_IOU``).
 
 COCO rules (``map50_95``, ``map50_coco``, per-class ``ap50_95``, ``ap50_coco``):
 
@@ -73,13 +73,10 @@ prediction) under the key "curves"; ``without_curves`` drops them for metrics.js
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 DARKNET_IOU_THRESHOLD = 0.5
 DARKNET_CONF_THRESHOLD = 0.25
-DARKNET_MAP_SCORE_FLOOR = 0.005
-DARKNET_NMS_IOU = 0.45
 
 # Built exactly as pycocotools' Params.setDetParams does: the matching compares IoUs with
 # these very floats (linspace, not arange, whose points drift).
@@ -87,48 +84,6 @@ COCO_IOU_THRESHOLDS = np.linspace(.5, 0.95, int(np.round((0.95 - .5) / .05)) + 1
 COCO_RECALL_POINTS = np.linspace(.0, 1.00, int(np.round((1.00 - .0) / .01)) + 1, endpoint=True)
 COCO_MAX_DETECTIONS = 100
 COCO_AREA_ALL = (0 ** 2, 1e5 ** 2)
-
-
-# ----------------------------------------------------------------------------- NMS
-
-def nms(boxes, scores, classes, score_threshold: float, iou_threshold: float,
-        max_detections: int | None = None) -> np.ndarray:
-    """Class-wise NMS with OpenCV; returns indices of the kept boxes, best score first.
-
-    boxes (N, 4) x1, y1, x2, y2 in pixels. A box is kept when its score > score_threshold
-    and no kept box of the same class with a higher score overlaps it by IoU >
-    iou_threshold (OpenCV's rule; its overlap is rounded to float32). Boxes of different
-    classes never suppress each other. Equal scores keep input order.
-    """
-    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
-    scores = np.asarray(scores, np.float64).reshape(-1)
-    classes = np.asarray(classes).reshape(-1)
-    if not len(boxes) == len(scores) == len(classes):
-        raise ValueError(f"nms: {len(boxes)} boxes, {len(scores)} scores, {len(classes)} classes")
-    # Threshold and order in float64 here: OpenCV compares and sorts float32 scores, which
-    # would merge scores that differ only beyond float32 precision.
-    candidates = np.flatnonzero(scores > score_threshold)
-    candidates = candidates[np.argsort(-scores[candidates], kind="stable")]
-    xywh = _xywh(boxes)
-    kept = [same[_opencv_nms(xywh[same], iou_threshold)]
-            for same in _split_by_class(candidates, classes)]
-    kept = np.concatenate(kept) if kept else np.zeros(0, np.int64)
-    kept = kept[np.lexsort((kept, -scores[kept]))]
-    return kept[:max_detections].astype(np.int64)
-
-
-def _split_by_class(indices: np.ndarray, classes: np.ndarray) -> list[np.ndarray]:
-    """`indices` split by class, each part in its original order."""
-    labels = classes[indices]
-    return [indices[labels == label] for label in np.unique(labels)]
-
-
-def _opencv_nms(xywh_best_first: np.ndarray, iou_threshold: float) -> np.ndarray:
-    # Boxes come filtered and sorted; falling ranks (exact in float32) as scores make OpenCV
-    # keep that order, and its score threshold 0 lets every box through.
-    ranks = np.arange(len(xywh_best_first), 0, -1, dtype=np.float32)
-    kept = cv2.dnn.NMSBoxes(xywh_best_first, ranks, 0.0, float(iou_threshold))
-    return np.asarray(kept, np.int64).reshape(-1)
 
 
 # ----------------------------------------------------------------------------- inputs

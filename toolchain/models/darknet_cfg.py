@@ -536,6 +536,18 @@ def set_classes(sections: list[Section], classes: int) -> list[Section]:
     return edited
 
 
+def set_anchors(sections: list[Section], values: list[float]) -> list[Section]:
+    """Every [yolo] gets these anchors, a flat w, h list (num = its pairs); masks must still fit."""
+    count = len(values) // 2
+    edited = list(sections)
+    for head in yolo_heads(sections):
+        if max(head.mask) >= count:
+            raise UserError(f"{sections[head.layer + 1].where('mask')}: [yolo] mask {list(head.mask)} needs more "
+                            f"than the {count} anchors computed")
+        edited[head.layer + 1] = edited[head.layer + 1].with_options(anchors=values, num=count)
+    return edited
+
+
 def set_input_size(sections: list[Section], width: int, height: int) -> list[Section]:
     if width < 1 or height < 1:
         raise UserError(f"input width and height must be at least 1, got {width}x{height}")

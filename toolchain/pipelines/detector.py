@@ -146,7 +146,7 @@ def build_model(recipe, names: list[str], train_samples: list) -> tuple[darknet.
     if anchor_source(recipe) == "kmeans":
         count = len(darknet_cfg.yolo_heads(sections)[0].all_anchors)
         fitted = anchor_fit.dataset_anchors(train_samples, count, size, size, recipe.seed)
-        sections = anchor_fit.set_anchors(sections, fitted)
+        sections = darknet_cfg.set_anchors(sections, fitted.as_cfg_values())
         info["anchors"] = {"sizes": fitted.as_cfg_values(0), "mean_iou": fitted.mean_iou}
     torch.manual_seed(recipe.seed)
     model = darknet.DarknetModel(sections, **model_limits(recipe))
