@@ -39,7 +39,7 @@ import torch  # noqa: E402
 from toolchain import recipe as recipes  # noqa: E402
 from toolchain.data.bin_scenes import CLASSES, write_dataset  # noqa: E402
 from toolchain.data.detection_batches import DetectionImages  # noqa: E402
-from toolchain.data.detection_formats import read_yolo  # noqa: E402
+from toolchain.data.yolo_labels import read_yolo  # noqa: E402
 from toolchain.data.image_folder import split_counts  # noqa: E402
 from toolchain.models.darknet import DarknetModel, count_parameters  # noqa: E402
 from toolchain.models.darknet_cfg import darknet_bflops  # noqa: E402

@@ -57,7 +57,7 @@ from detector_train_cpu import cpu_recipe, recipe_model, scores, train_speed  # 
 
 from toolchain.data.bin_scenes import CLASSES, write_dataset  # noqa: E402
 from toolchain.data.detection_batches import DetectionImages  # noqa: E402
-from toolchain.data.detection_formats import read_yolo  # noqa: E402
+from toolchain.data.yolo_labels import read_yolo  # noqa: E402
 from toolchain.metrics.detection import evaluate  # noqa: E402
 from toolchain.models.darknet import count_parameters  # noqa: E402
 from toolchain.evaluation.detector import truths_in_pixels  # noqa: E402

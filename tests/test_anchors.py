@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from toolchain.data.anchors import box_shapes, dataset_anchors, kmeans_anchors, mean_iou, shape_iou
-from toolchain.data.detection_formats import LabelledImage
+from toolchain.data.labelled_image import LabelledImage
 from toolchain.errors import UserError
 from toolchain.models.darknet_cfg import parse_cfg, read_cfg, set_anchors, write_cfg, yolo_heads
 
@@ -91,8 +91,8 @@ def test_anchors_default_to_kmeans_for_a_users_folder_and_to_the_cfg_for_rendere
     rendered = recipes.load(RECIPES / "yolov3-tiny.yaml", small, SCHEMAS)
     assert mine.model.anchors == rendered.model.anchors == "auto"
     samples = read_split(mine, root, "train")
-    from toolchain.data import detection_formats
-    names = detection_formats.yolo_names(root)
+    from toolchain.data import yolo_labels
+    names = yolo_labels.yolo_names(root)
     model, info = build_model(mine, names, samples)
     count = len(yolo_heads(read_cfg(RECIPES / "cfg" / "yolov3-tiny.cfg"))[0].all_anchors)
     fitted = dataset_anchors(samples, count, 128, 128, mine.seed)

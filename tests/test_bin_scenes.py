@@ -7,7 +7,7 @@ import yaml
 
 from toolchain.data import bin_scenes
 from toolchain.data.bin_scenes import BACKGROUND, CLASSES, MIN_VISIBLE, SLEEVE, STYLES, render, visible_objects
-from toolchain.data.detection_formats import read_yolo, yolo_names
+from toolchain.data.yolo_labels import read_yolo, yolo_names
 from toolchain.errors import UserError
 
 

@@ -16,7 +16,7 @@ import torch
 
 from toolchain.compress.degrade import degrade
 from toolchain.data.detection_batches import DetectionImages
-from toolchain.data.detection_formats import LabelledImage
+from toolchain.data.labelled_image import LabelledImage
 from toolchain.errors import UserError
 from toolchain.models.darknet import (
     DarknetModel, count_parameters, read_darknet_weights, write_darknet_weights,

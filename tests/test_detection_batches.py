@@ -9,7 +9,7 @@ import torch
 
 from toolchain.data import detection_batches as batches, photometric
 from toolchain.data.detection_batches import GREY, Augment, DetectionImages, epoch_order, letterbox_geometry
-from toolchain.data.detection_formats import LabelledImage
+from toolchain.data.labelled_image import LabelledImage
 
 RECT = (50, 30, 130, 70)    # x0, y0, x1, y1 pixel edges of the white rectangle in a 200 x 120 image
 # Three other rectangles, so samples that are mixed up show it.

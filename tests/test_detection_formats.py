@@ -8,8 +8,11 @@ import numpy as np
 import pytest
 import yaml
 
-from toolchain.data.detection_formats import (LabelledImage, coco_names, convert_to_yolo, read_coco, read_labelme,
-                                              read_yolo, yolo_label_text, yolo_names)
+from toolchain.data.coco_labels import coco_names, read_coco
+from toolchain.data.labelled_image import LabelledImage
+from toolchain.data.labelme_labels import read_labelme
+from toolchain.data.yolo_labels import read_yolo, yolo_names
+from toolchain.data.yolo_writer import convert_to_yolo, yolo_label_text
 from toolchain.errors import UserError
 
 SKIPPED = "(image skipped)"

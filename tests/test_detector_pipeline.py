@@ -17,7 +17,7 @@ import yaml
 from toolchain import recipe as recipes
 from toolchain.cli import main
 from toolchain.data.detection_batches import DetectionImages
-from toolchain.data.detection_formats import read_yolo
+from toolchain.data.yolo_labels import read_yolo
 from toolchain.pipelines import SCHEMAS
 from toolchain.pipelines.detector_folder import load_model
 from toolchain.provenance import data_suffix

@@ -12,7 +12,7 @@ import torch.multiprocessing as mp
 
 from toolchain.data.bin_scenes import CLASSES, write_dataset
 from toolchain.data.detection_batches import DetectionImages
-from toolchain.data.detection_formats import read_yolo
+from toolchain.data.yolo_labels import read_yolo
 from toolchain.errors import RunFailure, UserError
 from toolchain.models.darknet import DarknetModel
 from toolchain.models.darknet_cfg import read_cfg, scale_width, set_classes, set_input_size

@@ -21,7 +21,10 @@ import torch
 
 from toolchain.data import image_folder
 from toolchain.data.detection_batches import DetectionImages
-from toolchain.data.detection_formats import LabelledImage, read_coco, read_labelme, read_yolo
+from toolchain.data.coco_labels import read_coco
+from toolchain.data.labelled_image import LabelledImage
+from toolchain.data.labelme_labels import read_labelme
+from toolchain.data.yolo_labels import read_yolo
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, image_problem, read_image
 from toolchain.data.image_header import JPEG_SOF, image_size
 from toolchain.errors import UserError

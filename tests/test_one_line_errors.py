@@ -20,7 +20,7 @@ import pytest
 from conftest import copy_scenes, error_lines as errors, run_cli as cli, smoke_recipe as recipe
 from toolchain import artifacts
 from toolchain.cli import main
-from toolchain.data.detection_formats import yolo_names
+from toolchain.data.yolo_labels import yolo_names
 from toolchain.errors import UserError
 from toolchain.models.darknet import DarknetModel, read_darknet_weights
 from toolchain.models.darknet_cfg import parse_cfg

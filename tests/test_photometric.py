@@ -56,7 +56,7 @@ def test_noise_and_blur_stay_within_their_strength():
 @pytest.fixture(scope="module")
 def samples(tmp_path_factory):
     from toolchain.data.bin_scenes import write_dataset
-    from toolchain.data.detection_formats import read_yolo
+    from toolchain.data.yolo_labels import read_yolo
     root = tmp_path_factory.mktemp("bins") / "scenes"
     write_dataset(root, 6, (1.0, 0.0, 0.0), seed=0, width=96, height=96, style="lab", workers=1)
     return read_yolo(root, "train")[0]

@@ -39,7 +39,7 @@ def test_the_detector_stops_on_a_plateau_and_stays_stopped_when_resumed(tmp_path
     if not tiny.STOCK.exists():
         pytest.skip("needs shared/reference/darknet-yolov3-tiny.cfg")
     from toolchain.data.bin_scenes import write_dataset
-    from toolchain.data.detection_formats import read_yolo
+    from toolchain.data.yolo_labels import read_yolo
     from toolchain.train.detector import planned_epochs, train_detector
     root = tmp_path / "scenes"
     write_dataset(root, 10, (0.8, 0.2, 0.0), seed=0, width=96, height=96, style="lab", workers=1)

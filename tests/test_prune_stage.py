@@ -11,7 +11,7 @@ import torch
 
 from toolchain import recipe as recipes
 from toolchain.cli import main
-from toolchain.data.detection_formats import read_yolo
+from toolchain.data.yolo_labels import read_yolo
 from toolchain.models import darknet
 from toolchain.models.darknet_cfg import layer_sections, read_cfg
 from toolchain.pipelines import SCHEMAS

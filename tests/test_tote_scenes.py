@@ -225,7 +225,7 @@ def test_random_cameras_see_only_the_world_they_render():
 
 def test_the_dataset_writer_labels_tote_scenes_by_the_bin_scenes_rules(tmp_path):
     from toolchain.data import bin_scenes
-    from toolchain.data.detection_formats import read_yolo
+    from toolchain.data.yolo_labels import read_yolo
     assert CLASSES == bin_scenes.CLASSES          # the same five classes, in the same order
     card = bin_scenes.write_dataset(tmp_path / "tote", 6, (0.5, 0.0, 0.5), 2, 128, 96, "tote", 1)
     assert card["style"] == "tote" and card["generator"] == {"renderer": "tote_scenes"}

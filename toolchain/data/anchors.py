@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from toolchain.data.detection_batches import letterbox_geometry
-from toolchain.data.detection_formats import LabelledImage
+from toolchain.data.labelled_image import LabelledImage
 from toolchain.errors import UserError
 
 RESTARTS = 5

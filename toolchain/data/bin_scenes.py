@@ -44,7 +44,7 @@ import yaml
 
 from toolchain.artifacts import refuse_foreign, staged_folder
 from toolchain.data import tote_scenes
-from toolchain.data.detection_formats import yolo_label_text
+from toolchain.data.yolo_writer import yolo_label_text
 from toolchain.data.image_folder import split_counts
 from toolchain.data.scene_noise import expose, opencv_normal, value_noise
 from toolchain.errors import UserError

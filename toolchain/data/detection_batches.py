@@ -54,7 +54,7 @@ import numpy as np
 import torch
 
 from toolchain.data import photometric
-from toolchain.data.detection_formats import LabelledImage
+from toolchain.data.labelled_image import LabelledImage
 from toolchain.data.photometric import NAMES as PHOTOMETRIC, Photometric
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, read_image
 from toolchain.errors import UserError

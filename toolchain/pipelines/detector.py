@@ -36,7 +36,7 @@ from toolchain import artifacts, gate, plots, provenance, run_lock
 from toolchain.compress import bn_prune
 from toolchain.compress.degrade import degrade
 from toolchain.data import anchors as anchor_fit
-from toolchain.data import bin_scenes, detection_formats
+from toolchain.data import bin_scenes, coco_labels, labelme_labels, yolo_labels, yolo_writer
 from toolchain.data.bin_scenes import SPLITS
 from toolchain.data.detection_batches import DetectionImages
 from toolchain.data.image_folder import split_order
@@ -76,7 +76,7 @@ def data(recipe, out: Path, convert: Path | None = None) -> str:
         root = Path(recipe.data.path)
         counts = {split: len(read_split(recipe, root, split, split == "train", problems))
                   for split in SPLITS}
-        card = {"source": str(root), "names": detection_formats.yolo_names(root), "images": counts}
+        card = {"source": str(root), "names": yolo_labels.yolo_names(root), "images": counts}
     else:
         s = recipe.data.scenes
         card = bin_scenes.write_dataset(folder / "dataset", s.count, s.split, recipe.seed, s.width, s.height,
@@ -85,7 +85,7 @@ def data(recipe, out: Path, convert: Path | None = None) -> str:
     STAGES.record(folder, "data", recipe, {"card": card, "skipped": len(problems), "problems": problems}, {},
                   outputs)
     root = folder / "dataset" if (convert is not None or not recipe.data.path) else Path(recipe.data.path)
-    names = detection_formats.yolo_names(root)
+    names = yolo_labels.yolo_names(root)
     skipped = f", {len(problems)} images skipped (listed above)" if problems else ""
     return f"data: YOLO dataset of {len(names)} classes ({', '.join(names)}) at {root}{skipped}"
 
@@ -93,13 +93,13 @@ def data(recipe, out: Path, convert: Path | None = None) -> str:
 def _convert(recipe, source: Path, target: Path, problems: list) -> dict:
     """Labelme folder or COCO JSON -> a YOLO dataset, split by data.scenes.split."""
     if source.is_file() and source.suffix == ".json":
-        names = detection_formats.coco_names(source)
-        samples, found = detection_formats.read_coco(source, source.parent, names, workers=recipe.workers,
-                                                     max_pixels=recipe.limits.image_pixels)
+        names = coco_labels.coco_names(source)
+        samples, found = coco_labels.read_coco(source, source.parent, names, workers=recipe.workers,
+                                               max_pixels=recipe.limits.image_pixels)
     elif source.is_dir():
-        names = detection_formats.labelme_names(source)
-        samples, found = detection_formats.read_labelme(source, names, workers=recipe.workers,
-                                                        max_pixels=recipe.limits.image_pixels)
+        names = labelme_labels.labelme_names(source)
+        samples, found = labelme_labels.read_labelme(source, names, workers=recipe.workers,
+                                                     max_pixels=recipe.limits.image_pixels)
     else:
         raise UserError(f"{source}: --convert takes a Labelme folder or a COCO .json file")
     for line in found:
@@ -111,8 +111,8 @@ def _convert(recipe, source: Path, target: Path, problems: list) -> dict:
     # setting gives the same counts for converted and rendered data.
     order = np.random.default_rng(recipe.seed).permutation(len(samples))
     parts = split_order(order, recipe.data.scenes.split)
-    return detection_formats.convert_to_yolo({k: [samples[i] for i in v] for k, v in parts.items()}, names, target,
-                                             source=str(source))
+    return yolo_writer.convert_to_yolo({k: [samples[i] for i in v] for k, v in parts.items()}, names, target,
+                                       source=str(source))
 
 
 def _recipe_cfg(recipe) -> list:
@@ -169,7 +169,7 @@ def train(recipe, out: Path) -> str:
     inputs = STAGES.require(out, recipe, *provenance.data_stages(recipe))
     STAGES.writable(folder, *_MODEL_FILES, "losses.png", "augment.jpg")
     root = dataset_root(recipe, out)
-    names = detection_formats.yolo_names(root)
+    names = yolo_labels.yolo_names(root)
     train_samples = read_split(recipe, root, "train")
     val_samples = read_split(recipe, root, "val", required=False)
     if not train_samples:

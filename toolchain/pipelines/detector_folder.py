@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from toolchain import provenance
-from toolchain.data import detection_formats
+from toolchain.data import yolo_labels
 from toolchain.data.detection_batches import DetectionImages
 from toolchain.errors import UserError, require_measured
 from toolchain.messages import say
@@ -47,8 +47,8 @@ def dataset_root(recipe, out: Path) -> Path:
 def read_split(recipe, root: Path, split: str, required: bool = True, problems: list | None = None) -> list:
     """One split's labelled images; every skipped image is printed (and added to `problems`)."""
     try:
-        samples, found = detection_formats.read_yolo(root, split, workers=recipe.workers,
-                                                     max_pixels=recipe.limits.image_pixels)
+        samples, found = yolo_labels.read_yolo(root, split, workers=recipe.workers,
+                                               max_pixels=recipe.limits.image_pixels)
     except UserError:
         if required:
             raise
@@ -78,7 +78,7 @@ def load_model(recipe, out: Path, stage: str | None = None) -> tuple[darknet.Dar
                         f"with the same recipe and --out first")
     model = darknet.DarknetModel(darknet_cfg.read_cfg(folder / "model.cfg"), **model_limits(recipe))
     darknet.read_darknet_weights(model, folder / "model.weights")
-    names = detection_formats.yolo_names(dataset_root(recipe, out))
+    names = yolo_labels.yolo_names(dataset_root(recipe, out))
     if len(names) != model.yolo_heads[0].classes:
         raise UserError(f"{dataset_root(recipe, out)}: {len(names)} classes, but the model in {folder} has "
                         f"{model.yolo_heads[0].classes}; evaluate with the dataset it was trained on")
@@ -92,8 +92,8 @@ def evaluation_set(recipe, out: Path, names: list[str], data_dir: Path | None) -
         root = Path(data_dir)
         split = next((s for s in ("test", "val", "train") if _has_split(root, s)), "test")
         suffix, what = provenance.data_suffix(root), f"{root} ({split})"
-        if detection_formats.yolo_names(root) != names:
-            raise UserError(f"{root}: its classes {detection_formats.yolo_names(root)} are not the model's {names}")
+        if yolo_labels.yolo_names(root) != names:
+            raise UserError(f"{root}: its classes {yolo_labels.yolo_names(root)} are not the model's {names}")
     else:
         root, split = dataset_root(recipe, out), "test"
         suffix, what = "", "test split"
@@ -108,7 +108,7 @@ def evaluation_set(recipe, out: Path, names: list[str], data_dir: Path | None) -
 
 def _has_split(root: Path, split: str) -> bool:
     try:
-        detection_formats.read_yolo(root, split, check_images=False)
+        yolo_labels.read_yolo(root, split, check_images=False)
         return True
     except UserError:
         return False

@@ -72,7 +72,7 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from toolchain.data.detection_batches import Augment, DetectionImages, epoch_order
-from toolchain.data.detection_formats import LabelledImage
+from toolchain.data.labelled_image import LabelledImage
 from toolchain.errors import RunFailure, UserError
 from toolchain.models.darknet import DarknetModel
 from toolchain.models.darknet_cfg import layer_shapes
