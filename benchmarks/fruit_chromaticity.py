@@ -8,12 +8,12 @@ Renders the scenes `toolchain data ... data.scenes.style=shifted seed=1` writes 
 through the same JPEG encoding), runs the front end's difference and shadow-depth tests, and
 prints percentiles of
 - the shadow test's measure, the largest relative change of a channel's share of R + G + B on
-  3x3 sums (`fruit_vision.chromatic`, in 1/256; the test calls a pixel shadow below
+  3x3 sums (`fruit_pixels.chromatic`, in 1/256; the test calls a pixel shadow below
   `shadow_chroma`, 16): on the banana's 3 outer rings and its core, and on the shadow pixels
   (foreground by the difference, darker within `shadow_depth`, more than a pixel from any
   fruit) within 12 pixels of a banana and of any other fruit;
 - the same pixels' shift projected on their fruit's mean shift (over its core), as a fraction
-  of that mean shift's length: `fruit_vision.reclaim` takes a pixel past 0.5.
+  of that mean shift's length: `fruit_segmentation.reclaim` takes a pixel past 0.5.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from toolchain.data import fruit_scenes
-from toolchain.features import fruit_vision as fv
+from toolchain.features import fruit_pixels as px
 from toolchain.features.fruit_dataset import FrontEnd
 
 PERCENTILES = (5, 10, 25, 50, 75, 90, 95, 99)
@@ -32,8 +32,8 @@ PERCENTILES = (5, 10, 25, 50, 75, 90, 95, 99)
 
 def _shift(frame: np.ndarray, background: np.ndarray) -> np.ndarray:
     """Per pixel and channel the relative change of the channel's share, x 256, on 3x3 sums."""
-    f, b = fv.box3(frame).astype(np.int64), fv.box3(background).astype(np.int64)
-    return fv.share_moves(f, b) * 256 / (b * f.sum(axis=2, keepdims=True))
+    f, b = px.box3(frame).astype(np.int64), px.box3(background).astype(np.int64)
+    return px.share_moves(f, b) * 256 / (b * f.sum(axis=2, keepdims=True))
 
 
 def _decoded(image: np.ndarray, quality: int) -> np.ndarray:
@@ -62,8 +62,8 @@ def main() -> None:
     for index in range(args.scenes):
         background, frame, objects, _, quality = fruit_scenes.scene_pair(index, args.seed, style=args.style)
         rgb, back = _decoded(frame, quality), _decoded(background, quality)
-        y_frame, y_background = fv.box3(fv.luma(rgb)), fv.box3(fv.luma(back))
-        found = fv.foreground(y_frame, y_background, front.threshold).astype(bool)
+        y_frame, y_background = px.box3(px.luma(rgb)), px.box3(px.luma(back))
+        found = px.foreground(y_frame, y_background, front.threshold).astype(bool)
         dark = (y_frame < y_background) & ((y_background - y_frame) * 256 <= front.shadow_depth * y_background)
         shift = _shift(rgb, back)
         largest = np.abs(shift).max(axis=2)

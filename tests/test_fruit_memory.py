@@ -21,6 +21,8 @@ import pytest
 from toolchain.data import fruit_scenes
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS
 from toolchain.features import fruit_dataset
+from toolchain.features import fruit_pixels as px
+from toolchain.features import fruit_segmentation as seg
 from toolchain.features import fruit_vision as fv
 from toolchain.features.fruit_dataset import FrontEnd, scene_objects
 from toolchain.pipelines.fruit_schema import SCHEMA
@@ -71,7 +73,7 @@ def test_the_default_limit_fits_two_busy_workers():
 
 @pytest.mark.parametrize("band", [1, 7, 40, 1 << 16])
 def test_banded_pixel_steps_equal_the_whole_frame_ones(monkeypatch, band):
-    monkeypatch.setattr(fv, "BAND_PIXELS", band)
+    monkeypatch.setattr(px, "BAND_PIXELS", band)
     rng = np.random.default_rng(band)
     for h, w in ((1, 1), (1, 9), (9, 1), (2, 3), (13, 11), (24, 17)):
         frame = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
@@ -79,24 +81,24 @@ def test_banded_pixel_steps_equal_the_whole_frame_ones(monkeypatch, band):
         shade = rng.random((h, w)) < 0.4                          # shadows: the background at half its level
         frame[shade] = background[shade] // 2
         yf, yb = old_luma(frame), old_luma(background)
-        assert np.array_equal(fv.luma(frame), yf) and fv.luma(frame).dtype == np.uint8
+        assert np.array_equal(px.luma(frame), yf) and px.luma(frame).dtype == np.uint8
         for radius in (1, 2):
             for image in (frame, frame[..., 1], yf):
-                got = fv.box(image, radius)
+                got = px.box(image, radius)
                 assert got.dtype == np.int32 and np.array_equal(got, old_box(image, radius))
-            assert np.array_equal(fv.box3(frame), old_box(frame, 1))
+            assert np.array_equal(px.box3(frame), old_box(frame, 1))
             for chroma in (0, 16, 48):
-                assert np.array_equal(fv.chromatic(frame, background, chroma, radius),
+                assert np.array_equal(px.chromatic(frame, background, chroma, radius),
                                       old_chromatic(frame, background, chroma, radius))
         for y_frame, y_background in ((yf, yb), (old_box(yf, 1), old_box(yb, 1))):
             for threshold in (0, 25, 200):
-                got = fv.foreground(y_frame, y_background, threshold)
+                got = px.foreground(y_frame, y_background, threshold)
                 assert got.dtype == np.uint8 and np.array_equal(got, old_foreground(y_frame, y_background, threshold))
             for depth, chroma, radius in ((144, 16, 1), (200, 30, 2), (0, 0, 1)):
-                assert np.array_equal(fv.shadow(frame, background, y_frame, y_background, depth, chroma, radius),
+                assert np.array_equal(px.shadow(frame, background, y_frame, y_background, depth, chroma, radius),
                                       old_shadow(frame, background, y_frame, y_background, depth, chroma, radius))
         flat = np.flatnonzero(rng.random(h * w) < 0.4)
-        assert np.array_equal(fv._box_at(frame, 1, flat), old_box(frame, 1).reshape(-1, 3)[flat])
+        assert np.array_equal(px.box_at(frame, 1, flat), old_box(frame, 1).reshape(-1, 3)[flat])
 
 
 def _mask(rng, h, w):
@@ -110,7 +112,7 @@ def _mask(rng, h, w):
 
 @pytest.mark.parametrize("seed", range(3))
 def test_label_steps_equal_the_whole_frame_ones(monkeypatch, seed):
-    monkeypatch.setattr(fv, "BAND_PIXELS", 5 + 40 * seed)
+    monkeypatch.setattr(px, "BAND_PIXELS", 5 + 40 * seed)
     rng = np.random.default_rng(seed)
     for h, w in ((40, 48), (31, 23), (1, 30)):
         mask = _mask(rng, h, w)
@@ -118,25 +120,25 @@ def test_label_steps_equal_the_whole_frame_ones(monkeypatch, seed):
         background = rng.integers(40, 256, (h, w, 3), dtype=np.uint8)
         for shape in ("square", "octagon"):
             for depth, dynamic in ((16, 2), (6, 1), (3, 0)):
-                seeds, levels = fv.markers(mask, depth, dynamic, shape)
+                seeds, levels = seg.markers(mask, depth, dynamic, shape)
                 want_seeds, want_levels = old_markers(mask, depth, dynamic, shape)
                 assert np.array_equal(seeds, want_seeds) and levels == want_levels
-                assert np.array_equal(fv.flood(seeds, levels, mask, shape), old_flood(seeds, levels, mask, shape))
+                assert np.array_equal(seg.flood(seeds, levels, mask, shape), old_flood(seeds, levels, mask, shape))
                 for min_area in (1, 30):
-                    got = fv.separate_by_dynamics(mask, depth, dynamic, min_area, shape)
+                    got = seg.separate_by_dynamics(mask, depth, dynamic, min_area, shape)
                     assert got.dtype == np.int32
                     assert np.array_equal(got, old_separate_by_dynamics(mask, depth, dynamic, min_area, shape))
-        labels = fv.objects(mask, 1)
+        labels = seg.objects(mask, 1)
         count = int(labels.max())
         for min_area in (0, 1, 12):
-            assert np.array_equal(fv._raster_order(labels, count + 1, min_area),
+            assert np.array_equal(seg._raster_order(labels, count + 1, min_area),
                                   old_raster_order(labels, count + 1, min_area))
-        assert np.array_equal(fv._lowest_neighbours(labels), old_lowest_neighbours(labels))
-        assert np.array_equal(fv.chromaticity_shift(labels, frame, background),
+        assert np.array_equal(seg._lowest_neighbours(labels), old_lowest_neighbours(labels))
+        assert np.array_equal(seg.chromaticity_shift(labels, frame, background),
                               old_chromaticity_shift(labels, frame, background))
         candidates = (rng.random((h, w)) < 0.6).astype(np.uint8)
         for steps in (1, 4):
-            assert np.array_equal(fv.reclaim(labels, frame, background, candidates, steps),
+            assert np.array_equal(seg.reclaim(labels, frame, background, candidates, steps),
                                   old_reclaim(labels, frame, background, candidates, steps))
         for rim in (0, 1, 3):
             assert np.array_equal(fv.interior(labels, rim), old_interior(labels, rim))
@@ -151,7 +153,7 @@ def test_label_steps_equal_the_whole_frame_ones(monkeypatch, seed):
 def test_too_many_markers_fail_as_the_whole_frame_flood_did(monkeypatch, no_label):
     """The label limit of the 3x3 steps (65535) moved low: the objects' markers together reach it
     as the whole frame's did, with the same error, or the regions are the same."""
-    monkeypatch.setattr(fv, "NO_LABEL", no_label)
+    monkeypatch.setattr(seg, "NO_LABEL", no_label)
     rng = np.random.default_rng(no_label)
     for _ in range(4):
         mask = _mask(rng, 40, 48)
@@ -159,13 +161,15 @@ def test_too_many_markers_fail_as_the_whole_frame_flood_did(monkeypatch, no_labe
             want = old_separate_by_dynamics(mask, 16, 2, 1, "octagon")
         except ValueError as error:
             with pytest.raises(ValueError, match=f"^{error}$"):
-                fv.separate_by_dynamics(mask, 16, 2, 1, "octagon")
+                seg.separate_by_dynamics(mask, 16, 2, 1, "octagon")
         else:
-            assert np.array_equal(fv.separate_by_dynamics(mask, 16, 2, 1, "octagon"), want)
+            assert np.array_equal(seg.separate_by_dynamics(mask, 16, 2, 1, "octagon"), want)
 
 
-REWRITTEN = ("luma", "foreground", "box", "chromatic", "shadow", "_lowest_neighbours", "chromaticity_shift", "reclaim",
-             "markers", "flood", "separate_by_dynamics", "_raster_order", "crack_counts", "interior", "features")
+REWRITTEN = {px: ("luma", "foreground", "box", "chromatic", "shadow"),
+             seg: ("_lowest_neighbours", "chromaticity_shift", "reclaim", "markers", "flood", "separate_by_dynamics",
+                   "_raster_order"),
+             fv: ("crack_counts", "interior", "features")}
 
 
 def test_scene_objects_equal_the_whole_frame_front_end(monkeypatch):
@@ -175,9 +179,10 @@ def test_scene_objects_equal_the_whole_frame_front_end(monkeypatch):
     pairs.append(_pair(200, 150, close_up=True))
     new = [[scene_objects(b, f, front) for front in fronts] for b, f in pairs]
     with monkeypatch.context() as whole_frame:
-        for name in REWRITTEN:
-            whole_frame.setattr(fv, name, globals()["old" + ("" if name.startswith("_") else "_") + name])
-        whole_frame.setattr(fv, "box3", lambda image: old_box(image, 1))
+        for module, names in REWRITTEN.items():
+            for name in names:
+                whole_frame.setattr(module, name, globals()["old" + ("" if name.startswith("_") else "_") + name])
+        whole_frame.setattr(px, "box3", lambda image: old_box(image, 1))
         old = [[scene_objects(b, f, front) for front in fronts] for b, f in pairs]
     for got, want in zip(new, old):
         for (labels, rows), (want_labels, want_rows) in zip(got, want):
@@ -207,7 +212,7 @@ def old_box(image: np.ndarray, radius: int) -> np.ndarray:
 
 def old_chromatic(rgb_frame: np.ndarray, rgb_background: np.ndarray, chroma: int, radius: int = 1) -> np.ndarray:
     f, b = old_box(rgb_frame, radius).astype(np.int64), old_box(rgb_background, radius).astype(np.int64)
-    moved = np.abs(fv.share_moves(f, b)) * 256 > chroma * b * f.sum(axis=2, keepdims=True)
+    moved = np.abs(px.share_moves(f, b)) * 256 > chroma * b * f.sum(axis=2, keepdims=True)
     return moved.any(axis=2).astype(np.uint8)
 
 
@@ -219,8 +224,8 @@ def old_shadow(rgb_frame: np.ndarray, rgb_background: np.ndarray, y_frame: np.nd
 
 
 def old_lowest_neighbours(labels: np.ndarray) -> np.ndarray:
-    key = np.where(labels > 0, labels, fv.NO_LABEL).astype(np.uint16)
-    return cv2.erode(key, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=fv.NO_LABEL)
+    key = np.where(labels > 0, labels, seg.NO_LABEL).astype(np.uint16)
+    return cv2.erode(key, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=seg.NO_LABEL)
 
 
 def old_chromaticity_shift(labels: np.ndarray, rgb_frame: np.ndarray, rgb_background: np.ndarray) -> np.ndarray:
@@ -234,14 +239,14 @@ def old_chromaticity_shift(labels: np.ndarray, rgb_frame: np.ndarray, rgb_backgr
         f, b = [int(sums[c][label]) for c in range(3)], [int(sums[3 + c][label]) for c in range(3)]
         denominator = sum(f) * sum(b)
         if denominator:
-            out[label] = [(((f[c] * sum(b) - b[c] * sum(f)) << (fv.SHIFT_BITS + 1)) + denominator) // (2 * denominator)
+            out[label] = [(((f[c] * sum(b) - b[c] * sum(f)) << (seg.SHIFT_BITS + 1)) + denominator) // (2 * denominator)
                           for c in range(3)]
     return out
 
 
 def old_reclaim(labels: np.ndarray, rgb_frame: np.ndarray, rgb_background: np.ndarray, candidates: np.ndarray,
             steps: int) -> np.ndarray:
-    out = fv._labels16(labels, "reclaim")
+    out = seg._labels16(labels, "reclaim")
     free = np.flatnonzero(np.asarray(candidates).astype(bool) & (out == 0))
     if not steps or not out.any() or not len(free):
         return out
@@ -250,14 +255,14 @@ def old_reclaim(labels: np.ndarray, rgb_frame: np.ndarray, rgb_background: np.nd
     # the 3x3 sums at the candidate pixels only (the rest never join)
     f = old_box(rgb_frame, 1).reshape(-1, 3)[free].astype(np.int64)
     b = old_box(rgb_background, 1).reshape(-1, 3)[free].astype(np.int64)
-    moved = fv.share_moves(f, b)
+    moved = px.share_moves(f, b)
     scale = f.sum(axis=1) * b.sum(axis=1)
     flat = out.reshape(-1)
     for _ in range(steps):
         lowest = old_lowest_neighbours(out).reshape(-1)[free]
-        label = np.where(lowest != fv.NO_LABEL, lowest, 0).astype(np.int64)
+        label = np.where(lowest != seg.NO_LABEL, lowest, 0).astype(np.int64)
         along = (shift[label] * moved).sum(axis=1)
-        take = (length[label] > 0) & ((along << (fv.SHIFT_BITS + 1)) >= length[label] * scale)
+        take = (length[label] > 0) & ((along << (seg.SHIFT_BITS + 1)) >= length[label] * scale)
         if not take.any():
             break
         flat[free[take]] = label[take]
@@ -268,7 +273,7 @@ def old_reclaim(labels: np.ndarray, rgb_frame: np.ndarray, rgb_background: np.nd
 
 def old_markers(mask: np.ndarray, depth: int, dynamic: int, shape: str = "square",
                 core: int = 0) -> tuple[np.ndarray, list[int]]:
-    levels = fv.erosion_levels(mask, depth, shape)
+    levels = seg.erosion_levels(mask, depth, shape)
     if not levels:
         return np.zeros(np.shape(mask), np.int32), []
     labels, parents = [], []
@@ -317,21 +322,21 @@ def old_markers(mask: np.ndarray, depth: int, dynamic: int, shape: str = "square
 
 def old_flood(seeds: np.ndarray, seed_levels: list[int], mask: np.ndarray, shape: str = "square") -> np.ndarray:
     depth = max(seed_levels, default=-1)
-    levels = fv.erosion_levels(mask, depth, shape) if depth >= 0 else []
+    levels = seg.erosion_levels(mask, depth, shape) if depth >= 0 else []
     out = np.zeros(np.shape(mask), np.int32)
     steps = sum(np.shape(mask))
     for k in range(len(levels) - 1, -1, -1):
         for n, level in enumerate(seed_levels, start=1):
             if level == k:
                 out[seeds == n] = n
-        out = fv.grow(out, levels[k], steps)
+        out = seg.grow(out, levels[k], steps)
     return out
 
 
 def old_separate_by_dynamics(mask: np.ndarray, depth: int, dynamic: int, min_area: int, shape: str = "square",
                              core: int = 0) -> np.ndarray:
     if depth <= 0:
-        return fv.objects(mask, min_area)
+        return seg.objects(mask, min_area)
     seeds, seed_levels = old_markers(mask, depth, dynamic, shape, core)
     grown = old_flood(seeds, seed_levels, mask, shape)
     return old_raster_order(grown, int(grown.max(initial=0)) + 1, min_area)
@@ -370,7 +375,7 @@ def old_interior(labels: np.ndarray, rim: int) -> np.ndarray:
     count = int(labels.max(initial=0))
     if rim <= 0 or count == 0:
         return labels
-    fv._labels16(labels, "interior")
+    seg._labels16(labels, "interior")
     kernel = np.ones((3, 3), np.uint8)
     out = labels.astype(np.uint16)
     for _ in range(rim):

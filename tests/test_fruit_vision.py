@@ -1,4 +1,4 @@
-"""Seed 002's integer vision front end (toolchain/features/fruit_vision.py).
+"""Seed 002's integer vision front end (toolchain/features/fruit_pixels.py, fruit_segmentation.py, fruit_vision.py).
 
 What this proves: each step equals a literal loop written from the module text (erosion,
 dilation, Sobel, the raster-order labelling, the crack count) and agrees with OpenCV where
@@ -13,14 +13,16 @@ import cv2
 import numpy as np
 import pytest
 
+from toolchain.features import fruit_pixels as px
+from toolchain.features import fruit_segmentation as seg
 from toolchain.features import fruit_vision as fv
 
 
 def test_luma_by_hand_and_against_opencv():
     rgb = np.array([[[255, 255, 255], [0, 0, 0], [255, 0, 0], [0, 255, 0], [0, 0, 255], [10, 200, 90]]], np.uint8)
-    assert fv.luma(rgb).tolist() == [[255, 0, 77, 149, 29, (77 * 10 + 150 * 200 + 29 * 90 + 128) >> 8]]
+    assert px.luma(rgb).tolist() == [[255, 0, 77, 149, 29, (77 * 10 + 150 * 200 + 29 * 90 + 128) >> 8]]
     noise = np.random.default_rng(0).integers(0, 256, (40, 50, 3), dtype=np.uint8)
-    assert np.abs(fv.luma(noise).astype(int) - cv2.cvtColor(noise, cv2.COLOR_RGB2GRAY).astype(int)).max() <= 1
+    assert np.abs(px.luma(noise).astype(int) - cv2.cvtColor(noise, cv2.COLOR_RGB2GRAY).astype(int)).max() <= 1
 
 
 def test_foreground_is_the_difference_relative_to_the_background_level():
@@ -29,9 +31,9 @@ def test_foreground_is_the_difference_relative_to_the_background_level():
     background = np.array([[128, 128, 128, 64, 16, 0, 0, 200]], np.uint8)
     # 32*256 > 32*128 yes; 16*256 = 4096 = 32*128 not above; 15 no; 11*256 = 2816 > 2048 yes;
     # 4*256 = 1024 > 512 yes; 0 > 0 no; a black background: any difference; 55*256 > 6400 yes
-    assert fv.foreground(frame, background, 32).tolist() == [[1, 0, 0, 1, 1, 0, 1, 1]]
+    assert px.foreground(frame, background, 32).tolist() == [[1, 0, 0, 1, 1, 0, 1, 1]]
     # at 64 (1/4): 4*256 = 1024 = 64*16 is not above; 55*256 = 14080 > 64*200 = 12800
-    assert fv.foreground(frame, background, 64).tolist() == [[0, 0, 0, 0, 0, 0, 1, 1]]
+    assert px.foreground(frame, background, 64).tolist() == [[0, 0, 0, 0, 0, 0, 1, 1]]
 
 
 def literal_box3(image):
@@ -44,26 +46,26 @@ def test_chromatic_and_shadow_by_hand_and_literal():
     background = np.full((3, 3, 3), [200, 200, 100], np.uint8)
     frame = background.copy()
     frame[:] = [100, 100, 50]                  # the same chromaticity at half the level: a shadow
-    y = lambda im: fv.luma(im)
-    assert fv.chromatic(frame, background, 1).sum() == 0
+    y = lambda im: px.luma(im)
+    assert px.chromatic(frame, background, 1).sum() == 0
     # Y 94 against 189: (189 - 94) * 256 = 24320 <= 129 * 189 = 24381, > 128 * 189 = 24192
     assert (int(y(frame)[0, 0]), int(y(background)[0, 0])) == (94, 189)
-    assert fv.shadow(frame, background, y(frame), y(background), 129, 8).tolist() == [[1] * 3] * 3
-    assert fv.shadow(frame, background, y(frame), y(background), 128, 8).sum() == 0     # deeper than 128/256
+    assert px.shadow(frame, background, y(frame), y(background), 129, 8).tolist() == [[1] * 3] * 3
+    assert px.shadow(frame, background, y(frame), y(background), 128, 8).sum() == 0     # deeper than 128/256
     frame[:] = [100, 100, 60]                  # blue's share 60/260 against 100/500: +15.4% of itself
     # |F_b * sum(B) - B_b * sum(F)| * 256 = |540 * 4500 - 900 * 2340| * 256 = 324000 * 256 = 82944000,
     # chroma * B_b * sum(F) = c * 900 * 2340 = c * 2106000: above for c <= 39
-    assert fv.chromatic(frame, background, 39).tolist() == [[1] * 3] * 3
-    assert fv.chromatic(frame, background, 40).sum() == 0
-    assert fv.shadow(frame, background, y(frame), y(background), 200, 39).sum() == 0
+    assert px.chromatic(frame, background, 39).tolist() == [[1] * 3] * 3
+    assert px.chromatic(frame, background, 40).sum() == 0
+    assert px.shadow(frame, background, y(frame), y(background), 200, 39).sum() == 0
     rng = np.random.default_rng(3)
     a, b = rng.integers(0, 256, (6, 7, 3), dtype=np.uint8), rng.integers(0, 256, (6, 7, 3), dtype=np.uint8)
-    assert fv.box3(a).tolist() == literal_box3(a).tolist()
+    assert px.box3(a).tolist() == literal_box3(a).tolist()
     fa, fb = literal_box3(a), literal_box3(b)
     expected = [[int(any(abs(int(fa[y_, x, c]) * int(fb[y_, x].sum()) - int(fb[y_, x, c]) * int(fa[y_, x].sum())) * 256
                          > 30 * int(fb[y_, x, c]) * int(fa[y_, x].sum()) for c in range(3)))
                  for x in range(7)] for y_ in range(6)]
-    assert fv.chromatic(a, b, 30).tolist() == expected
+    assert px.chromatic(a, b, 30).tolist() == expected
 
 
 def test_box_sums_and_the_wider_chromatic_window_equal_literal_loops():
@@ -76,24 +78,24 @@ def test_box_sums_and_the_wider_chromatic_window_equal_literal_loops():
                               for xx in range(x - r, x + r + 1) if 0 <= yy < h and 0 <= xx < w)
                           for x in range(w)] for y in range(h)])
 
-    assert fv.box(a, 1).tolist() == fv.box3(a).tolist()
-    assert fv.box(a, 2).tolist() == literal_box(a, 2).tolist()
-    assert fv.box(a[..., 0], 2).tolist() == literal_box(a[..., 0], 2).tolist()
-    assert int(fv.box(np.full((5, 5), 255, np.uint8), 2)[2, 2]) == 25 * 255      # 5x5 window, no overflow
+    assert px.box(a, 1).tolist() == px.box3(a).tolist()
+    assert px.box(a, 2).tolist() == literal_box(a, 2).tolist()
+    assert px.box(a[..., 0], 2).tolist() == literal_box(a[..., 0], 2).tolist()
+    assert int(px.box(np.full((5, 5), 255, np.uint8), 2)[2, 2]) == 25 * 255      # 5x5 window, no overflow
     fa, fb = literal_box(a, 2), literal_box(b, 2)
     expected = [[int(any(abs(int(fa[y, x, c]) * int(fb[y, x].sum()) - int(fb[y, x, c]) * int(fa[y, x].sum())) * 256
                          > 30 * int(fb[y, x, c]) * int(fa[y, x].sum()) for c in range(3)))
                  for x in range(w)] for y in range(h)]
-    assert fv.chromatic(a, b, 30, 2).tolist() == expected
-    ya, yb = fv.luma(a), fv.luma(b)
+    assert px.chromatic(a, b, 30, 2).tolist() == expected
+    ya, yb = px.luma(a), px.luma(b)
     dark = (ya.astype(int) < yb) & ((yb.astype(int) - ya) * 256 <= 100 * yb.astype(int))
-    assert fv.shadow(a, b, ya, yb, 100, 30, 2).tolist() == (dark & (np.array(expected) == 0)).astype(int).tolist()
+    assert px.shadow(a, b, ya, yb, 100, 30, 2).tolist() == (dark & (np.array(expected) == 0)).astype(int).tolist()
     # a shadow whose one noisy pixel moves the 3x3 chromaticity past `chroma` is still neutral on 5x5 sums
     background = np.full((7, 7, 3), [200, 200, 100], np.uint8)
     frame = np.full((7, 7, 3), [100, 100, 50], np.uint8)
     frame[3, 3] = [100, 100, 150]
-    assert fv.chromatic(frame, background, 30, 1)[3, 3] == 1
-    assert fv.chromatic(frame, background, 30, 2)[3, 3] == 0
+    assert px.chromatic(frame, background, 30, 1)[3, 3] == 1
+    assert px.chromatic(frame, background, 30, 2)[3, 3] == 0
 
 
 def literal_morphology(mask, op):
@@ -110,10 +112,10 @@ def literal_morphology(mask, op):
 @pytest.mark.parametrize("seed", range(3))
 def test_erosion_and_dilation_equal_the_literal_3x3_loops(seed):
     mask = (np.random.default_rng(seed).random((17, 23)) < 0.6).astype(np.uint8)
-    assert fv.erode(mask, 1).tolist() == literal_morphology(mask, min).tolist()
-    assert fv.dilate(mask, 1).tolist() == literal_morphology(mask, max).tolist()
+    assert px.erode(mask, 1).tolist() == literal_morphology(mask, min).tolist()
+    assert px.dilate(mask, 1).tolist() == literal_morphology(mask, max).tolist()
     twice = literal_morphology(literal_morphology(mask, min), min)
-    assert fv.erode(mask, 2).tolist() == twice.tolist()
+    assert px.erode(mask, 2).tolist() == twice.tolist()
 
 
 def test_sobel_equals_the_literal_kernels_and_opencv():
@@ -124,11 +126,11 @@ def test_sobel_equals_the_literal_kernels_and_opencv():
     expected = [[abs(sum(kx[j][i] * get(y + j - 1, x + i - 1) for j in range(3) for i in range(3)))
                  + abs(sum(kx[i][j] * get(y + j - 1, x + i - 1) for j in range(3) for i in range(3)))
                  for x in range(w)] for y in range(h)]
-    assert fv.sobel(image).tolist() == expected
+    assert px.sobel(image).tolist() == expected
     f = image.astype(np.float64)
     opencv = (np.abs(cv2.Sobel(f, -1, 1, 0, ksize=3, borderType=cv2.BORDER_CONSTANT))
               + np.abs(cv2.Sobel(f, -1, 0, 1, ksize=3, borderType=cv2.BORDER_CONSTANT)))
-    assert np.array_equal(fv.sobel(image), opencv.astype(np.int32))
+    assert np.array_equal(px.sobel(image), opencv.astype(np.int32))
 
 
 def literal_labels(mask, min_area):
@@ -174,7 +176,7 @@ def literal_labels(mask, min_area):
 def test_objects_are_the_literal_raster_scan_labels(seed):
     mask = (np.random.default_rng(seed).random((21, 26)) < 0.45).astype(np.uint8)
     for min_area in (1, 4):
-        assert fv.objects(mask, min_area).tolist() == literal_labels(mask, min_area).tolist()
+        assert seg.objects(mask, min_area).tolist() == literal_labels(mask, min_area).tolist()
 
 
 def test_crack_counts_by_hand():
@@ -195,7 +197,7 @@ def disk(r):
 def test_a_digital_disk_is_round(r, low):
     """Near 1, and nearer the larger the disk (the digitised outline's corners matter less)."""
     mask = disk(r)
-    (f,) = fv.features(fv.objects(mask, 1), np.zeros(mask.shape + (3,), np.uint8))
+    (f,) = fv.features(seg.objects(mask, 1), np.zeros(mask.shape + (3,), np.uint8))
     assert low * 256 <= f["roundness"] <= 256
     raw = 4 * math.pi * f["area"] / f["cracks"] ** 2               # the crack count alone: 8r long, ~pi^2 / 16
     assert raw < 0.65 and abs(f["roundness"] / 256 - min(1.0, raw * 16 / math.pi ** 2)) < 0.01
@@ -210,7 +212,7 @@ def test_ellipses_give_their_analytic_features(a, b, angle):
     size = 2 * a + 10
     mask = np.zeros((size, size), np.uint8)
     cv2.ellipse(mask, (size // 2, size // 2), (a, b), angle, 0, 360, 1, -1)
-    (f,) = fv.features(fv.objects(mask, 1), np.zeros(mask.shape + (3,), np.uint8))
+    (f,) = fv.features(seg.objects(mask, 1), np.zeros(mask.shape + (3,), np.uint8))
     h = ((a - b) / (a + b)) ** 2
     perimeter = math.pi * (a + b) * (1 + 3 * h / (10 + math.sqrt(4 - 3 * h)))    # Ramanujan
     roundness = 4 * math.pi * math.pi * a * b / perimeter ** 2
@@ -259,7 +261,7 @@ def test_grow_equals_the_literal_loop(seed):
     mask = (rng.random((19, 24)) < 0.7).astype(np.uint8)
     labels = np.where(rng.random(mask.shape) < 0.05, rng.integers(1, 6, mask.shape), 0) * mask
     for steps in (0, 1, 3):
-        assert fv.grow(labels, mask, steps).tolist() == literal_grow(labels, mask, steps).tolist()
+        assert seg.grow(labels, mask, steps).tolist() == literal_grow(labels, mask, steps).tolist()
 
 
 def test_chromaticity_shift_by_hand():
@@ -268,7 +270,7 @@ def test_chromaticity_shift_by_hand():
     background = np.full((1, 4, 3), 100, np.uint8)
     # label 1: F = (300, 200, 100), B = (200, 200, 200), both summing to 600:
     # v = round(4096 * (F_c * 600 - B_c * 600) / 360000) = round(4096 * (100, 0, -100) / 600) = (683, 0, -683)
-    assert fv.chromaticity_shift(labels, frame, background).tolist() == [[0, 0, 0], [683, 0, -683], [0, 0, 0], [0, 0, 0]]
+    assert seg.chromaticity_shift(labels, frame, background).tolist() == [[0, 0, 0], [683, 0, -683], [0, 0, 0], [0, 0, 0]]
 
 
 def _reclaim_row(candidate_colour):
@@ -290,18 +292,18 @@ def test_reclaim_takes_a_pale_part_and_leaves_a_shadow():
     # a pale part (140, 130, 80) / 350 - 1/3 = (0.067, 0.038, -0.105): along the object's 0.57 of
     # its length (past half), so it is nearer the object's chromaticity: taken, one column a step
     labels, frame, background, candidates = _reclaim_row([140, 130, 80])
-    out = fv.reclaim(labels, frame, background, candidates, 4)
+    out = seg.reclaim(labels, frame, background, candidates, 4)
     assert (out[:, :7] == 1).all() and (out[:, 7:] == 0).all()
-    assert (fv.reclaim(labels, frame, background, candidates, 20)[:, 3:] == 1).all()
+    assert (seg.reclaim(labels, frame, background, candidates, 20)[:, 3:] == 1).all()
     # a shadow (60, 60, 60) keeps the grey chromaticity: only column 3, whose 3x3 window still
     # holds a column of the object, (3 * (180, 150, 60) + 6 * 60) / 2250 - 1/3 = (0.067, 0.027, -0.093),
     # 0.52 along: the one ring where the window sees the object
     labels, frame, background, candidates = _reclaim_row([60, 60, 60])
-    out = fv.reclaim(labels, frame, background, candidates, 20)
+    out = seg.reclaim(labels, frame, background, candidates, 20)
     assert (out[:, :4] == 1).all() and (out[:, 4:] == 0).all()
     # an object of the background's own chromaticity has no direction: nothing is taken
     frame[:, :3] = 200
-    assert (fv.reclaim(labels, frame, background, candidates, 20)[:, 3:] == 0).all()
+    assert (seg.reclaim(labels, frame, background, candidates, 20)[:, 3:] == 0).all()
 
 
 def literal_reclaim(labels, frame, background, candidates, steps):
@@ -348,7 +350,7 @@ def test_reclaim_equals_the_literal_rule(seed):
     candidates = ((rng.random((h, w)) < 0.8) & (labels == 0)).astype(np.uint8)
     taken = []
     for steps in (1, 3, 8):
-        out = fv.reclaim(labels, frame, background, candidates, steps)
+        out = seg.reclaim(labels, frame, background, candidates, steps)
         assert out.tolist() == literal_reclaim(labels, frame, background, candidates, steps).tolist()
         taken.append(int((out != labels).sum()))
     assert 0 < taken[0] <= taken[2] < candidates.sum()       # the rule takes some candidates, not all
@@ -361,10 +363,10 @@ def test_separate_two_touching_disks():
     mask = np.zeros((17, 30), np.uint8)
     cv2.circle(mask, (8, 8), 6, 1, -1)         # columns 2..14
     cv2.circle(mask, (21, 8), 6, 1, -1)        # columns 15..27: 8-adjacent to the first
-    assert fv.objects(mask, 1).max() == 1
-    cores = fv.objects(fv.erode(mask, 2), 1)
+    assert seg.objects(mask, 1).max() == 1
+    cores = seg.objects(px.erode(mask, 2), 1)
     assert cores.max() == 2 and (cores[:, :15] != 2).all() and (cores[:, 15:] != 1).all()
-    split = fv.separate(mask, 2, 1)
+    split = seg.separate(mask, 2, 1)
     assert split.max() == 2
     assert split.tolist() == literal_grow(cores, mask, 2).tolist()
     assert ((split > 0) <= (mask > 0)).all()
@@ -374,8 +376,8 @@ def test_separate_two_touching_disks():
     # the opening of each disk comes back: 2 erosions then 2 grown steps lose only the 4 tips
     # of each disk's outline (a radius-6 digital disk's one-pixel caps)
     assert 0 < mask.sum() - (split > 0).sum() <= 8
-    assert fv.separate(mask, 0, 1).tolist() == fv.objects(mask, 1).tolist()
-    assert fv.separate(mask, 2, (left == 1).sum() + 1).max() == 0            # min_area on the grown objects
+    assert seg.separate(mask, 0, 1).tolist() == seg.objects(mask, 1).tolist()
+    assert seg.separate(mask, 2, (left == 1).sum() + 1).max() == 0            # min_area on the grown objects
 
 
 def slow_features(labels, rgb, background=None, platform=None):
@@ -399,7 +401,7 @@ def slow_features(labels, rgb, background=None, platform=None):
 def test_features_fast_sums_equal_python_int_sums():
     rng = np.random.default_rng(5)
     mask = (rng.random((40, 60)) < 0.5).astype(np.uint8)
-    labels = fv.objects(fv.dilate(fv.erode(mask, 1), 1), 1)
+    labels = seg.objects(px.dilate(px.erode(mask, 1), 1), 1)
     rgb = rng.integers(0, 256, (40, 60, 3), dtype=np.uint8)
     background = rng.integers(1, 256, (40, 60, 3), dtype=np.uint8)
     for bg, platform in ((None, None), (background, (208, 204, 196))):
@@ -478,7 +480,7 @@ def literal_markers(mask, depth, dynamic, shape="square", core=0):
 def literal_flood(seeds, seed_levels, mask, shape="square"):
     """Deepest level first: place that level's markers, then literal 3x3 growth steps within the
     level until nothing changes (the levels themselves are checked against literal erosions)."""
-    levels = fv.erosion_levels(mask, max(seed_levels, default=-1), shape)
+    levels = seg.erosion_levels(mask, max(seed_levels, default=-1), shape)
     out = np.zeros(mask.shape, np.int32)
     for k in range(len(levels) - 1, -1, -1):
         for n, lv in enumerate(seed_levels, start=1):
@@ -494,17 +496,17 @@ def literal_flood(seeds, seed_levels, mask, shape="square"):
 
 def test_erosion_levels_are_repeated_literal_erosions():
     mask = disk(9)
-    square = fv.erosion_levels(mask, 50)
-    assert len(square) == sum(fv.erode(mask, k).any() for k in range(12)) == 7    # a square fits 7 times
-    assert all(np.array_equal(a, fv.erode(mask, k)) for k, a in enumerate(square))
-    octagon = fv.erosion_levels(mask, 50, "octagon")
+    square = seg.erosion_levels(mask, 50)
+    assert len(square) == sum(px.erode(mask, k).any() for k in range(12)) == 7    # a square fits 7 times
+    assert all(np.array_equal(a, px.erode(mask, k)) for k, a in enumerate(square))
+    octagon = seg.erosion_levels(mask, 50, "octagon")
     cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
     level = mask
     for k, a in enumerate(octagon):
         assert np.array_equal(a, level)
         level = cv2.erode(level, cross if k % 2 == 0 else np.ones((3, 3), np.uint8), borderValue=0)
-    assert not level.any() and fv.erosion_levels(mask * 0, 5) == []
-    assert [a.tolist() for a in fv.erosion_levels(mask, 3)] == [a.tolist() for a in square[:4]]
+    assert not level.any() and seg.erosion_levels(mask * 0, 5) == []
+    assert [a.tolist() for a in seg.erosion_levels(mask, 3)] == [a.tolist() for a in square[:4]]
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -516,10 +518,10 @@ def test_markers_and_flood_equal_the_literal_rule(seed, shape):
         cv2.circle(mask, tuple(int(v) for v in rng.integers(4, 44, 2)), int(rng.integers(2, 9)), 1, -1)
     mask |= (rng.random(mask.shape) < 0.03).astype(np.uint8)
     for depth, dynamic, core in ((6, 1, 0), (10, 2, 0), (3, 0, 0), (10, 1, 3), (10, 2, 5)):
-        seeds, levels = fv.markers(mask, depth, dynamic, shape, core)
+        seeds, levels = seg.markers(mask, depth, dynamic, shape, core)
         want_seeds, want_levels = literal_markers(mask, depth, dynamic, shape, core)
         assert seeds.tolist() == want_seeds.tolist() and levels == want_levels
-        assert fv.flood(seeds, levels, mask, shape).tolist() == literal_flood(seeds, levels, mask, shape).tolist()
+        assert seg.flood(seeds, levels, mask, shape).tolist() == literal_flood(seeds, levels, mask, shape).tolist()
 
 
 @pytest.mark.parametrize("shape", ["square", "octagon"])
@@ -530,27 +532,27 @@ def test_separation_by_dynamics_on_hand_made_shapes(shape):
     two = np.zeros((40, 70), np.uint8)
     cv2.circle(two, (17, 20), 14, 1, -1)
     cv2.circle(two, (46, 20), 14, 1, -1)              # 8-adjacent at one column
-    assert fv.objects(two, 1).max() == 1
-    split = fv.separate_by_dynamics(two, 16, 2, 1, shape)
+    assert seg.objects(two, 1).max() == 1
+    split = seg.separate_by_dynamics(two, 16, 2, 1, shape)
     assert split.max() == 2 and ((split > 0) == (two > 0)).all()
     assert set(np.unique(split[:, :32])) == {0, 1} and set(np.unique(split[:, 32:])) == {0, 2}
     bump = np.zeros((44, 44), np.uint8)
     cv2.circle(bump, (20, 22), 14, 1, -1)
     cv2.circle(bump, (36, 22), 4, 1, -1)              # a lobe 9 pixels across on the disk's side
-    assert fv.objects(bump, 1).max() == 1
-    assert fv.separate_by_dynamics(bump, 16, 2, 1, shape).max() == 1
-    assert fv.separate_by_dynamics(bump, 16, 2, 1, shape).astype(bool).sum() == bump.sum()
+    assert seg.objects(bump, 1).max() == 1
+    assert seg.separate_by_dynamics(bump, 16, 2, 1, shape).max() == 1
+    assert seg.separate_by_dynamics(bump, 16, 2, 1, shape).astype(bool).sum() == bump.sum()
     small = np.zeros((20, 20), np.uint8)
     cv2.circle(small, (10, 10), 5, 1, -1)
-    seeds, levels = fv.markers(small, 16, 3, shape)
-    assert seeds.max() == 1 and levels == [len(fv.erosion_levels(small, 16, shape)) - 1] and fv.separate_by_dynamics(small, 16, 3, 1, shape).sum() == small.sum()
+    seeds, levels = seg.markers(small, 16, 3, shape)
+    assert seeds.max() == 1 and levels == [len(seg.erosion_levels(small, 16, shape)) - 1] and seg.separate_by_dynamics(small, 16, 3, 1, shape).sum() == small.sum()
     pair = np.zeros((40, 64), np.uint8)
     cv2.circle(pair, (18, 20), 15, 1, -1)            # columns 3..33
     cv2.circle(pair, (41, 20), 7, 1, -1)             # columns 34..48
-    split = fv.separate_by_dynamics(pair, 16, 2, 1, shape)
+    split = seg.separate_by_dynamics(pair, 16, 2, 1, shape)
     assert split.max() == 2 and ((split > 0) == (pair > 0)).all()
     assert (split[:, 36:] != 1).all() and (split[:, :32] != 2).all()
-    assert fv.separate_by_dynamics(pair, 0, 2, 1, shape).tolist() == fv.objects(pair, 1).tolist()
+    assert seg.separate_by_dynamics(pair, 0, 2, 1, shape).tolist() == seg.objects(pair, 1).tolist()
 
 
 @pytest.mark.parametrize("shape", ["square", "octagon"])
@@ -562,11 +564,11 @@ def test_a_branch_thinner_than_the_core_is_not_a_fruit(shape):
     cv2.circle(knob, (18, 20), 14, 1, -1)              # columns 4..32
     knob[19:22, 33:38] = 1                             # the neck
     cv2.circle(knob, (42, 20), 5, 1, -1)               # columns 37..47
-    top = len(fv.erosion_levels(knob[:, 36:], 16, shape)) - 1     # the knob's own deepest level
+    top = len(seg.erosion_levels(knob[:, 36:], 16, shape)) - 1     # the knob's own deepest level
     assert 2 <= top < 5
-    assert fv.separate_by_dynamics(knob, 16, 2, 1, shape).max() == 2
-    assert fv.separate_by_dynamics(knob, 16, 2, 1, shape, core=top).max() == 2
-    whole = fv.separate_by_dynamics(knob, 16, 2, 1, shape, core=top + 1)
+    assert seg.separate_by_dynamics(knob, 16, 2, 1, shape).max() == 2
+    assert seg.separate_by_dynamics(knob, 16, 2, 1, shape, core=top).max() == 2
+    whole = seg.separate_by_dynamics(knob, 16, 2, 1, shape, core=top + 1)
     assert whole.max() == 1 and ((whole > 0) == (knob > 0)).all()
 
 
@@ -574,7 +576,7 @@ def literal_join(labels, mask, colours, percent, alike, shape):
     """`join` written from its docstring: each pixel's level by counting the whole frame's erosion
     levels holding it, every 4-neighbour pair of pixels of two regions, joined pairs merged
     until nothing changes, then renumbered in raster order of the first pixel."""
-    levels = fv.erosion_levels(mask, 254, shape)
+    levels = seg.erosion_levels(mask, 254, shape)
     h, w = labels.shape
     level = [[sum(int(lv[y, x]) for lv in levels) for x in range(w)] for y in range(h)]
     deepest, neck = {}, {}
@@ -621,20 +623,20 @@ def test_join_rejoins_the_pieces_of_one_fruit_and_keeps_touching_fruits_apart(sh
     labels[(mask > 0) & (labels == 0)] = 4
     mask[30:36, 70:80] = 1
     labels[30:36, 70:80] = 5
-    assert fv.objects(mask, 1).max() == 3               # the bar, the disk pair, the block
+    assert seg.objects(mask, 1).max() == 3               # the bar, the disk pair, the block
     same = [(60, 100, 200)] * 5
-    joined = fv.join(labels, mask, same, 60, (8, 12, 16), shape)
+    joined = seg.join(labels, mask, same, 60, (8, 12, 16), shape)
     assert joined.max() == 4 and len(np.unique(joined[4:16, 4:60])) == 1
     assert joined[29, 15] != joined[29, 34] and joined[4, 4] == 1 and joined[30, 70] == 4
     assert joined.tolist() == literal_join(labels, mask, same, 60, (8, 12, 16), shape).tolist()
     for other in ((69, 100, 200), (60, 113, 200), (60, 100, 183), (300, 100, 200)):   # one difference too many
         colours = [(60, 100, 200), other, (60, 100, 200), (60, 100, 200), (60, 100, 200)]
-        apart = fv.join(labels, mask, colours, 60, (8, 12, 16), shape)
+        apart = seg.join(labels, mask, colours, 60, (8, 12, 16), shape)
         assert apart.max() == 5 and apart.tolist() == literal_join(labels, mask, colours, 60, (8, 12, 16), shape).tolist()
     around = [(355, 100, 200), (3, 100, 200)] + same[2:]       # 8 degrees apart across 0
-    assert fv.join(labels, mask, around, 60, (8, 12, 16), shape).max() == 4
-    assert fv.join(labels, mask, same, 0, (8, 12, 16), shape).tolist() == labels.tolist()
-    assert fv.join(labels, mask, same, 101, (8, 12, 16), shape).max() == 5   # no neck is wider than the bar
+    assert seg.join(labels, mask, around, 60, (8, 12, 16), shape).max() == 4
+    assert seg.join(labels, mask, same, 0, (8, 12, 16), shape).tolist() == labels.tolist()
+    assert seg.join(labels, mask, same, 101, (8, 12, 16), shape).max() == 5   # no neck is wider than the bar
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -643,12 +645,12 @@ def test_join_equals_the_literal_rule_on_random_blobs(seed):
     mask = np.zeros((40, 48), np.uint8)
     for _ in range(7):
         cv2.circle(mask, tuple(int(v) for v in rng.integers(4, 44, 2)), int(rng.integers(3, 10)), 1, -1)
-    labels = fv.separate_by_dynamics(mask, 16, 1, 1, "octagon")
+    labels = seg.separate_by_dynamics(mask, 16, 1, 1, "octagon")
     count = int(labels.max())
     colours = [tuple(int(v) for v in (rng.integers(0, 360), rng.integers(0, 40), rng.integers(0, 40)))
                for _ in range(count)]
     for percent in (30, 60, 90):
-        got = fv.join(labels, mask, colours, percent, (180, 20, 20), "octagon")
+        got = seg.join(labels, mask, colours, percent, (180, 20, 20), "octagon")
         assert got.tolist() == literal_join(labels, mask, colours, percent, (180, 20, 20), "octagon").tolist()
 
 

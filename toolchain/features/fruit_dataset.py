@@ -33,7 +33,7 @@ import numpy as np
 
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, read_image
 from toolchain.errors import UserError
-from toolchain.features import fruit_vision
+from toolchain.features import fruit_pixels, fruit_segmentation, fruit_vision
 from toolchain.messages import MOST, quote
 from toolchain.parallel import ordered_map
 
@@ -76,12 +76,12 @@ class FrontEnd:
     shadow_depth: int = 144
     shadow_chroma: int = 16
     # colour: foreground also where the chromaticity changes by more than colour / 256
-    # (`fruit_vision.chromatic`), however small the change of level (0: off)
+    # (`fruit_pixels.chromatic`), however small the change of level (0: off)
     colour: int = 24
     # how touching fruits are split: "dynamics" erodes up to `separation` levels and keeps a core
     # per branch of the erosion tree lasting `dynamic` levels, flooded back level by level
-    # (fruit_vision.separate_by_dynamics); "depth" keeps the cores of exactly `separation`
-    # erosions, grown back as many steps (fruit_vision.separate, the earlier front end)
+    # (fruit_segmentation.separate_by_dynamics); "depth" keeps the cores of exactly `separation`
+    # erosions, grown back as many steps (fruit_segmentation.separate, the earlier front end)
     split: str = "dynamics"
     dynamic: int = 2              # levels a branch of the erosion tree must last to be a fruit of its own
     # the erosion of split "dynamics": "octagon" (cross and square in turn) or "square" (3x3 only)
@@ -93,13 +93,13 @@ class FrontEnd:
     shadow_radius: int = 1
     # a pale fruit's outer part the shadow test took for shadow: up to `reclaim` 3x3 steps around
     # each object of the cleaned mask, a pixel of the difference test's foreground joins the object when
-    # its chromaticity is nearer the object's than the background's (`fruit_vision.reclaim`; 0: off)
+    # its chromaticity is nearer the object's than the background's (`fruit_segmentation.reclaim`; 0: off)
     reclaim: int = 6
     # a branch of the erosion tree must reach this level to be a fruit of its own ("dynamics"):
     # the thinnest fruit's core (a grape's reaches 5 at 320 x 240); a bract or a stalk cut off
     # at a notch does not
     core: int = 5
-    # pieces of one pale fruit cut apart at a notch, joined again (`fruit_vision.join`): two
+    # pieces of one pale fruit cut apart at a notch, joined again (`fruit_segmentation.join`): two
     # touching regions whose neck reaches `join` % of the thinner one's deepest level and whose
     # colours differ by at most join_hue degrees, join_saturation and join_value (0..255); 0: off
     join: int = 60
@@ -148,30 +148,31 @@ def scene_objects(background_bgr: np.ndarray, frame_bgr: np.ndarray, front: Fron
         raise UserError(f"background {background_bgr.shape[:2]} and frame {frame_bgr.shape[:2]} differ in size")
     rgb = np.ascontiguousarray(frame_bgr[:, :, ::-1])
     background = np.ascontiguousarray(background_bgr[:, :, ::-1])
-    y_frame, y_background = fruit_vision.luma(rgb), fruit_vision.luma(background)
+    y_frame, y_background = fruit_pixels.luma(rgb), fruit_pixels.luma(background)
     if front.smooth:
-        y_frame, y_background = fruit_vision.box3(y_frame), fruit_vision.box3(y_background)
-    difference = fruit_vision.foreground(y_frame, y_background, front.threshold)
+        y_frame, y_background = fruit_pixels.box3(y_frame), fruit_pixels.box3(y_background)
+    difference = fruit_pixels.foreground(y_frame, y_background, front.threshold)
     found = difference.copy()
     if front.shadow_depth:
-        found &= 1 - fruit_vision.shadow(rgb, background, y_frame, y_background, front.shadow_depth,
+        found &= 1 - fruit_pixels.shadow(rgb, background, y_frame, y_background, front.shadow_depth,
                                          front.shadow_chroma, front.shadow_radius)
     if front.colour:
-        found |= fruit_vision.chromatic(rgb, background, front.colour)
-    mask = fruit_vision.dilate(fruit_vision.erode(found, front.erosions), front.dilations)
+        found |= fruit_pixels.chromatic(rgb, background, front.colour)
+    mask = fruit_pixels.dilate(fruit_pixels.erode(found, front.erosions), front.dilations)
     if front.reclaim:
-        grown = fruit_vision.reclaim(fruit_vision.objects(mask, 1), rgb, background, difference & (mask == 0),
-                                     front.reclaim)
+        grown = fruit_segmentation.reclaim(fruit_segmentation.objects(mask, 1), rgb, background,
+                                           difference & (mask == 0), front.reclaim)
         mask = (grown > 0).astype(np.uint8)
     if front.split == "depth":
-        labels = fruit_vision.separate(mask, front.separation, front.min_area)
+        labels = fruit_segmentation.separate(mask, front.separation, front.min_area)
     else:
-        labels = fruit_vision.separate_by_dynamics(mask, front.separation, front.dynamic, front.min_area,
-                                                     front.distance, front.core)
+        labels = fruit_segmentation.separate_by_dynamics(mask, front.separation, front.dynamic, front.min_area,
+                                                         front.distance, front.core)
     rows = _rows(labels, rgb, background, found, mask, front)
     if front.join and front.split == "dynamics":
-        joined = fruit_vision.join(labels, mask, [(r["hue"], r["saturation"], r["value"]) for r in rows], front.join,
-                                   (front.join_hue, front.join_saturation, front.join_value), front.distance)
+        joined = fruit_segmentation.join(labels, mask, [(r["hue"], r["saturation"], r["value"]) for r in rows],
+                                         front.join, (front.join_hue, front.join_saturation, front.join_value),
+                                         front.distance)
         if joined.max(initial=0) < labels.max(initial=0):
             labels, rows = joined, _rows(joined, rgb, background, found, mask, front)
     return labels, rows
