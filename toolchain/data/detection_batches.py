@@ -14,7 +14,7 @@ coordinates (pixel i covers [i, i + 1)), in which the resize is an exact scale.
 Shrinking uses INTER_AREA (Darknet's bilinear resize aliases when it shrinks a lot),
 enlarging INTER_LINEAR; the augmentation warp is bilinear (its zoom stays near 1).
 
-Training augmentation (`Augment`), drawn from a generator seeded by (seed, epoch, index)
+Training augmentation (`Augment`, data/augmentation.py), drawn from a generator seeded by (seed, epoch, index)
 so any image of any epoch comes out the same in any process and after a resume:
 - HSV jitter as Darknet's `random_distort_image`: hue shifted by U(-hue, hue) of the full
   circle, saturation and value scaled by `rand_scale` (U(1, s), or its inverse half of
@@ -54,8 +54,8 @@ import numpy as np
 import torch
 
 from toolchain.data import photometric
+from toolchain.data.augmentation import Augment
 from toolchain.data.detection_formats import LabelledImage
-from toolchain.data.photometric import NAMES as PHOTOMETRIC, Photometric
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, read_image
 from toolchain.errors import UserError
 
@@ -92,34 +92,6 @@ def letterbox_geometry(width: int, height: int, net_w: int, net_h: int) -> Lette
         new_w, new_h = width * net_h // height, net_h
     new_w, new_h = max(new_w, 1), max(new_h, 1)
     return Letterbox(width, height, new_w / width, new_h / height, (net_w - new_w) // 2, (net_h - new_h) // 2)
-
-
-@dataclass(frozen=True)
-class Augment:
-    """Strengths of the training augmentation (`DetectionImages` without one augments nothing)."""
-
-    flip: float = 0.5             # chance of a horizontal flip
-    flip_vertical: float = 0.0    # chance of a vertical flip
-    hue: float = 0.1              # Darknet hue: shift up to this fraction of the hue circle
-    saturation: float = 1.5       # Darknet saturation: scale by up to this factor or its inverse
-    exposure: float = 1.5         # Darknet exposure: value scaled likewise
-    scale: float = 0.25           # zoom U(1 - scale, 1 + scale)
-    aspect: float = 0.2           # aspect change U(1 - aspect, 1 + aspect)
-    translate: float = 0.1        # shift up to this fraction of the network size
-    min_box_pixels: float = 2.0   # a box narrower or lower than this after augmentation is dropped
-    min_box_kept: float = 0.2     # a box that keeps less of its area inside the image is dropped
-    mosaic: float = 0.0           # chance of a four-image mosaic instead of one image
-    # light, colour temperature, optics, sensor and occlusion after the warp (data/photometric.py; 0: off)
-    brightness: float = 0.0
-    contrast: float = 0.0
-    gamma: float = 0.0
-    temperature: float = 0.0
-    blur: float = 0.0
-    noise: float = 0.0
-    occlusion: float = 0.0
-
-    def photometric(self) -> Photometric:
-        return Photometric(**{name: getattr(self, name) for name in PHOTOMETRIC})
 
 
 class DetectionImages(torch.utils.data.Dataset):

@@ -1,7 +1,7 @@
 """Every key of a detector recipe (task: detector): type, default and meaning.
 
 Defaults follow Darknet's YOLOv3-tiny (its cfg, 416 x 416, SGD with momentum and decay);
-those of `train` are `DetectorSettings`' (train/detector.py), written there only;
+those of `train` are `DetectorSettings`' (train/detector_settings.py), written there only;
 `recipes/yolov3-tiny.yaml` lists every key with the same meaning as a comment, and the
 CPU-sized `recipes/yolov3-tiny-cpu.yaml` changes the few that make it train on 2 cores.
 """
@@ -16,8 +16,7 @@ from toolchain.messages import quote
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, split_counts
 from toolchain.models.darknet import MAX_FEATURE_MAP_ELEMENTS, MAX_PARAMETERS
 from toolchain.recipe import Key, Section, Table
-from toolchain.train.detector import AMPS, OPTIMIZERS, SCHEDULES, WARMUPS, DetectorSettings
-from toolchain.train.yolo_loss import BOX_LOSSES
+from toolchain.train.detector_settings import AMPS, BOX_LOSSES, OPTIMIZERS, SCHEDULES, WARMUPS, DetectorSettings
 
 TRAIN = DetectorSettings()      # the train section's defaults are the training loop's own
 EXPORT_FORMATS = ("bin", "mem", "coe", "mif", "c")

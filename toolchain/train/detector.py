@@ -34,9 +34,9 @@ rank 0's batch-norm statistics, so all ranks hold the same weights; only rank 0 
 writes checkpoints and shows the bar, and its decisions (stop, best epoch) are shared.
 
 Settings (`DetectorSettings`, or a dict with some of its names): the defaults live in the
-dataclass; what each recipe key means is in `pipelines/detector_schema.py` (the recipe's
-`train` section, which takes its defaults from here), and the few fields no recipe
-reaches are explained where they are defined.
+dataclass (train/detector_settings.py); what each recipe key means is in
+`pipelines/detector_schema.py` (the recipe's `train` section, which takes its defaults from
+there), and the few fields no recipe reaches are explained where they are defined.
 
 The model ends holding the weights of its best validation epoch when `eval_every` is set
 (EMA weights when `ema` is on), else those of the last epoch. The budget is `epochs`, or
@@ -71,7 +71,7 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from toolchain.data.detection_batches import Augment, DetectionImages, epoch_order
+from toolchain.data.detection_batches import DetectionImages, epoch_order
 from toolchain.data.detection_formats import LabelledImage
 from toolchain.errors import RunFailure, UserError
 from toolchain.models.darknet import DarknetModel
@@ -79,85 +79,12 @@ from toolchain.models.darknet_cfg import layer_shapes
 from toolchain.evaluation.detector import evaluate_images
 from toolchain.parallel import worker_count
 from toolchain.train import checkpoint
+from toolchain.train.detector_settings import AMPS, BOX_LOSSES, OPTIMIZERS, SCHEDULES, WARMUPS, DetectorSettings
 from toolchain.train.device import checked_device
 from toolchain.train.distillation import distillation_loss
 from toolchain.train.plateau import Plateau
 from toolchain.train.stop_request import StopRequest, held_signals, stopped_at_once
-from toolchain.train.yolo_loss import BOX_LOSSES, YoloLoss
-
-OPTIMIZERS = ("sgd", "adam", "adamw")
-WARMUPS = ("darknet", "linear")
-SCHEDULES = ("cosine", "steps", "constant")
-AMPS = ("auto", "off", "bf16")
-
-
-@dataclass(frozen=True)
-class DetectorSettings:
-    """Training settings; the recipe keys are documented in `pipelines/detector_schema.py`."""
-
-    epochs: int = 100
-    # a budget of images seen instead of `epochs` (0: use epochs): the epochs are that many
-    # images over the split's images per epoch, rounded up, so warm-up and decay scale to it
-    images: int = 0
-    batch_size: int = 16              # over all processes
-    optimizer: str = "sgd"            # SGD as Darknet's: momentum, no Nesterov
-    lr: float = 0.02
-    momentum: float = 0.9             # Adam's beta1
-    weight_decay: float = 5e-4        # conv weights only (Darknet's decay); AdamW: decoupled
-    warmup_epochs: float = 2.0
-    warmup: str = "linear"
-    schedule: str = "cosine"
-    final_lr: float = 0.02
-    steps: tuple = (0.8, 0.9)
-    step_scale: float = 0.1
-    ema: float = 0.0
-    ema_ramp: float = 200.0           # EMA decay after u updates: ema * (1 - exp(-u / ema_ramp))
-    box_loss: str = "mse"
-    iou_normalizer: float = 0.75      # giou: weight of the box term (AlexeyAB's default)
-    # The augmentation's defaults are Augment's (data/detection_batches.py explains each).
-    flip: float = Augment.flip
-    flip_vertical: float = Augment.flip_vertical
-    hue: float = Augment.hue
-    saturation: float = Augment.saturation
-    exposure: float = Augment.exposure
-    scale: float = Augment.scale
-    aspect: float = Augment.aspect
-    translate: float = Augment.translate
-    min_box_pixels: float = Augment.min_box_pixels
-    min_box_kept: float = Augment.min_box_kept
-    brightness: float = Augment.brightness
-    contrast: float = Augment.contrast
-    gamma: float = Augment.gamma
-    temperature: float = Augment.temperature
-    blur: float = Augment.blur
-    noise: float = Augment.noise
-    occlusion: float = Augment.occlusion
-    mosaic: float = Augment.mosaic
-    # multi-scale training: each batch at a size drawn from the multiples of the network's stride
-    # within size x (1 +- multiscale) (`step_input_size`); 0: always the cfg's size
-    multiscale: float = 0.0
-    eval_every: int = 0
-    # stop after `patience` validation checks (every eval_every epochs) without an mAP@0.5 gain of
-    # more than min_delta (train/plateau.py); 0: run the whole budget
-    patience: int = 0
-    min_delta: float = 0.0
-    checkpoint_every: int = 5
-    # auto: bf16 autocast on CUDA (fp16 where unsupported), fp32 on CPU; bf16 on an AMX CPU runs ~3x faster.
-    amp: str = "auto"
-    threads: int = 0                  # 0: the cores this process may use, shared among local ranks
-    channels_last: bool = True        # NHWC memory layout: oneDNN's fast path on CPU
-    # The first steps' gradients are huge, and SGD at lr 0.01 without clipping stalls for good.
-    grad_clip: float = 10.0
-    # Network slimming's L1 penalty on every batch-norm scale (gamma): drives the channels that
-    # do not matter to |gamma| ~ 0, so that pruning them (compress/bn_prune.py) costs little.
-    sparsity: float = 0.0
-    # weight of the distillation term (train/distillation.py) when train_detector is given a
-    # teacher; the prune stage's fine-tuning sets it from prune.distill
-    distill: float = 0.0
-
-    def augment(self) -> Augment:
-        names = {f.name for f in dataclasses.fields(Augment)}
-        return Augment(**{name: getattr(self, name) for name in names})
+from toolchain.train.yolo_loss import YoloLoss
 
 
 def detector_settings(values: DetectorSettings | dict | None = None) -> DetectorSettings:

@@ -37,8 +37,8 @@ import torch.nn.functional as F
 
 from toolchain.models.darknet import decode_boxes, split_head
 from toolchain.models.darknet_cfg import YoloHead
+from toolchain.train.detector_settings import BOX_LOSSES
 
-BOX_LOSSES = ("mse", "giou")
 MAX_LOG_SCALE = 8.0     # exp(tw) is clamped here in the GIoU decode: an early wild tw would overflow
 
 
