@@ -143,3 +143,26 @@ def test_same_recipe_same_dataset_bytes(tmp_path):
     assert len(a) == 20
     for path in a:
         assert path.read_bytes() == (tmp_path / "b" / path.relative_to(tmp_path / "a")).read_bytes()
+
+
+SHIPPED = sorted(Path(__file__).resolve().parent.parent.glob("recipes/*.yaml"))
+
+
+def test_help_and_validate_load_no_torch_and_no_stages():
+    """`--help` and `validate` read recipes only: neither torch nor a family's stages are imported
+    (what makes them start in well under the 1.5 s of benchmarks/cli_startup.py's goal)."""
+    argvs = [["--help"]] + [["validate", str(path)] for path in SHIPPED]
+    script = "\n".join([
+        "import sys",
+        "from toolchain.cli import main",
+        f"for argv in {argvs!r}:",
+        "    try:",
+        "        assert main(argv) == 0, argv",
+        "    except SystemExit as exc:",
+        "        assert exc.code == 0, argv",
+        "print(sorted(name for name in sys.modules if name.split('.')[0] == 'torch'",
+        "             or name.startswith('toolchain.pipelines.') and not name.endswith('_schema')))",
+    ])
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert len(SHIPPED) >= 10 and done.stdout.splitlines()[-1] == "[]"

@@ -113,7 +113,7 @@ def _os_problem(exc: OSError) -> str:
 
 
 def _dispatch(args) -> int:
-    from toolchain.pipelines import PIPELINES, SCHEMAS
+    from toolchain.pipelines import SCHEMAS, pipeline
 
     overrides = list(args.overrides)
     if getattr(args, "device", None):
@@ -124,11 +124,11 @@ def _dispatch(args) -> int:
         say(f"ok: {args.recipe} is a valid {recipe.task} recipe ({given} keys)")
         return EXIT_OK
 
-    pipeline = PIPELINES[recipe.task]
-    stage = pipeline.COMMANDS.get(args.command)
+    commands = pipeline(recipe.task).COMMANDS
+    stage = commands.get(args.command)
     if stage is None:
         raise UserError(f"{args.recipe}: task {recipe.task} has no {args.command} command "
-                        f"(it has {', '.join(pipeline.COMMANDS)})")
+                        f"(it has {', '.join(commands)})")
     out = args.out or Path("exports") / recipe.name
     started = time.perf_counter()
     extra = {"data_dir": getattr(args, "data", None), "convert": getattr(args, "convert", None)}

@@ -25,12 +25,12 @@ import numpy as np
 from toolchain import __version__, artifacts
 from toolchain.errors import UserError
 from toolchain.export import contract, memory_files, source_headers, weight_blob
+from toolchain.export.formats import SOURCES
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.hw import rom_layout
 from toolchain.messages import quote
 
-SOURCES = (*memory_files.FORMATS, "c", "vhdl")
 BLOB = "weights.bin"
 MANIFEST_VERSION = 2
 

@@ -30,16 +30,8 @@ from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.exponents import best_exponent
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
+from toolchain.hw.mlp_core_tensors import DERIVED_EXPONENTS, OPS, OVERRIDABLE, PARAMS, TENSORS
 from toolchain.models.mlp import ACTIVATIONS, MLP
-
-OPS = ("offset", "dense", "requantize", "lut", "dense", "argmax")   # the core's op kinds, in order
-TENSORS = ("codes", "x", "acc1", "address", "h", "acc2", "class")
-PARAMS = ("rom1", "bias1", "rom3", "rom2", "bias2")
-# What `quantize.tensors.<name>` may override. The input formats follow from input_bits,
-# ROM3 holds words of h's format, and an accumulator's exponent is input + weight.
-OVERRIDABLE = ("rom1", "bias1", "acc1", "address", "h", "rom2", "bias2", "acc2")
-DERIVED_EXPONENTS = ("acc1", "acc2")
-
 
 BUS_BITS = 8
 

@@ -45,18 +45,13 @@ from torch import nn
 from toolchain.artifacts import write_bytes
 from toolchain.errors import UserError
 from toolchain.models.darknet_cfg import (
-    Section, YoloHead, check_model_size, conv_padding, input_size, layer_sections, layer_shapes,
-    maxpool_geometry, parse_cfg, resolve_references, write_cfg, yolo_heads,
+    MAX_FEATURE_MAP_ELEMENTS, MAX_PARAMETERS, Section, YoloHead, check_model_size, conv_padding, input_size,
+    layer_sections, layer_shapes, maxpool_geometry, parse_cfg, resolve_references, write_cfg, yolo_heads,
 )
 
 BN_EPS = 1e-5
 BN_MOMENTUM = 0.01
 LEAKY_SLOPE = 0.1
-# Largest network built by default (the recipes' limits set their own): Darknet's stock
-# yolov3-tiny has 8,852,366 parameters and, at 608 x 608, 17,509,222 feature-map values per
-# image; these allow some 23 and 29 times that (about 0.8 GB of weights, 2 GB of maps).
-MAX_PARAMETERS = 200_000_000
-MAX_FEATURE_MAP_ELEMENTS = 500_000_000
 
 
 def activate(x: torch.Tensor, name: str) -> torch.Tensor:

@@ -450,6 +450,13 @@ def conv_weight_count(section: Section, in_channels: int) -> int:
 
 # ---------------------------------------------------------------- size before allocation
 
+# Largest network built by default (the recipes' limits set their own): Darknet's stock
+# yolov3-tiny has 8,852,366 parameters and, at 608 x 608, 17,509,222 feature-map values per
+# image; these allow some 23 and 29 times that (about 0.8 GB of weights, 2 GB of maps).
+MAX_PARAMETERS = 200_000_000
+MAX_FEATURE_MAP_ELEMENTS = 500_000_000
+
+
 class ModelSize(NamedTuple):
     """What a cfg's network holds, counted from the cfg alone (no tensor is made)."""
 

@@ -16,7 +16,9 @@ import math
 import torch
 from torch import nn
 
-ACTIVATIONS = {"tansig": torch.tanh, "logsig": torch.sigmoid}
+from toolchain.models import mlp_arch
+
+ACTIVATIONS = {name: getattr(torch, function) for name, function in mlp_arch.ACTIVATIONS.items()}
 
 
 class MLP(nn.Module):

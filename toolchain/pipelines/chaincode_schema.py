@@ -8,15 +8,15 @@ from collections import Counter
 
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, split_counts
 from toolchain.data.wooden_pieces import PAINTS, SHAPES, STYLES
-from toolchain.export.hardware_files import SOURCES
+from toolchain.export.formats import SOURCES
 from toolchain.fixedpoint.exponents import NORMS
 from toolchain.fixedpoint.format import OVERFLOWS, ROUNDINGS
-from toolchain.hw.mlp_core import OVERRIDABLE
+from toolchain.hw.mlp_core_tensors import OVERRIDABLE
 from toolchain.hw.rom_layout import LAYOUTS
 from toolchain.features.slope_codes import ENCODINGS
-from toolchain.models.mlp import ACTIVATIONS
+from toolchain.models.mlp_arch import ACTIVATIONS
 from toolchain.recipe import Key, Section, Table
-from toolchain.train.classifier import LOSSES, OPTIMIZERS
+from toolchain.train.classifier_choices import LOSSES, OPTIMIZERS
 
 
 

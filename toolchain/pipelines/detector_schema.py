@@ -14,7 +14,7 @@ from toolchain.fixedpoint.exponents import NORMS
 from toolchain.fixedpoint.format import OVERFLOWS, ROUNDINGS
 from toolchain.messages import quote
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, split_counts
-from toolchain.models.darknet import MAX_FEATURE_MAP_ELEMENTS, MAX_PARAMETERS
+from toolchain.models.darknet_cfg import MAX_FEATURE_MAP_ELEMENTS, MAX_PARAMETERS
 from toolchain.recipe import Key, Section, Table
 from toolchain.train.detector_settings import AMPS, BOX_LOSSES, OPTIMIZERS, SCHEDULES, WARMUPS, DetectorSettings
 

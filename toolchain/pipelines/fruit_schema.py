@@ -10,7 +10,7 @@ from pathlib import Path
 
 from toolchain.data.fruit_scenes import KINDS, STYLES
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, split_counts
-from toolchain.export.hardware_files import SOURCES
+from toolchain.export.formats import SOURCES
 from toolchain.features.fruit_dataset import DISTANCES, DRIFTS, LIGHTS, SPLITS, FrontEnd, is_scene
 from toolchain.hw.rom_layout import LAYOUTS
 from toolchain.recipe import Key, Section

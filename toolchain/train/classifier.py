@@ -26,11 +26,10 @@ from tqdm import tqdm
 
 from toolchain.errors import RunFailure
 from toolchain.train import checkpoint
+from toolchain.train.classifier_choices import LOSSES, OPTIMIZERS
 from toolchain.train.plateau import Plateau
 from toolchain.train.stop_request import StopRequest, held_signals, stopped_at_once
 
-LOSSES = ("mse", "cross_entropy")
-OPTIMIZERS = ("gd", "adam")
 
 
 @dataclass
