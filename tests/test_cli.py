@@ -166,3 +166,34 @@ def test_help_and_validate_load_no_torch_and_no_stages():
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert len(SHIPPED) >= 10 and done.stdout.splitlines()[-1] == "[]"
+
+
+def in_folder(folder, *args):
+    """The CLI run in `folder`, as a user runs it from a folder of their own."""
+    done = subprocess.run([sys.executable, "-m", "toolchain", *map(str, args)], capture_output=True, text=True,
+                          cwd=folder)
+    return done.returncode, done.stdout, done.stderr
+
+
+def test_a_shipped_recipe_runs_by_name_from_any_folder_and_writes_only_there(tmp_path):
+    before = {path: path.stat().st_mtime_ns for path in SHIPPED[0].parent.rglob("*")}
+    code, out, err = in_folder(tmp_path, "validate", "chaincode-mlp")
+    assert code == 0 and out == "ok: chaincode-mlp is a valid chaincode recipe (60 keys)\n", err
+    code, out, err = in_folder(tmp_path, "data", "chaincode-mlp-smoke", "data.scenes.per_class=5", "workers=1")
+    assert code == 0 and "data: 20 images in 4 classes at exports/chaincode-mlp-smoke/data/images" in out, err
+    assert (tmp_path / "exports" / "chaincode-mlp-smoke" / "data" / "stage.json").is_file()
+    assert {path: path.stat().st_mtime_ns for path in SHIPPED[0].parent.rglob("*")} == before
+
+
+def test_a_file_of_that_name_wins_over_a_shipped_recipe(tmp_path):
+    (tmp_path / "chaincode-mlp").write_text("task: fruit_sorter\n")
+    code, out, err = in_folder(tmp_path, "validate", "chaincode-mlp")
+    assert code == 0 and out == "ok: chaincode-mlp is a valid fruit_sorter recipe (54 keys)\n", err
+
+
+def test_an_unknown_recipe_name_is_one_line_naming_it_and_the_shipped_ones(tmp_path):
+    code, out, err = in_folder(tmp_path, "run", "chaincode-mpl")
+    names = ", ".join(sorted(path.stem for path in SHIPPED))
+    assert code == 2 and err == (f"error: chaincode-mpl: no such recipe file, nor a shipped recipe of that name "
+                                 f"(shipped: {names}); did you mean chaincode-mlp?\n")
+    assert not any(tmp_path.iterdir())

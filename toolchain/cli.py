@@ -1,7 +1,8 @@
 """The `toolchain` command: `toolchain <command> RECIPE [key.sub=value ...] [--out DIR]`.
 
-The recipe's `task` picks the pipeline (toolchain/pipelines/); the command picks the stage.
-Output goes to --out (default exports/<recipe name>). Exit codes: 0 success, 1 a runtime
+RECIPE is a YAML file or a shipped recipe's name (shipped_recipes.py). The recipe's `task`
+picks the pipeline (toolchain/pipelines/); the command picks the stage. Output goes to --out
+(default exports/<recipe name>, under the working folder). Exit codes: 0 success, 1 a runtime
 failure (or a failed gate), 2 a usage or recipe error; a user's mistake never prints a
 traceback.
 """
@@ -15,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from toolchain import __version__, recipe as recipes, run_lock
+from toolchain import __version__, recipe as recipes, run_lock, shipped_recipes
 from toolchain.errors import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, RunFailure, UserError
 from toolchain.messages import say
 from toolchain.train import stop_request
@@ -55,7 +56,8 @@ def parser() -> argparse.ArgumentParser:
     commands = top.add_subparsers(dest="command", metavar="<command>", required=True, parser_class=_Parser)
     for name, summary in COMMANDS.items():
         sub = commands.add_parser(name, help=summary, description=summary)
-        sub.add_argument("recipe", metavar="RECIPE", help="recipe YAML file (see recipes/)")
+        sub.add_argument("recipe", metavar="RECIPE",
+                         help="a recipe YAML file, or a shipped recipe's name (recipes/X.yaml: X)")
         sub.add_argument("overrides", metavar="key.sub=value", nargs="*", default=[],
                          help="override a recipe key, for example train.lr=0.01")
         if name != "validate":
@@ -118,7 +120,7 @@ def _dispatch(args) -> int:
     overrides = list(args.overrides)
     if getattr(args, "device", None):
         overrides.append(f"device={args.device}")
-    recipe = recipes.load(args.recipe, overrides, SCHEMAS)
+    recipe = recipes.load(shipped_recipes.resolve(args.recipe), overrides, SCHEMAS)
     if args.command == "validate":
         given = sum(1 for path in recipes.key_paths(SCHEMAS[recipe.task]))
         say(f"ok: {args.recipe} is a valid {recipe.task} recipe ({given} keys)")
