@@ -197,3 +197,18 @@ def test_an_unknown_recipe_name_is_one_line_naming_it_and_the_shipped_ones(tmp_p
     assert code == 2 and err == (f"error: chaincode-mpl: no such recipe file, nor a shipped recipe of that name "
                                  f"(shipped: {names}); did you mean chaincode-mlp?\n")
     assert not any(tmp_path.iterdir())
+
+
+def test_recipes_lists_every_shipped_recipe_with_its_task_and_description(tmp_path):
+    code, out, err = in_folder(tmp_path, "recipes")
+    lines = out.splitlines()
+    assert code == 0 and lines[0] == (f"{len(SHIPPED)} shipped recipes in {SHIPPED[0].parent} "
+                                      f"(run one by name: toolchain run NAME):")
+    rows = {line.split()[0]: line.split()[1] for line in lines[1:]}
+    tasks = {path.stem: yaml.safe_load(path.read_text()).get("task") for path in SHIPPED}
+    assert set(rows) == set(tasks) and all(rows[name] == task for name, task in tasks.items() if task)
+    assert "  chaincode-mlp-smoke  chaincode     A small, fast run of the whole chain-code flow (seed 000) and its " \
+           "accuracy gate, for CI." in lines
+    assert ("  tydet-cpu            detector      TYDET (seed 001) on a 2-core CPU: the CPU recipe's YOLOv3-tiny, "
+            "trained with sparsity, channel-pruned by the BN layers, then fine-tuned.") in lines
+    assert in_folder(tmp_path, "recipes", "extra")[0] == 2

@@ -1,10 +1,10 @@
-"""The `toolchain` command: `toolchain <command> RECIPE [key.sub=value ...] [--out DIR]`.
+"""The `toolchain` command: `toolchain <command> RECIPE [key.sub=value ...] [--out DIR]`, and `toolchain recipes`.
 
-RECIPE is a YAML file or a shipped recipe's name (shipped_recipes.py). The recipe's `task`
-picks the pipeline (toolchain/pipelines/); the command picks the stage. Output goes to --out
-(default exports/<recipe name>, under the working folder). Exit codes: 0 success, 1 a runtime
-failure (or a failed gate), 2 a usage or recipe error; a user's mistake never prints a
-traceback.
+RECIPE is a YAML file or a shipped recipe's name (`toolchain recipes` lists them;
+shipped_recipes.py). The recipe's `task` picks the pipeline (toolchain/pipelines/); the command
+picks the stage. Output goes to --out (default exports/<recipe name>, under the working
+folder). Exit codes: 0 success, 1 a runtime failure (or a failed gate), 2 a usage or recipe
+error; a user's mistake never prints a traceback.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ COMMANDS = {
     "run": "every stage in order, from data to verify",
     "validate": "check a recipe and list every problem in it",
 }
+LISTING = "list the shipped recipes (each runs by its name) and where they are installed"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -57,7 +58,7 @@ def parser() -> argparse.ArgumentParser:
     for name, summary in COMMANDS.items():
         sub = commands.add_parser(name, help=summary, description=summary)
         sub.add_argument("recipe", metavar="RECIPE",
-                         help="a recipe YAML file, or a shipped recipe's name (recipes/X.yaml: X)")
+                         help="a recipe YAML file, or a shipped recipe's name (toolchain recipes lists them)")
         sub.add_argument("overrides", metavar="key.sub=value", nargs="*", default=[],
                          help="override a recipe key, for example train.lr=0.01")
         if name != "validate":
@@ -71,6 +72,7 @@ def parser() -> argparse.ArgumentParser:
             sub.add_argument("--data", metavar="DIR", type=_folder,
                              help="a labelled folder of the recipe's kind instead of the test split: class folders "
                                   "(chaincode), a YOLO folder (detector), scene folders (fruit_sorter)")
+    commands.add_parser("recipes", help=LISTING, description=LISTING)
     return top
 
 
@@ -82,10 +84,10 @@ def main(argv: list[str] | None = None) -> int:
     # Overrides may come after options too (`train r.yaml --out x a.b=1`): argparse leaves
     # those over, and they are taken here if they look like key=value.
     args, extra = cli.parse_known_args(argv)
-    strays = [item for item in extra if item.startswith("-") or "=" not in item]
+    strays = [item for item in extra if item.startswith("-") or "=" not in item or args.command == "recipes"]
     if strays:
         cli.error(f"unrecognized arguments: {' '.join(strays)}")
-    args.overrides = list(args.overrides) + extra
+    args.overrides = list(getattr(args, "overrides", [])) + extra
     try:
         return _dispatch(args)
     except UserError as exc:
@@ -117,6 +119,8 @@ def _os_problem(exc: OSError) -> str:
 def _dispatch(args) -> int:
     from toolchain.pipelines import SCHEMAS, pipeline
 
+    if args.command == "recipes":
+        return _list_recipes(SCHEMAS)
     overrides = list(args.overrides)
     if getattr(args, "device", None):
         overrides.append(f"device={args.device}")
@@ -147,6 +151,19 @@ def _dispatch(args) -> int:
     with run_lock.locked(out, args.command):
         headline = stage(recipe, out, **extra)
     say(f"{headline}  [{time.perf_counter() - started:.1f} s{' in all' if args.command == 'run' else ''}]")
+    return EXIT_OK
+
+
+def _list_recipes(schemas) -> int:
+    """`toolchain recipes`: each shipped recipe's name, task and one-line description, and their folder."""
+    folder = shipped_recipes.folder()
+    rows = [(name, recipes.load(folder / f"{name}{shipped_recipes.SUFFIX}", [], schemas).task,
+             shipped_recipes.description(folder / f"{name}{shipped_recipes.SUFFIX}"))
+            for name in shipped_recipes.names()]
+    say(f"{len(rows)} shipped recipes in {folder} (run one by name: toolchain run NAME):")
+    width = max((len(name) for name, _, _ in rows), default=0)
+    for name, task, text in rows:
+        say(f"  {name:<{width}}  {task:<12}  {text}")
     return EXIT_OK
 
 

@@ -50,3 +50,20 @@ def resolve(text: str) -> Path:
     raise UserError(f"{text}: no such recipe file, nor a shipped recipe of that name (shipped: "
                     f"{', '.join(shipped) or 'none'}){hint}")
 
+
+def description(path: Path) -> str:
+    """A recipe's one-line description: the first sentence of its leading comment, up to the
+    line that ends it ('' without a comment)."""
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError):
+        return ""
+    words = []
+    for line in lines:
+        text = line.lstrip("#").strip()
+        if not line.startswith("#") or not text:
+            break
+        words.append(text)
+        if text.endswith("."):
+            break
+    return " ".join(words)
