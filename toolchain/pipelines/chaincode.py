@@ -39,7 +39,7 @@ from toolchain.models.mlp import MLP, build
 from toolchain.parallel import ordered_map
 from toolchain.pipelines import deployment
 from toolchain.pipelines.chaincode_schema import SCHEMA
-from toolchain.pipelines.timing import run_in_order
+from toolchain.pipelines import family_commands
 from toolchain.train import checkpoint
 from toolchain.train.device import checked_device
 from toolchain.train.classifier import fit, loss_fn
@@ -56,8 +56,7 @@ STAGES = provenance.Stages({
 }, ignored=("train.checkpoint_every",))
 
 
-def dataset_root(recipe, out: Path) -> Path:
-    return Path(recipe.data.path) if recipe.data.path else out / "data" / "images"
+dataset_root = functools.partial(family_commands.dataset_root, rendered="images")
 
 
 def data(recipe, out: Path) -> str:
@@ -389,11 +388,5 @@ DEPLOYMENT = Deployment()
 quantize, export, verify = (deployment.commands(DEPLOYMENT)[name] for name in ("quantize", "export", "verify"))
 
 
-def run(recipe, out: Path) -> str:
-    """The whole flow: data (unless data.path), train, eval, quantize, export, verify."""
-    return run_in_order(recipe, out, ([] if recipe.data.path else [data]) + [train, evaluate, quantize, export],
-                        verify)
-
-
-COMMANDS = {"data": data, "train": train, "eval": evaluate, "quantize": quantize, "export": export,
-            "verify": verify, "run": run}
+COMMANDS = family_commands.commands({"data": data, "train": train, "eval": evaluate, "quantize": quantize,
+                                     "export": export, "verify": verify})

@@ -45,12 +45,11 @@ from toolchain.messages import say
 from toolchain.metrics.detection import without_curves
 from toolchain.models import darknet, darknet_cfg
 from toolchain.evaluation.detector import evaluate_images, head_contributions
-from toolchain.pipelines import deployment
+from toolchain.pipelines import deployment, family_commands
 from toolchain.pipelines.detector_deployment import DEPLOYMENT
 from toolchain.pipelines.detector_folder import (STAGES, dataset_root, evaluation_set, images_of, load_model,
                                                 model_limits, model_stage, prunes, read_split)
 from toolchain.pipelines.detector_schema import SCHEMA
-from toolchain.pipelines.timing import run_in_order
 from toolchain.train import checkpoint
 from toolchain.train.device import checked_device
 from toolchain.train.detector import detector_settings, init_head_priors, train_detector
@@ -363,11 +362,11 @@ def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
 quantize, export, verify = (deployment.commands(DEPLOYMENT)[name] for name in ("quantize", "export", "verify"))
 
 
-def run(recipe, out: Path) -> str:
-    """The whole flow: data (unless data.path), train, prune (if the recipe prunes), eval, quantize, export, verify."""
-    return run_in_order(recipe, out, ([] if recipe.data.path else [data]) + [train] + ([prune] if prunes(recipe) else [])
-                        + [evaluate, quantize, export], verify)
+def _not_run(recipe) -> tuple:
+    """What `run` leaves out: anchors (train fits its own where model.anchors asks), prune unless the recipe prunes."""
+    return ("anchors",) + (() if prunes(recipe) else ("prune",))
 
 
-COMMANDS = {"data": data, "anchors": anchors, "train": train, "prune": prune, "eval": evaluate, "quantize": quantize,
-            "export": export, "verify": verify, "run": run}
+COMMANDS = family_commands.commands({"data": data, "anchors": anchors, "train": train, "prune": prune,
+                                     "eval": evaluate, "quantize": quantize, "export": export, "verify": verify},
+                                    _not_run)

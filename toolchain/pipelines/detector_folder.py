@@ -9,6 +9,7 @@ test split or a user's `--data DIR`.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 from toolchain import provenance
@@ -17,6 +18,7 @@ from toolchain.data.detection_batches import DetectionImages
 from toolchain.errors import UserError, require_measured
 from toolchain.messages import say
 from toolchain.models import darknet, darknet_cfg
+from toolchain.pipelines import family_commands
 
 # The recipe keys that decide each stage's result (each includes those of the stages it reads).
 _TRAIN = ("seed", "data", "model", "train")
@@ -40,8 +42,7 @@ def model_stage(recipe) -> str:
     return "prune" if prunes(recipe) else "train"
 
 
-def dataset_root(recipe, out: Path) -> Path:
-    return Path(recipe.data.path) if recipe.data.path else out / "data" / "dataset"
+dataset_root = functools.partial(family_commands.dataset_root, rendered="dataset")
 
 
 def read_split(recipe, root: Path, split: str, required: bool = True, problems: list | None = None) -> list:

@@ -21,6 +21,7 @@ object (one holding no fruit: a shadow, a fragment of a pale fruit), over fruits
 
 from __future__ import annotations
 
+import functools
 from collections import Counter
 from pathlib import Path
 
@@ -40,7 +41,7 @@ from toolchain.messages import say
 from toolchain.metrics.classification import MISS, classification_report
 from toolchain.pipelines import deployment
 from toolchain.pipelines.fruit_schema import SCHEMA
-from toolchain.pipelines.timing import run_in_order
+from toolchain.pipelines import family_commands
 from toolchain.train import threshold_classifier as tc
 from toolchain.train.feature_baselines import DecisionTree, NearestNeighbours
 
@@ -63,8 +64,7 @@ PAPER_ACCURACY = 0.9769
 _FRACTIONS = ("roundness", "eccentricity", "ratio")
 
 
-def dataset_root(recipe, out: Path) -> Path:
-    return Path(recipe.data.path) if recipe.data.path else out / "data" / "scenes"
+dataset_root = functools.partial(family_commands.dataset_root, rendered="scenes")
 
 
 def front_end(recipe) -> FrontEnd:
@@ -391,11 +391,5 @@ DEPLOYMENT = Deployment()
 quantize, export, verify = (deployment.commands(DEPLOYMENT)[name] for name in ("quantize", "export", "verify"))
 
 
-def run(recipe, out: Path) -> str:
-    """The whole flow: data (unless data.path), train, eval, quantize, export, verify."""
-    return run_in_order(recipe, out, ([] if recipe.data.path else [data]) + [train, evaluate, quantize, export],
-                        verify)
-
-
-COMMANDS = {"data": data, "train": train, "eval": evaluate, "quantize": quantize, "export": export,
-            "verify": verify, "run": run}
+COMMANDS = family_commands.commands({"data": data, "train": train, "eval": evaluate, "quantize": quantize,
+                                     "export": export, "verify": verify})
