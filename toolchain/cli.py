@@ -156,11 +156,10 @@ def _dispatch(args) -> int:
 
 def _list_recipes(schemas) -> int:
     """`toolchain recipes`: each shipped recipe's name, task and one-line description, and their folder."""
-    folder = shipped_recipes.folder()
-    rows = [(name, recipes.load(folder / f"{name}{shipped_recipes.SUFFIX}", [], schemas).task,
-             shipped_recipes.description(folder / f"{name}{shipped_recipes.SUFFIX}"))
-            for name in shipped_recipes.names()]
-    say(f"{len(rows)} shipped recipes in {folder} (run one by name: toolchain run NAME):")
+    paths = {name: shipped_recipes.path_of(name) for name in shipped_recipes.names()}
+    rows = [(name, recipes.load(path, [], schemas).task, shipped_recipes.description(path))
+            for name, path in paths.items()]
+    say(f"{len(rows)} shipped recipes in {shipped_recipes.folder()} (run one by name: toolchain run NAME):")
     width = max((len(name) for name, _, _ in rows), default=0)
     for name, task, text in rows:
         say(f"  {name:<{width}}  {task:<12}  {text}")

@@ -31,6 +31,11 @@ def names() -> list[str]:
     return sorted(path.stem for path in folder().glob("*" + SUFFIX))
 
 
+def path_of(name: str) -> Path:
+    """The file of the shipped recipe `name`."""
+    return folder() / (name + SUFFIX)
+
+
 def is_name(text: str) -> bool:
     """Whether a RECIPE argument reads as a recipe's name rather than a path: no folder, no suffix."""
     path = Path(text)
@@ -40,15 +45,22 @@ def is_name(text: str) -> bool:
 def resolve(text: str) -> Path:
     """The recipe file a RECIPE argument means (see the module text); an unknown name is a UserError."""
     path = Path(text)
-    if path.is_file() or not is_name(text):
+    if not is_name(text) or _is_file(path):
         return path
     shipped = names()
     if text in shipped:
-        return folder() / (text + SUFFIX)
+        return path_of(text)
     close = difflib.get_close_matches(text, shipped, n=1)
     hint = f"; did you mean {close[0]}?" if close else ""
     raise UserError(f"{text}: no such recipe file, nor a shipped recipe of that name (shipped: "
                     f"{', '.join(shipped) or 'none'}){hint}")
+
+
+def _is_file(path: Path) -> bool:
+    try:
+        return path.is_file()
+    except (OSError, ValueError):       # a name the system cannot look up (a NUL byte, too long)
+        return False
 
 
 def description(path: Path) -> str:
