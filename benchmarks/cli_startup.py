@@ -12,6 +12,7 @@ shows where the time goes when they do.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import subprocess
 import sys
@@ -38,7 +39,8 @@ def main() -> None:
     options.add_argument("--runs", type=int, default=5, help="runs per command (the median is printed)")
     args = options.parse_args()
     commands = [["--help"]] + [["validate", str(path)] for path in sorted(RECIPES.glob("*.yaml"))]
-    print(f"median of {args.runs} runs, {sys.executable}")
+    load = ", ".join(f"{value:.2f}" for value in os.getloadavg())
+    print(f"median of {args.runs} runs, {sys.executable}, load average {load}")
     for argv in commands:
         shown = " ".join(argv[:1] + [Path(a).name for a in argv[1:]])
         print(f"  {wall(argv, args.runs):6.2f} s  toolchain {shown}")
