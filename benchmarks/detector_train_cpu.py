@@ -46,7 +46,8 @@ from toolchain.models.darknet_cfg import darknet_bflops  # noqa: E402
 from toolchain.evaluation.detector import evaluate_images, predict_images  # noqa: E402
 from toolchain.pipelines import SCHEMAS  # noqa: E402
 from toolchain.pipelines.detector import build_model  # noqa: E402
-from toolchain.train.detector import DetectorSettings, detector_settings, train_detector  # noqa: E402
+from toolchain.train.detector import detector_settings, train_detector  # noqa: E402
+from toolchain.train.detector_settings import DetectorSettings  # noqa: E402
 
 CPU_RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "yolov3-tiny-cpu.yaml"
 SHIFTED_IMAGES = 300        # scenes of the `shifted` style, for the generalisation figure

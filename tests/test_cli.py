@@ -143,3 +143,72 @@ def test_same_recipe_same_dataset_bytes(tmp_path):
     assert len(a) == 20
     for path in a:
         assert path.read_bytes() == (tmp_path / "b" / path.relative_to(tmp_path / "a")).read_bytes()
+
+
+SHIPPED = sorted(Path(__file__).resolve().parent.parent.glob("recipes/*.yaml"))
+
+
+def test_help_and_validate_load_no_torch_and_no_stages():
+    """`--help` and `validate` read recipes only: neither torch nor a family's stages are imported
+    (what makes them start in well under the 1.5 s of benchmarks/cli_startup.py's goal)."""
+    argvs = [["--help"]] + [["validate", str(path)] for path in SHIPPED]
+    script = "\n".join([
+        "import sys",
+        "from toolchain.cli import main",
+        f"for argv in {argvs!r}:",
+        "    try:",
+        "        assert main(argv) == 0, argv",
+        "    except SystemExit as exc:",
+        "        assert exc.code == 0, argv",
+        "print(sorted(name for name in sys.modules if name.split('.')[0] == 'torch'",
+        "             or name.startswith('toolchain.pipelines.') and not name.endswith('_schema')))",
+    ])
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert len(SHIPPED) >= 10 and done.stdout.splitlines()[-1] == "[]"
+
+
+def in_folder(folder, *args):
+    """The CLI run in `folder`, as a user runs it from a folder of their own."""
+    done = subprocess.run([sys.executable, "-m", "toolchain", *map(str, args)], capture_output=True, text=True,
+                          cwd=folder)
+    return done.returncode, done.stdout, done.stderr
+
+
+def test_a_shipped_recipe_runs_by_name_from_any_folder_and_writes_only_there(tmp_path):
+    before = {path: path.stat().st_mtime_ns for path in SHIPPED[0].parent.rglob("*")}
+    code, out, err = in_folder(tmp_path, "validate", "chaincode-mlp")
+    assert code == 0 and out == "ok: chaincode-mlp is a valid chaincode recipe (60 keys)\n", err
+    code, out, err = in_folder(tmp_path, "data", "chaincode-mlp-smoke", "data.scenes.per_class=5", "workers=1")
+    assert code == 0 and "data: 20 images in 4 classes at exports/chaincode-mlp-smoke/data/images" in out, err
+    assert (tmp_path / "exports" / "chaincode-mlp-smoke" / "data" / "stage.json").is_file()
+    assert {path: path.stat().st_mtime_ns for path in SHIPPED[0].parent.rglob("*")} == before
+
+
+def test_a_file_of_that_name_wins_over_a_shipped_recipe(tmp_path):
+    (tmp_path / "chaincode-mlp").write_text("task: fruit_sorter\n")
+    code, out, err = in_folder(tmp_path, "validate", "chaincode-mlp")
+    assert code == 0 and out == "ok: chaincode-mlp is a valid fruit_sorter recipe (54 keys)\n", err
+
+
+def test_an_unknown_recipe_name_is_one_line_naming_it_and_the_shipped_ones(tmp_path):
+    code, out, err = in_folder(tmp_path, "run", "chaincode-mpl")
+    names = ", ".join(sorted(path.stem for path in SHIPPED))
+    assert code == 2 and err == (f"error: chaincode-mpl: no such recipe file, nor a shipped recipe of that name "
+                                 f"(shipped: {names}); did you mean chaincode-mlp?\n")
+    assert not any(tmp_path.iterdir())
+
+
+def test_recipes_lists_every_shipped_recipe_with_its_task_and_description(tmp_path):
+    code, out, err = in_folder(tmp_path, "recipes")
+    lines = out.splitlines()
+    assert code == 0 and lines[0] == (f"{len(SHIPPED)} shipped recipes in {SHIPPED[0].parent} "
+                                      f"(run one by name: toolchain run NAME):")
+    rows = {line.split()[0]: line.split()[1] for line in lines[1:]}
+    tasks = {path.stem: yaml.safe_load(path.read_text()).get("task") for path in SHIPPED}
+    assert set(rows) == set(tasks) and all(rows[name] == task for name, task in tasks.items() if task)
+    assert "  chaincode-mlp-smoke  chaincode     A small, fast run of the whole chain-code flow (seed 000) and its " \
+           "accuracy gate, for CI." in lines
+    assert ("  tydet-cpu            detector      TYDET (seed 001) on a 2-core CPU: the CPU recipe's YOLOv3-tiny, "
+            "trained with sparsity, channel-pruned by the BN layers, then fine-tuned.") in lines
+    assert in_folder(tmp_path, "recipes", "extra")[0] == 2

@@ -18,7 +18,8 @@ from toolchain.models.darknet import DarknetModel
 from toolchain.models.darknet_cfg import read_cfg, scale_width, set_classes, set_input_size
 from toolchain.evaluation.detector import evaluate_images
 from toolchain.train import detector
-from toolchain.train.detector import DetectorSettings, init_head_priors, learning_rate, train_detector
+from toolchain.train.detector import init_head_priors, learning_rate, train_detector
+from toolchain.train.detector_settings import DetectorSettings
 from toolchain.train.yolo_loss import YoloLoss
 
 STOCK = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")

@@ -9,7 +9,7 @@ import torch
 from conftest import paper_core
 
 from toolchain.errors import UserError
-from toolchain.export import hardware_files, memory_files, onnx_mlp, source_headers, test_vectors
+from toolchain.export import formats, hardware_files, memory_files, onnx_mlp, source_headers, test_vectors
 from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.format import Fixed
 from toolchain.hw import mlp_core, rom_layout
@@ -102,12 +102,12 @@ def graph_and_codes():
 @pytest.mark.parametrize("layout", rom_layout.LAYOUTS)
 def test_export_parse_back_run_gives_identical_integers(tmp_path, graph_and_codes, layout):
     model, graph, codes = graph_and_codes
-    manifest = hardware_files.write(graph, tmp_path, "core", layout, list(hardware_files.SOURCES), {"r": 1})
+    manifest = hardware_files.write(graph, tmp_path, "core", layout, list(formats.SOURCES), {"r": 1})
     assert manifest["roms"]["rom1"]["depth"] == (16 if layout == "blocked" else 512)
     assert manifest["roms"]["rom1"]["width"] == (384 if layout == "blocked" else 12)
     assert manifest["roms"]["rom3"]["depth"] == 256 and manifest["roms"]["rom3"]["width"] == 8
     expected = engine.run(graph, {"codes": codes})
-    for source in hardware_files.SOURCES:
+    for source in formats.SOURCES:
         again = hardware_files.read(tmp_path, source)
         for name, param in graph.params.items():
             assert np.array_equal(again.params[name].words, param.words), (source, name)
@@ -136,7 +136,7 @@ def test_manifest_lists_hashes_and_refuses_an_edited_rom(tmp_path, graph_and_cod
 def test_same_graph_same_bytes(tmp_path, graph_and_codes):
     _, graph, _ = graph_and_codes
     for folder in ("a", "b"):
-        hardware_files.write(graph, tmp_path / folder, "core", "blocked", list(hardware_files.SOURCES), {"r": 1})
+        hardware_files.write(graph, tmp_path / folder, "core", "blocked", list(formats.SOURCES), {"r": 1})
     files = sorted(p.name for p in (tmp_path / "a").iterdir() if not p.name.startswith("."))
     assert len(files) == 18
     for name in files:

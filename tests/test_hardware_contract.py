@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from conftest import paper_core
 
-from toolchain.export import coverage_vectors, hardware_files, test_vectors
+from toolchain.export import coverage_vectors, formats, hardware_files, test_vectors
 from toolchain.fixedpoint import engine
 from toolchain.hw import mlp_core
 from toolchain.models.mlp import build
@@ -52,7 +52,7 @@ def export(graph, folder, layout="blocked", codes=None):
         codes, _ = coverage_vectors.choose(graph, samples, 0, 64)
     expected = engine.run(graph, {"codes": codes}).words("class")
     extra = test_vectors.write(folder, codes, expected, graph.tensors["class"].format.bits)
-    hardware_files.write(graph, folder, "core", layout, list(hardware_files.SOURCES), {}, extra)
+    hardware_files.write(graph, folder, "core", layout, list(formats.SOURCES), {}, extra)
     return codes, expected
 
 

@@ -30,7 +30,6 @@ from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.hw import rom_layout
 from toolchain.messages import quote
 
-SOURCES = (*memory_files.FORMATS, "c", "vhdl")
 BLOB = "weights.bin"
 MANIFEST_VERSION = 2
 

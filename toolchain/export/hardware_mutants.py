@@ -31,7 +31,7 @@ import torch
 from toolchain.fixedpoint import engine, exact
 from toolchain.fixedpoint.format import ROUNDINGS, Fixed, shift_round
 from toolchain.fixedpoint.graph import IntegerGraph, Op
-from toolchain.hw.mlp_core import OPS as CORE_OPS
+from toolchain.hw.mlp_core_tensors import OPS as CORE_OPS
 
 EXHAUSTIVE = 4096       # a core with at most this many input vectors is checked on all of them
 

@@ -51,7 +51,7 @@ from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.fixedpoint.ops.accumulator import bias_alignment
 from toolchain.hw import mlp_core, rom_layout
-from toolchain.hw.mlp_core import OPS as OP_CHAIN
+from toolchain.hw.mlp_core_tensors import OPS as OP_CHAIN
 from toolchain.hw.rtl_simulation import ANSWERS_NAME, BENCH_SUFFIX, CORE_SUFFIX
 
 ROUNDING_CODES = contract.ROUNDING_CODES  # floor 0, half_up 1, half_even 2, toward_zero 3

@@ -30,8 +30,6 @@ from toolchain.train.optimizer import make_optimizer
 from toolchain.train.plateau import Plateau
 from toolchain.train.stop_request import StopRequest, held_signals, stopped_at_once
 
-LOSSES = ("mse", "cross_entropy")
-OPTIMIZERS = ("gd", "adam")
 
 
 @dataclass
