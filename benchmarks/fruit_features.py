@@ -30,7 +30,8 @@ import yaml
 
 from toolchain.data import fruit_scenes
 from toolchain.features.fruit_dataset import FEATURES, FrontEnd, labelled_rows
-from toolchain.train import threshold_classifier as tc
+from toolchain.models import threshold_classifier as tc
+from toolchain.train.threshold_classifier import fit_intervals
 from toolchain.train.feature_baselines import DecisionTree, NearestNeighbours
 
 
@@ -92,7 +93,7 @@ def main() -> None:
     train = np.array([s in train_scenes for s in rows.scenes])
     test = ~train
     test_misses = [m for m in rows.misses if m.split(":")[0] not in train_scenes]
-    fitted = tc.fit(rows.values[train], rows.labels[train], kinds, list(FEATURES), trim=0.01, margin=0.15)
+    fitted = fit_intervals(rows.values[train], rows.labels[train], kinds, list(FEATURES), trim=0.01, margin=0.15)
     for line in tc.table(fitted, {"roundness": 256, "eccentricity": 256, "ratio": 256}):
         print(line)
     tree = DecisionTree(rows.values[train], rows.labels[train])

@@ -10,7 +10,8 @@ import pytest
 from toolchain.data import fruit_scenes
 from toolchain.errors import UserError
 from toolchain.features.fruit_dataset import FEATURES, FrontEnd, labelled_rows, scene_features
-from toolchain.train import threshold_classifier
+from toolchain.models import threshold_classifier
+from toolchain.train.threshold_classifier import fit_intervals
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +33,7 @@ def test_every_separate_fruit_becomes_one_labelled_row(scenes):
 
 def test_the_classifier_learns_the_rendered_kinds(scenes):
     rows = labelled_rows(scenes, list(fruit_scenes.KINDS), FrontEnd())
-    fitted = threshold_classifier.fit(rows.values, rows.labels, list(fruit_scenes.KINDS), list(FEATURES))
+    fitted = fit_intervals(rows.values, rows.labels, list(fruit_scenes.KINDS), list(FEATURES))
     assert (threshold_classifier.predict(rows.values, fitted) == rows.labels).mean() > 0.95
 
 

@@ -27,7 +27,7 @@ from toolchain.export import hardware_files, memory_files
 from toolchain.features.fruit_dataset import FEATURES
 from toolchain.fixedpoint.format import Fixed
 from toolchain.pipelines import SCHEMAS
-from toolchain.train import threshold_classifier as tc
+from toolchain.models import threshold_classifier as tc
 from toolchain.provenance import data_suffix
 
 SMOKE = "recipes/fruit-sorter-smoke.yaml"

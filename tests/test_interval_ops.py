@@ -2,7 +2,7 @@
 
 What this proves: the op's words equal a literal loop (a wrapping hue interval included),
 hand-computed votes, the graph of interval_votes + argmax decides exactly as
-`train.threshold_classifier.predict` (an independent implementation), and `check` refuses
+`models.threshold_classifier.predict` (an independent implementation), and `check` refuses
 shapes, wraps and formats that do not fit.
 """
 
@@ -12,7 +12,8 @@ import pytest
 from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
-from toolchain.train import threshold_classifier as tc
+from toolchain.models import threshold_classifier as tc
+from toolchain.train.threshold_classifier import fit_intervals
 
 WORD = Fixed(12, 0, signed=False)
 
@@ -50,7 +51,7 @@ def random_rows(seed):
 def test_the_graph_decides_as_the_classifier(seed):
     rng, values, labels = random_rows(seed)
     features = FEATURES
-    fitted = tc.fit(values, labels, list("abcde"), features, trim=0.1)
+    fitted = fit_intervals(values, labels, list("abcde"), features, trim=0.1)
     low, high = np.clip(fitted.low, 0, 4095), np.clip(fitted.high, 0, 4095)
     graph = classifier_graph(low, high)
     samples = np.column_stack([rng.integers(0, 360, 300), rng.integers(0, 256, (300, 5))])
@@ -133,7 +134,7 @@ def test_distances_by_hand():
 @pytest.mark.parametrize("seed", range(3))
 def test_the_distance_graph_decides_as_the_classifier_and_a_literal_loop(seed):
     rng, values, labels = random_rows(seed)
-    fitted = tc.fit(values, labels, list("edcba"), FEATURES, trim=0.1, rule="nearest", top=4095)
+    fitted = fit_intervals(values, labels, list("edcba"), FEATURES, trim=0.1, rule="nearest", top=4095)
     weight, ranks = tc.weights(fitted), [int(r) for r in tc.ranks(fitted.classes)]
     graph = distance_graph(fitted.low, fitted.high, weight, ranks)
     assert graph.check() is None
@@ -148,7 +149,7 @@ def test_the_fruit_classifier_graph_of_the_nearest_rule_holds_its_largest_key():
     from toolchain.hw import fruit_classifier
     rng = np.random.default_rng(7)
     values = np.column_stack([rng.integers(0, 360, 200), rng.integers(0, 256, (200, 5))])
-    fitted = tc.fit(values, rng.integers(0, 3, 200), ["x", "y", "z"], list(FEATURES), rule="nearest", top=4095)
+    fitted = fit_intervals(values, rng.integers(0, 3, 200), ["x", "y", "z"], list(FEATURES), rule="nearest", top=4095)
     graph = fruit_classifier.build_graph(fitted, FrontEnd(), 12)
     worst = np.array([[180, 4095, 4095, 4095, 4095, 4095], [0] * 6])     # as far outside as words go
     result = engine.run(graph, {"features": worst})

@@ -1,4 +1,5 @@
-"""Seed 002's threshold classifier (toolchain/train/threshold_classifier.py).
+"""Seed 002's threshold classifier (toolchain/models/threshold_classifier.py) and how it is learned
+(toolchain/train/threshold_classifier.py).
 
 What this proves: intervals are the trimmed range widened by the margin (hand-computed), a
 hue interval runs through 0 when the class's hues do (red), the vote and its priority rule
@@ -9,13 +10,14 @@ literal loop, and the table prints in the paper's form.
 import numpy as np
 import pytest
 
-from toolchain.train import threshold_classifier as tc
+from toolchain.models import threshold_classifier as tc
+from toolchain.train.threshold_classifier import fit_intervals
 
 
 def test_intervals_by_hand():
     values = np.array([[10, 100], [14, 120], [20, 110], [30, 200], [40, 210], [35, 190]])
     labels = np.array([0, 0, 0, 1, 1, 1])
-    fitted = tc.fit(values, labels, ["a", "b"], ["value", "roundness"], trim=0.0, margin=0.1)
+    fitted = fit_intervals(values, labels, ["a", "b"], ["value", "roundness"], trim=0.0, margin=0.1)
     # class a: value 10..20 widened by round(0.1 x 10) = 1, roundness 100..120 by 2;
     # class b: value 30..40 by 1, roundness 190..210 by 2
     assert fitted.low.tolist() == [[9, 98], [29, 188]] and fitted.high.tolist() == [[21, 122], [41, 212]]
@@ -24,7 +26,7 @@ def test_intervals_by_hand():
 
 def test_a_red_hue_interval_runs_through_zero():
     hues = np.array([[350], [355], [2], [10], [358], [5]])
-    fitted = tc.fit(hues, np.zeros(6, int), ["red"], ["hue"], trim=0.0, margin=0.1)
+    fitted = fit_intervals(hues, np.zeros(6, int), ["red"], ["hue"], trim=0.0, margin=0.1)
     low, high = int(fitted.low[0, 0]), int(fitted.high[0, 0])
     assert (low, high) == (348, 12)                      # 350..10 is 20 wide: 2 either side
     assert tc.inside(np.array([[355], [0], [12], [180], [347]]), fitted)[:, 0, 0].tolist() == [True, True, True,
@@ -50,7 +52,7 @@ def test_the_decision_equals_a_literal_loop(seed):
     features = ["hue", "saturation", "value", "roundness"]
     values = np.column_stack([rng.integers(0, 360, 300), rng.integers(0, 256, (300, 3))])
     labels = rng.integers(0, 4, 300)
-    fitted = tc.fit(values, labels, list("abcd"), features, trim=0.05)
+    fitted = fit_intervals(values, labels, list("abcd"), features, trim=0.05)
     samples = np.column_stack([rng.integers(0, 360, 200), rng.integers(0, 256, (200, 3))])
 
     def within(v, lo, hi, hue):
@@ -108,8 +110,8 @@ def test_learned_bounds_keep_an_outlier_from_stretching_over_another_class(rule)
     b = np.column_stack([rng.integers(60, 80, 60), rng.integers(100, 140, 60)])
     fragments = np.column_stack([rng.integers(62, 78, 8), rng.integers(100, 140, 8)])
     values, labels = np.vstack([a, fragments, b]), np.array([0] * 68 + [1] * 60)
-    quantile = tc.fit(values, labels, ["a", "b"], ["value", "roundness"], trim=0.0, margin=0.0, rule=rule)
-    learned = tc.fit(values, labels, ["a", "b"], ["value", "roundness"], trim=0.0, margin=0.0, rule=rule,
+    quantile = fit_intervals(values, labels, ["a", "b"], ["value", "roundness"], trim=0.0, margin=0.0, rule=rule)
+    learned = fit_intervals(values, labels, ["a", "b"], ["value", "roundness"], trim=0.0, margin=0.0, rule=rule,
                      bounds="learned")
     right = {name: int((tc.predict(values, f) == labels).sum()) for name, f in (("q", quantile), ("l", learned))}
     assert right["l"] > right["q"] + 40 and right["l"] >= 110     # b's rows named b again (the 8 fragments are lost)
@@ -123,7 +125,7 @@ def test_nearest_equals_a_literal_loop_and_ignores_the_listed_order(seed):
     features = ["hue", "saturation", "value"]
     values = np.column_stack([rng.integers(0, 360, 300), rng.integers(0, 256, (300, 2))])
     labels = rng.integers(0, 4, 300)
-    fitted = tc.fit(values, labels, list("dbca"), features, trim=0.05, rule="nearest")
+    fitted = fit_intervals(values, labels, list("dbca"), features, trim=0.05, rule="nearest")
     samples = np.column_stack([rng.integers(0, 360, 200), rng.integers(0, 256, (200, 2))])
     w = tc.weights(fitted)
 

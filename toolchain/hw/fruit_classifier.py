@@ -7,7 +7,7 @@
                the bounds are the threshold ROMs `threshold_low` and `threshold_high`,
                (kinds, F) words of the feature format; hue's interval may wrap through 0
     class      argmax of the votes, ties to the lowest kind (a priority encoder)
-or, with the rule "nearest" (`train.threshold_classifier`):
+or, with the rule "nearest" (`models.threshold_classifier`):
     distances  interval_distance: per kind, the steps outside each interval times the weight
                ROM `threshold_weight` (about 2^10 / the interval's width), summed, times the
                number of kinds plus the kind's rank by name (ROM `class_rank`: all keys differ)
@@ -16,7 +16,7 @@ or, with the rule "nearest" (`train.threshold_classifier`):
 The trained intervals are integers already, so quantizing loses nothing: a bound below 0
 becomes 0 and one above the largest word becomes the largest word, and a feature value
 above the largest word is sent as the largest word (`feature_words`). The graph then
-decides exactly as `train.threshold_classifier.predict` on every value the bus can carry
+decides exactly as `models.threshold_classifier.predict` on every value the bus can carry
 (the pipeline trains and predicts on bus words, so the "nearest" rule's distances are the
 hardware's too).
 
@@ -35,8 +35,8 @@ from toolchain.features.fruit_dataset import FEATURES, FrontEnd
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
 from toolchain.fixedpoint.ops import interval_distance
-from toolchain.train import threshold_classifier as tc
-from toolchain.train.threshold_classifier import HUE, Intervals
+from toolchain.models import threshold_classifier as tc
+from toolchain.models.threshold_classifier import HUE, Intervals
 
 _FOREGROUND = ("Y' = Y, or with smooth 1 the 3x3 sum of Y (zero outside the frame), for frame and background alike; "
                "difference: |Y'_f - Y'_b| * 256 > threshold * Y'_b; shadow (shadow_depth > 0): Y'_f < Y'_b, "

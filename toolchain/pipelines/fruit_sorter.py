@@ -42,7 +42,8 @@ from toolchain.metrics.classification import MISS, classification_report
 from toolchain.pipelines import deployment
 from toolchain.pipelines.fruit_schema import SCHEMA
 from toolchain.pipelines import family_commands
-from toolchain.train import threshold_classifier as tc
+from toolchain.models import threshold_classifier as tc
+from toolchain.train.threshold_classifier import fit_intervals
 from toolchain.train.feature_baselines import DecisionTree, NearestNeighbours
 
 __all__ = ["SCHEMA", "COMMANDS"]
@@ -189,7 +190,7 @@ def train(recipe, out: Path) -> str:
         raise UserError(f"{root}: the training split ({len(split['train'])} scenes) has no fruit of "
                         f"{', '.join(empty)} that the front end finds alone; add scenes or change data.kinds")
     t = recipe.train
-    fitted = tc.fit(_bus(recipe, train_rows.values), train_rows.labels, kinds, list(FEATURES), t.trim, t.margin,
+    fitted = fit_intervals(_bus(recipe, train_rows.values), train_rows.labels, kinds, list(FEATURES), t.trim, t.margin,
                     t.rule, t.bounds, t.passes, top=(1 << recipe.quantize.feature_bits) - 1)
     classifier = {"fraction_bits": recipe.features.fraction_bits,
                   "front_end": fruit_classifier.front_end(front_end(recipe))["settings"], **fitted.to_dict()}

@@ -10,7 +10,7 @@ and `period` (of the wrapping features: 360 for hue).
     y[c]      = (sum_f out[c, f] * weight[c, f]) * C + rank[c]      (C words)
 The output is unsigned, exponent 0, wide enough for the largest y the inputs' range allows
 (checked: it never overflows). The keys all differ, so `argmin` picks one class whatever
-order the classes are listed in; it is `train.threshold_classifier.predict` with rule
+order the classes are listed in; it is `models.threshold_classifier.predict` with rule
 "nearest".
 """
 

@@ -4,7 +4,7 @@ inputs [x], a vector of F feature words; params `low` and `high` and attr `wrap`
 `interval_tests` states them.
     y[c] = the number of f inside[c, f]           (C words)
 The output is unsigned, exponent 0, wide enough for F. Followed by `argmax` (ties: first),
-it is `train.threshold_classifier.predict`: the most votes, of equal votes the lowest class
+it is `models.threshold_classifier.predict`: the most votes, of equal votes the lowest class
 index, as a priority encoder does.
 """
 
