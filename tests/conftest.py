@@ -1,8 +1,12 @@
 """Shared by tests: the paper's MLP core as recipes/chaincode-mlp.yaml sets it, MLP-core graphs
 built from formats and words (and random ones), the literal rounding of a shift, and Darknet
-models with random weights and batch-norm statistics, and each family's smoke run, made once per
-session and copied for each test that changes it."""
+models with random weights and batch-norm statistics, and each smoke run, made once per session
+(when a test first asks for it) and copied for each test that changes it.
 
+Paths are taken from this file, never from the working directory: the tests pass from any folder."""
+
+import contextlib
+import io
 import shutil
 import signal
 from fractions import Fraction
@@ -19,7 +23,13 @@ from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
 from toolchain.models.darknet import DarknetModel
 from toolchain.pipelines import SCHEMAS
 
-CHAINCODE_RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "chaincode-mlp.yaml"
+ROOT = Path(__file__).resolve().parents[1]                  # the repository
+RECIPES = ROOT / "recipes"
+CHAINCODE_RECIPE = RECIPES / "chaincode-mlp.yaml"
+# the stock YOLOv3-tiny cfg of the Darknet project, beside the repository (not shipped with it)
+STOCK_CFG = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")
+if not STOCK_CFG.exists():
+    STOCK_CFG = ROOT.parent / "shared" / "reference" / "darknet-yolov3-tiny.cfg"
 
 
 @pytest.fixture(autouse=True)
@@ -112,41 +122,63 @@ def random_core(rng) -> IntegerGraph:
 
 # ---- smoke runs shared by the whole session ---------------------------------------------------
 
-SMOKE_RECIPES = {"chaincode": "chaincode-mlp-smoke.yaml", "fruit": "fruit-sorter-smoke.yaml",
-                 "tydet": "tydet-smoke.yaml"}
-RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+# The chain-code flow on the paper's recipe, small: 96 images, 400 epochs (seconds on a CPU).
+CHAINCODE_SMALL = ["data.scenes.per_class=24", "data.scenes.width=200", "data.scenes.height=150",
+                   "train.epochs=400", "train.optimizer=adam", "train.lr=0.01", "workers=2",
+                   "export.test_vectors=10"]
+# name -> (recipe, overrides) of each `toolchain run` the tests share
+SMOKE_RUNS = {"chaincode": (RECIPES / "chaincode-mlp-smoke.yaml", []),
+              "chaincode-small": (CHAINCODE_RECIPE, CHAINCODE_SMALL),
+              "fruit": (RECIPES / "fruit-sorter-smoke.yaml", []),
+              "tydet": (RECIPES / "tydet-smoke.yaml", []),
+              "yolov3-tiny": (RECIPES / "yolov3-tiny-smoke.yaml", [])}
+
+
+class SmokeRuns:
+    """`smoke_runs(name)`: the run folder of SMOKE_RUNS[name], made on first use; `printed(name)`: its stdout.
+
+    Read it, never change it: a test that writes into a run folder takes `smoke_copy(name)`."""
+
+    def __init__(self, folder_for):
+        self.folder_for, self.made, self.said = folder_for, {}, {}
+
+    def __call__(self, name: str) -> Path:
+        if name not in self.made:
+            from toolchain.cli import main
+
+            recipe, overrides = SMOKE_RUNS[name]
+            out = self.folder_for(name) / "run"
+            # its lines stay out of the output of the test that happened to ask first
+            said, complained = io.StringIO(), io.StringIO()
+            with contextlib.redirect_stdout(said), contextlib.redirect_stderr(complained):
+                code = main(["run", str(recipe), *overrides, "--out", str(out)])
+            assert code == 0, f"toolchain run {recipe.name} {' '.join(overrides)}:\n{complained.getvalue()[-3000:]}"
+            self.made[name], self.said[name] = out, said.getvalue()
+        return self.made[name]
+
+    def printed(self, name: str) -> str:
+        self(name)
+        return self.said[name]
 
 
 @pytest.fixture(scope="session")
 def smoke_runs(tmp_path_factory):
-    """`smoke_runs(family)`: that family's smoke recipe run once (data to verify) for the session."""
-    from toolchain.cli import main
-
-    made = {}
-
-    def made_run(family: str) -> Path:
-        if family not in made:
-            out = tmp_path_factory.mktemp(f"smoke-{family}") / "run"
-            assert main(["run", str(RECIPES / SMOKE_RECIPES[family]), "--out", str(out)]) == 0
-            made[family] = out
-        return made[family]
-
-    return made_run
+    return SmokeRuns(lambda name: tmp_path_factory.mktemp(f"smoke-{name}"))
 
 
 @pytest.fixture
 def smoke_copy(smoke_runs, tmp_path):
-    """`smoke_copy(family)`: a private copy of that family's shared smoke run, free to damage."""
-    def copy(family: str) -> Path:
-        target = tmp_path / family
-        shutil.copytree(smoke_runs(family), target, symlinks=True)
+    """`smoke_copy(name)`: a private copy of that shared smoke run, free to change or damage."""
+    def copy(name: str) -> Path:
+        target = tmp_path / name
+        shutil.copytree(smoke_runs(name), target, symlinks=True)
         return target
 
     return copy
 
 
-def smoke_recipe(family: str) -> Path:
-    return RECIPES / SMOKE_RECIPES[family]
+def smoke_recipe(name: str) -> Path:
+    return SMOKE_RUNS[name][0]
 
 
 def run_cli(capsys, *args):

@@ -15,6 +15,7 @@ from toolchain.fixedpoint import winograd
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Op, Param, Tensor
 from toolchain.hw import accelerator_cost
+from conftest import smoke_recipe
 
 
 def graph(form: str) -> IntegerGraph:
@@ -55,16 +56,16 @@ def test_a_conv_and_a_pool_counted_by_hand(form, mults, weight_words, weight_bit
     assert total["winograd_saving"] == pytest.approx(4860 / mults)
 
 
-def test_export_writes_the_cost_table(tmp_path, capsys):
-    out = tmp_path / "run"
-    assert main(["run", "recipes/yolov3-tiny-smoke.yaml", "--out", str(out)]) == 0
-    cost = json.loads((out / "export" / "metrics.json").read_text())["cost"]
+def test_export_writes_the_cost_table(smoke_runs, smoke_copy):
+    run = smoke_runs("yolov3-tiny")
+    cost = json.loads((run / "export" / "metrics.json").read_text())["cost"]
     convs = [row for row in cost["layers"] if row["kind"] == "conv2d"]
     assert len(convs) == 13 and all(row["form"] == "direct" for row in convs)
     assert cost["total"]["multiplications"] == sum(row["multiplications"] for row in convs)
-    assert "FPS at 150 MHz" in capsys.readouterr().out
-    assert main(["quantize", "recipes/yolov3-tiny-smoke.yaml", "quantize.default.conv=winograd", "--out", str(out)]) == 0
-    assert main(["export", "recipes/yolov3-tiny-smoke.yaml", "quantize.default.conv=winograd", "--out", str(out)]) == 0
+    assert "FPS at 150 MHz" in smoke_runs.printed("yolov3-tiny")
+    out, recipe = smoke_copy("yolov3-tiny"), str(smoke_recipe("yolov3-tiny"))
+    assert main(["quantize", recipe, "quantize.default.conv=winograd", "--out", str(out)]) == 0
+    assert main(["export", recipe, "quantize.default.conv=winograd", "--out", str(out)]) == 0
     fast = json.loads((out / "export" / "metrics.json").read_text())["cost"]["total"]
     assert fast["direct_multiplications"] == cost["total"]["multiplications"] > fast["multiplications"]
     assert fast["fps"] > cost["total"]["fps"]

@@ -9,10 +9,7 @@ from toolchain.data.anchors import box_shapes, dataset_anchors, kmeans_anchors, 
 from toolchain.data.detection_formats import LabelledImage
 from toolchain.errors import UserError
 from toolchain.models.darknet_cfg import parse_cfg, read_cfg, write_cfg, yolo_heads
-
-STOCK = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")
-if not STOCK.exists():
-    STOCK = Path(__file__).resolve().parents[2] / "shared/reference/darknet-yolov3-tiny.cfg"
+from conftest import STOCK_CFG as STOCK
 
 
 def clustered_shapes(seed=0):

@@ -11,10 +11,9 @@ import yaml
 
 from toolchain.cli import main
 from toolchain.provenance import data_suffix
+from conftest import CHAINCODE_SMALL as SMALL, SMOKE_RUNS, smoke_recipe
 
-RECIPE = "recipes/chaincode-mlp.yaml"
-SMALL = ["data.scenes.per_class=24", "data.scenes.width=200", "data.scenes.height=150",
-         "train.epochs=400", "train.optimizer=adam", "train.lr=0.01", "workers=2"]
+RECIPE = str(SMOKE_RUNS["chaincode-small"][0])
 
 
 def toolchain(*args):
@@ -51,10 +50,10 @@ def test_eval_before_train_is_a_user_error(tmp_path):
     assert code == 2 and "train: no results of `train` here" in err and "Traceback" not in err
 
 
-def test_chaincode_flow_end_to_end(tmp_path, capsys):
-    out = tmp_path / "run"
-    assert main(["run", RECIPE, *SMALL, "--out", str(out)]) == 0
-    printed = capsys.readouterr().out
+def test_chaincode_flow_end_to_end(smoke_runs, smoke_copy, tmp_path, capsys):
+    assert SMOKE_RUNS["chaincode-small"] == (Path(RECIPE), SMALL), "the shared run: `toolchain run RECIPE SMALL`"
+    out = smoke_runs("chaincode-small")
+    printed = smoke_runs.printed("chaincode-small")
     assert "data: 96 images" in printed and "train: test accuracy" in printed and "eval: test split" in printed
     assert "quantize: ROM1 fixed<12," in printed and "52 cycles" in printed and "verify: test split" in printed
     for stage in ("data", "train", "eval", "quantize", "export", "verify"):
@@ -71,6 +70,7 @@ def test_chaincode_flow_end_to_end(tmp_path, capsys):
     assert resolved["train"]["epochs"] == 400 and resolved["data"]["scenes"]["per_class"] == 24
 
     # eval --data on a folder of the user's photos, with a corrupt and an empty image among them
+    out = smoke_copy("chaincode-small")
     photos = tmp_path / "photos"
     for name in ("circle", "square"):
         (photos / name).mkdir(parents=True)
@@ -88,47 +88,46 @@ def test_chaincode_flow_end_to_end(tmp_path, capsys):
     assert sum(map(sum, report["confusion"])) + report["misses"] == 6
 
 
-def test_smoke_recipe_passes_its_gate_and_a_narrow_rom_fails_it(tmp_path):
-    """The CI gate: the whole flow on the small recipe; verify exits 1 when accuracy falls."""
-    smoke = "recipes/chaincode-mlp-smoke.yaml"
-    code, out, err = toolchain("run", smoke, "--out", tmp_path)
-    assert code == 0, err
-    report = json.loads((tmp_path / "verify" / "metrics.json").read_text())
+def test_smoke_recipe_passes_its_gate_and_a_narrow_rom_fails_it(smoke_copy, tmp_path):
+    """The CI gate: the whole flow on the small recipe (run once, exit 0, by the smoke_runs
+    fixture); verify exits 1 when accuracy falls."""
+    smoke, run = smoke_recipe("chaincode"), smoke_copy("chaincode")
+    report = json.loads((run / "verify" / "metrics.json").read_text())
     assert {"float_accuracy", "deployed_accuracy", "agreement"} <= set(report)
     assert report["gate"]["passed"] and report["deployed_accuracy"] >= 0.9
-    manifest = json.loads((tmp_path / "export" / "manifest.json").read_text())
+    manifest = json.loads((run / "export" / "manifest.json").read_text())
     assert manifest["roms"]["rom1"]["width"] == 384 and manifest["roms"]["rom3"]["depth"] == 256
     listed = {entry["path"] for entry in manifest["files"]}
     assert {"chaincode_mlp_smoke_core.v", "chaincode_mlp_smoke_tb.v", "vectors_in.mem"} <= listed
-    coverage = json.loads((tmp_path / "export" / "metrics.json").read_text())["coverage"]
+    coverage = json.loads((run / "export" / "metrics.json").read_text())["coverage"]
     assert coverage["samples"] == 20 and coverage["uncaught"] == [] and coverage["exact_ties"] >= 1
     assert coverage["vectors"] == 20 + coverage["added"] and 0 < coverage["added"] <= 64
 
     if shutil.which("iverilog") and shutil.which("vvp"):
-        code, out, err = toolchain("verify", smoke, "verify.source=rtl", "--out", tmp_path)
+        code, out, err = toolchain("verify", smoke, "verify.source=rtl", "--out", run)
         assert code == 0, err
-        simulated = json.loads((tmp_path / "verify" / "metrics.json").read_text())
+        simulated = json.loads((run / "verify" / "metrics.json").read_text())
         assert simulated["rtl"] == {"samples": 40, "mismatches_with_engine": 0, "cycles": 52, "cycles_promised": 52}
         assert simulated["deployed_accuracy"] == report["deployed_accuracy"]
         # an edited Verilog core is refused before it is simulated
-        core = tmp_path / "export" / "chaincode_mlp_smoke_core.v"
+        core = run / "export" / "chaincode_mlp_smoke_core.v"
         original = core.read_bytes()
         core.write_bytes(original.replace(b"endmodule", b"endmodule // edited", 1))
-        code, out, err = toolchain("verify", smoke, "verify.source=rtl", "--out", tmp_path)
+        code, out, err = toolchain("verify", smoke, "verify.source=rtl", "--out", run)
         assert code == 2 and "chaincode_mlp_smoke_core.v: its bytes differ from the sha256" in err, err
         core.write_bytes(original)
     # without Icarus Verilog on PATH: one line that says what to install, exit 2
     bare = {"PATH": str(Path(sys.executable).parent), "HOME": str(tmp_path)}
     done = subprocess.run([sys.executable, "-m", "toolchain", "verify", smoke, "verify.source=rtl", "--out",
-                           str(tmp_path)], capture_output=True, text=True, env=bare)
+                           str(run)], capture_output=True, text=True, env=bare)
     assert done.returncode == 2 and "verify.source: rtl needs Icarus Verilog" in done.stderr, done.stderr
-    code, out, err = toolchain("verify", smoke, "verify.source=rtl", "export.formats=[coe]", "--out", tmp_path)
+    code, out, err = toolchain("verify", smoke, "verify.source=rtl", "export.formats=[coe]", "--out", run)
     assert code == 2 and "mem among export.formats" in err and "Traceback" not in err
 
     narrow = ["hardware.rom1_bits=2", "hardware.lut_bits=2", "hardware.rom2_bits=2"]
     for command in ("quantize", "export"):
-        assert toolchain(command, smoke, *narrow, "--out", tmp_path)[0] == 0
-    code, out, err = toolchain("verify", smoke, *narrow, "--out", tmp_path)
+        assert toolchain(command, smoke, *narrow, "--out", run)[0] == 0
+    code, out, err = toolchain("verify", smoke, *narrow, "--out", run)
     assert code == 1, out + err
     reasons = [line for line in err.splitlines() if line.startswith(("failed:", "error:"))]
     assert len(reasons) == 1 and reasons[0].startswith("failed: gate: deployed accuracy")

@@ -27,11 +27,8 @@ from toolchain.models.darknet_cfg import (
     YoloHead, darknet_bflops, parse_cfg, read_cfg, remove_layers, scale_width, scaled_filters, set_classes,
     set_input_size, write_cfg, yolo_heads,
 )
-from conftest import randomised
+from conftest import STOCK_CFG as STOCK, randomised
 
-STOCK = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")
-if not STOCK.exists():
-    STOCK = Path(__file__).resolve().parents[2] / "shared/reference/darknet-yolov3-tiny.cfg"
 pytestmark = pytest.mark.skipif(not STOCK.exists(), reason="needs shared/reference/darknet-yolov3-tiny.cfg")
 
 # Layers with what Darknet can do beyond YOLOv3-tiny: grouped convs, route groups, shortcut,

@@ -26,13 +26,10 @@ from toolchain.models.darknet_cfg import (
     set_input_size, write_cfg, yolo_heads,
 )
 from toolchain.evaluation.detector import evaluate_images, head_contributions, predict_images
-from conftest import randomised
+from conftest import STOCK_CFG as STOCK, randomised
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE_CFG = ROOT / "recipes/cfg/yolov3-tiny.cfg"
-STOCK = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")
-if not STOCK.exists():
-    STOCK = ROOT.parent / "shared/reference/darknet-yolov3-tiny.cfg"
 needs_stock = pytest.mark.skipif(not STOCK.exists(), reason="needs shared/reference/darknet-yolov3-tiny.cfg")
 SIZE = 64
 

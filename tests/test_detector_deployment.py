@@ -21,15 +21,21 @@ from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.hw import rom_layout
 from toolchain.provenance import data_suffix
+from conftest import smoke_recipe
 
-SMOKE = "recipes/tydet-smoke.yaml"
+SMOKE = str(smoke_recipe("tydet"))
 
 
-@pytest.fixture(scope="module")
-def run_folder(tmp_path_factory):
-    out = tmp_path_factory.mktemp("deploy") / "run"
-    assert main(["run", SMOKE, "--out", str(out)]) == 0
-    return out
+@pytest.fixture
+def run_folder(smoke_runs):
+    """The session's TYDET smoke run: read only."""
+    return smoke_runs("tydet")
+
+
+@pytest.fixture
+def run_copy(smoke_copy):
+    """A copy of it for a test that runs a stage in it or damages a file."""
+    return smoke_copy("tydet")
 
 
 def read_json(path: Path) -> dict:
@@ -93,48 +99,46 @@ def test_the_test_vectors_are_what_the_exported_files_compute(run_folder):
         assert fmt.to_unsigned(result.words(name)).reshape(-1).tolist() == expected
 
 
-def test_verify_from_the_c_header_and_on_another_folder(run_folder):
-    assert main(["verify", SMOKE, "verify.source=c", "--out", str(run_folder)]) == 0
-    from_c = read_json(run_folder / "verify" / "metrics.json")
-    assert main(["verify", SMOKE, "--out", str(run_folder)]) == 0
-    from_bin = read_json(run_folder / "verify" / "metrics.json")
+def test_verify_from_the_c_header_and_on_another_folder(run_copy):
+    assert main(["verify", SMOKE, "verify.source=c", "--out", str(run_copy)]) == 0
+    from_c = read_json(run_copy / "verify" / "metrics.json")
+    assert main(["verify", SMOKE, "--out", str(run_copy)]) == 0
+    from_bin = read_json(run_copy / "verify" / "metrics.json")
     assert from_c["deployed"] == from_bin["deployed"] and from_c["source"] == "c"
-    dataset = run_folder / "data" / "dataset"
-    assert main(["verify", SMOKE, "--data", str(dataset), "--out", str(run_folder)]) == 0
-    other = read_json(run_folder / f"verify{data_suffix(dataset)}" / "metrics.json")
+    dataset = run_copy / "data" / "dataset"
+    assert main(["verify", SMOKE, "--data", str(dataset), "--out", str(run_copy)]) == 0
+    other = read_json(run_copy / f"verify{data_suffix(dataset)}" / "metrics.json")
     assert other["data"].endswith("(test)") and other["images"] == from_bin["images"]
 
 
 @pytest.fixture()
-def damaged(run_folder):
-    blob = run_folder / "export" / "weights.bin"
-    kept = blob.read_bytes()
-    yield blob, kept
-    blob.write_bytes(kept)
+def damaged(run_copy):
+    blob = run_copy / "export" / "weights.bin"
+    return blob, blob.read_bytes()
 
 
-def test_a_damaged_blob_is_refused_naming_file_and_byte(run_folder, damaged, capsys):
+def test_a_damaged_blob_is_refused_naming_file_and_byte(run_copy, damaged, capsys):
     blob, kept = damaged
-    entry = next(e for e in read_json(run_folder / "export" / "manifest.json")["blob"]["entries"]
+    entry = next(e for e in read_json(run_copy / "export" / "manifest.json")["blob"]["entries"]
                  if e["name"] == "layer2.weight")
     edited = bytearray(kept)
     edited[entry["offset"] + 5] ^= 0x40
     blob.write_bytes(bytes(edited))
-    assert main(["verify", SMOKE, "--out", str(run_folder)]) == 2
+    assert main(["verify", SMOKE, "--out", str(run_copy)]) == 2
     start, end = entry["offset"], entry["offset"] + entry["bytes"] - 1
     assert f"weights.bin: bytes {start}..{end} (parameter layer2.weight) differ" in capsys.readouterr().err
     blob.write_bytes(kept[:entry["offset"] + 3])
-    assert main(["verify", SMOKE, "--out", str(run_folder)]) == 2
+    assert main(["verify", SMOKE, "--out", str(run_copy)]) == 2
     err = capsys.readouterr().err
     assert f"weights.bin: ends at byte {entry['offset'] + 3}, parameter layer2.weight needs bytes" in err
     assert "Traceback" not in err
 
 
-def test_the_deployed_gate_fails_with_exit_1(run_folder, capsys):
-    code = main(["verify", SMOKE, "gate.min_deployed=0.99", "--out", str(run_folder)])
+def test_the_deployed_gate_fails_with_exit_1(run_copy, capsys):
+    code = main(["verify", SMOKE, "gate.min_deployed=0.99", "--out", str(run_copy)])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 1 and err[-1].startswith("failed: gate: deployed mAP@0.5") and "gate.min_deployed 0.99" in err[-1]
-    code = main(["verify", SMOKE, "gate.metric=map50_95", "gate.min_deployed=0.99", "--out", str(run_folder)])
+    code = main(["verify", SMOKE, "gate.metric=map50_95", "gate.min_deployed=0.99", "--out", str(run_copy)])
     assert code == 1 and "deployed mAP@[.5:.95]" in capsys.readouterr().err
 
 

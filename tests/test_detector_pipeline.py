@@ -5,7 +5,6 @@ import json
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -21,15 +20,21 @@ from toolchain.data.detection_formats import read_yolo
 from toolchain.pipelines import SCHEMAS
 from toolchain.pipelines.detector_folder import load_model
 from toolchain.provenance import data_suffix
+from conftest import smoke_recipe
 
-SMOKE = "recipes/yolov3-tiny-smoke.yaml"
+SMOKE = str(smoke_recipe("yolov3-tiny"))
 
 
-@pytest.fixture(scope="module")
-def run_folder(tmp_path_factory):
-    out = tmp_path_factory.mktemp("det")
-    assert main(["run", SMOKE, "--out", str(out)]) == 0
-    return out
+@pytest.fixture
+def run_folder(smoke_runs):
+    """The session's YOLOv3-tiny smoke run: read only."""
+    return smoke_runs("yolov3-tiny")
+
+
+@pytest.fixture
+def run_copy(smoke_copy):
+    """A copy of it for a test that runs a stage in it."""
+    return smoke_copy("yolov3-tiny")
 
 
 def test_run_writes_every_stage(run_folder):
@@ -48,7 +53,7 @@ def test_run_writes_every_stage(run_folder):
 
 
 def test_trained_model_runs_in_opencv_from_its_darknet_files(run_folder):
-    model, names = load_model(recipes.load(Path(SMOKE), [], SCHEMAS), run_folder)
+    model, names = load_model(recipes.load(SMOKE, [], SCHEMAS), run_folder)
     assert names == ["blank", "ring", "flange", "bracket", "hand"]
     samples, _ = read_yolo(run_folder / "data" / "dataset", "test")
     images = DetectionImages(samples[:2], model.net_width, model.net_height)
@@ -64,33 +69,33 @@ def test_trained_model_runs_in_opencv_from_its_darknet_files(run_folder):
     onnx.checker.check_model(onnx.load(str(run_folder / "train" / "model.onnx")))
 
 
-def test_eval_on_a_users_yolo_folder(run_folder):
-    assert main(["eval", SMOKE, "--out", str(run_folder), "--data", str(run_folder / "data" / "dataset")]) == 0
-    report = json.loads((run_folder / f"eval{data_suffix(run_folder / 'data' / 'dataset')}" / "metrics.json").read_text())
+def test_eval_on_a_users_yolo_folder(run_copy):
+    assert main(["eval", SMOKE, "--out", str(run_copy), "--data", str(run_copy / "data" / "dataset")]) == 0
+    report = json.loads((run_copy / f"eval{data_suffix(run_copy / 'data' / 'dataset')}" / "metrics.json").read_text())
     assert report["images"] == 8 and "map50" in report
     # --data picks that folder's test split: the run's own eval of the same images
     assert report["data"].endswith("(test)") and report["skipped"] == 0
-    assert report["map50"] == json.loads((run_folder / "eval" / "metrics.json").read_text())["map50"]
+    assert report["map50"] == json.loads((run_copy / "eval" / "metrics.json").read_text())["map50"]
 
 
-def test_eval_data_leaves_skipped_images_out_of_the_figures(run_folder, tmp_path):
+def test_eval_data_leaves_skipped_images_out_of_the_figures(run_copy, tmp_path):
     """An unreadable image is listed and counted, not scored as an image where nothing was found."""
     users = tmp_path / "users"
-    shutil.copytree(run_folder / "data" / "dataset", users)
+    shutil.copytree(run_copy / "data" / "dataset", users)
     (users / "images" / "test" / "broken.jpg").write_bytes(b"\xff\xd8\xff garbage")
     (users / "labels" / "test" / "broken.txt").write_text("1 0.5 0.5 0.2 0.2\n")
-    assert main(["eval", SMOKE, "--out", str(run_folder), "--data", str(users)]) == 0
-    report = json.loads((run_folder / f"eval{data_suffix(users)}" / "metrics.json").read_text())
-    own = json.loads((run_folder / "eval" / "metrics.json").read_text())
+    assert main(["eval", SMOKE, "--out", str(run_copy), "--data", str(users)]) == 0
+    report = json.loads((run_copy / f"eval{data_suffix(users)}" / "metrics.json").read_text())
+    own = json.loads((run_copy / "eval" / "metrics.json").read_text())
     assert (report["images"], report["skipped"]) == (8, 1) and "broken.jpg" in report["problems"][0]
     assert report["map50"] == own["map50"] and report["per_class"] == own["per_class"]
 
 
-def test_anchor_tool_beats_the_cfg_anchors_on_its_dataset(run_folder, capsys):
-    assert main(["anchors", SMOKE, "--out", str(run_folder)]) == 0
+def test_anchor_tool_beats_the_cfg_anchors_on_its_dataset(run_copy, capsys):
+    assert main(["anchors", SMOKE, "--out", str(run_copy)]) == 0
     printed = capsys.readouterr().out
     assert "anchors = " in printed
-    report = json.loads((run_folder / "anchors" / "metrics.json").read_text())
+    report = json.loads((run_copy / "anchors" / "metrics.json").read_text())
     assert len(report["anchors"]) == 12 and report["mean_iou"] > report["cfg_anchors_mean_iou"]
     areas = np.prod(np.reshape(report["anchors"], (-1, 2)), axis=1)
     assert (np.diff(areas) >= 0).all(), "sorted by area, as the masks expect"
@@ -150,7 +155,7 @@ def test_convert_coco(tmp_path):
 
 
 def test_convert_needs_a_detector_recipe_and_a_real_source(tmp_path):
-    code = main(["data", "recipes/chaincode-mlp-smoke.yaml", "--convert", str(tmp_path), "--out", str(tmp_path)])
+    code = main(["data", str(smoke_recipe("chaincode")), "--convert", str(tmp_path), "--out", str(tmp_path)])
     assert code == 2
     code = main(["data", SMOKE, "--convert", str(tmp_path / "nothing.txt"), "--out", str(tmp_path)])
     assert code == 2

@@ -4,7 +4,6 @@ import math
 import os
 import signal
 import socket
-from pathlib import Path
 
 import pytest
 import torch
@@ -20,10 +19,8 @@ from toolchain.evaluation.detector import evaluate_images
 from toolchain.train import detector
 from toolchain.train.detector import DetectorSettings, init_head_priors, learning_rate, train_detector
 from toolchain.train.yolo_loss import YoloLoss
+from conftest import STOCK_CFG as STOCK
 
-STOCK = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")
-if not STOCK.exists():
-    STOCK = Path(__file__).resolve().parents[2] / "shared/reference/darknet-yolov3-tiny.cfg"
 pytestmark = pytest.mark.skipif(not STOCK.exists(), reason="needs shared/reference/darknet-yolov3-tiny.cfg")
 SIZE = 64
 NO_AUGMENT = dict(flip=0.0, hue=0.0, saturation=1.0, exposure=1.0, scale=0.0, aspect=0.0, translate=0.0)

@@ -20,32 +20,22 @@ from pathlib import Path
 import pytest
 
 from toolchain import artifacts, recipe as recipes
-from conftest import error_lines as errors, run_cli as cli
-from toolchain.cli import main
+from conftest import CHAINCODE_SMALL as SMALL, SMOKE_RUNS, error_lines as errors, run_cli as cli, smoke_recipe
 from toolchain.errors import UserError
 from toolchain.pipelines import SCHEMAS
 from toolchain.provenance import data_suffix
 
-RECIPE = "recipes/chaincode-mlp.yaml"
-DETECTOR = "recipes/yolov3-tiny-smoke.yaml"
-CLASSES = recipes.load(Path(RECIPE), [], SCHEMAS).data.classes
-SMALL = ["data.scenes.per_class=24", "data.scenes.width=200", "data.scenes.height=150", "train.epochs=300",
-         "train.optimizer=adam", "train.lr=0.01", "workers=1", "export.test_vectors=10"]
-
-
-@pytest.fixture(scope="module")
-def made(tmp_path_factory):
-    """A chain-code run folder through export, made once for the module."""
-    out = tmp_path_factory.mktemp("made") / "run"
-    for stage in ("data", "train", "quantize", "export"):
-        assert main([stage, RECIPE, *SMALL, "--out", str(out)]) == 0
-    return out
+RECIPE = SMOKE_RUNS["chaincode-small"][0]
+DETECTOR = smoke_recipe("yolov3-tiny")
+CLASSES = recipes.load(RECIPE, [], SCHEMAS).data.classes
 
 
 @pytest.fixture
-def run(made, tmp_path):
+def run(smoke_copy, tmp_path):
+    """A copy of the session's small chain-code run (RECIPE with SMALL) at tmp_path/run."""
+    assert SMOKE_RUNS["chaincode-small"] == (RECIPE, SMALL)
     copy = tmp_path / "run"
-    shutil.copytree(made, copy, symlinks=True)
+    smoke_copy("chaincode-small").rename(copy)
     return copy
 
 

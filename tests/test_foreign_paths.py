@@ -12,14 +12,14 @@ import shutil
 
 import pytest
 
-from conftest import RECIPES, SMOKE_RECIPES, copy_scenes, error_lines as errors, run_cli as cli
+from conftest import copy_scenes, error_lines as errors, run_cli as cli, smoke_recipe
 from toolchain.errors import UserError
 from toolchain.messages import line, quote
 from toolchain.models.darknet_cfg import read_cfg
 
-CHAINCODE = RECIPES / SMOKE_RECIPES["chaincode"]
-FRUIT = RECIPES / SMOKE_RECIPES["fruit"]
-TYDET = RECIPES / SMOKE_RECIPES["tydet"]
+CHAINCODE = smoke_recipe("chaincode")
+FRUIT = smoke_recipe("fruit")
+TYDET = smoke_recipe("tydet")
 
 
 # ---- 1. links in the run folder ---------------------------------------------------------------------

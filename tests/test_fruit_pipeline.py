@@ -29,15 +29,21 @@ from toolchain.fixedpoint.format import Fixed
 from toolchain.pipelines import SCHEMAS
 from toolchain.train import threshold_classifier as tc
 from toolchain.provenance import data_suffix
+from conftest import smoke_recipe
 
-SMOKE = "recipes/fruit-sorter-smoke.yaml"
+SMOKE = str(smoke_recipe("fruit"))
 
 
-@pytest.fixture(scope="module")
-def run_folder(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fruit") / "run"
-    assert main(["run", SMOKE, "--out", str(out)]) == 0
-    return out
+@pytest.fixture
+def run_folder(smoke_runs):
+    """The session's fruit-sorter smoke run: read only."""
+    return smoke_runs("fruit")
+
+
+@pytest.fixture
+def run_copy(smoke_copy):
+    """A copy of it for a test that runs a stage in it."""
+    return smoke_copy("fruit")
 
 
 def _intervals(out: Path) -> tc.Intervals:
@@ -69,7 +75,7 @@ def test_train_reports_the_papers_tables_and_the_baselines(run_folder):
     # every labelled fruit of the test scenes is scored: a row of its own, or a miss
     from toolchain.pipelines import fruit_sorter
 
-    recipe = recipes.load(Path(SMOKE), [], SCHEMAS)
+    recipe = recipes.load(SMOKE, [], SCHEMAS)
     root = run_folder / "data" / "scenes"
     labelled = sum(len(read_json(root / name / "labels.json")["objects"])
                    for name in fruit_sorter.split_scenes(recipe, root)["test"])
@@ -139,7 +145,7 @@ def test_verify_agrees_fruit_for_fruit(run_folder):
     assert report["gate"]["passed"] is True
     manifest = read_json(run_folder / "export" / "manifest.json")
     front = manifest["arithmetic"]["front_end"]
-    recipe = recipes.load(Path(SMOKE), [], SCHEMAS)
+    recipe = recipes.load(SMOKE, [], SCHEMAS)
     assert front["settings"] == {k: v for k, v in recipe.features.to_dict().items()}
     assert front["luma"] == "Y = (77 R + 150 G + 29 B + 128) >> 8"
     header = next((run_folder / "export").glob("*_classifier.h")).read_text()
@@ -148,20 +154,20 @@ def test_verify_agrees_fruit_for_fruit(run_folder):
     assert f"#define FRONT_END_PLATFORM_2 {recipe.features.platform[2]}" in header
 
 
-def test_the_gate_fails_below_its_accuracy(run_folder, tmp_path, capsys):
+def test_the_gate_fails_below_its_accuracy(run_copy, tmp_path, capsys):
     """A folder of test scenes where one fruit is labelled as another kind: the sorter names it
     as before, that fruit is an error, and a gate asking for accuracy 1.0 exits 1."""
     user = tmp_path / "relabelled"
-    root = run_folder / "data" / "scenes"
+    root = run_copy / "data" / "scenes"
     for name in sorted(p.name for p in root.iterdir() if p.is_dir())[:6]:
         shutil.copytree(root / name, user / name)
     first = sorted(user.iterdir())[0] / "labels.json"
     labels = read_json(first)
     labels["objects"][0]["kind"] = "grape" if labels["objects"][0]["kind"] != "grape" else "banana"
     first.write_text(json.dumps(labels))
-    assert main(["verify", SMOKE, "gate.min_deployed_accuracy=1.0", "--data", str(user), "--out", str(run_folder)]) == 1
+    assert main(["verify", SMOKE, "gate.min_deployed_accuracy=1.0", "--data", str(user), "--out", str(run_copy)]) == 1
     assert "gate.min_deployed_accuracy" in capsys.readouterr().err
-    report = read_json(run_folder / f"verify{data_suffix(user)}" / "metrics.json")
+    report = read_json(run_copy / f"verify{data_suffix(user)}" / "metrics.json")
     assert report["gate"]["passed"] is False and report["deployed_accuracy"] < 1.0 and report["agreement"] == 1.0
 
 
@@ -171,7 +177,7 @@ def test_a_classifier_that_answers_otherwise_fails_the_agreement(run_folder, tmp
     names the disagreement as the gate's failure."""
     from toolchain.pipelines import fruit_sorter
 
-    recipe = recipes.load(Path(SMOKE), [], SCHEMAS)
+    recipe = recipes.load(SMOKE, [], SCHEMAS)
     confusion = np.asarray(read_json(run_folder / "verify" / "metrics.json")["confusion"])
     kind = int(confusion.sum(axis=0).argmax())
     graph = hardware_files.read(run_folder / "export", "coe")
@@ -183,28 +189,27 @@ def test_a_classifier_that_answers_otherwise_fails_the_agreement(run_folder, tmp
     assert scored.report["agreement"] < 1.0 and "unlike the trained one" in scored.failure
 
 
-def test_a_users_folder_with_broken_scenes(run_folder, tmp_path, capsys):
-    scenes = sorted(p for p in (run_folder / "data" / "scenes").iterdir() if p.is_dir())[:8]
+def test_a_users_folder_with_broken_scenes(run_copy, tmp_path, capsys):
+    scenes = sorted(p for p in (run_copy / "data" / "scenes").iterdir() if p.is_dir())[:8]
     user = tmp_path / "user"
     for scene in scenes:
         shutil.copytree(scene, user / scene.name)
     (user / scenes[0].name / "frame.jpg").write_bytes(b"\xff\xd8 not a jpeg")
     (user / scenes[1].name / "labels.json").write_text("{\"objects\": 3}")
-    code = main(["verify", SMOKE, "--data", str(user), "--out", str(run_folder)])
+    code = main(["verify", SMOKE, "--data", str(user), "--out", str(run_copy)])
     printed = capsys.readouterr().out
     assert code in (0, 1)
     assert f"skipped {user / scenes[0].name}" in printed and f"skipped {user / scenes[1].name}" in printed
-    report = read_json(run_folder / f"verify{data_suffix(user)}" / "metrics.json")
+    report = read_json(run_copy / f"verify{data_suffix(user)}" / "metrics.json")
     assert report["front_end"]["skipped_scenes"] == 2 and report["agreement"] == 1.0
 
 
-def test_mistakes_are_refused_with_one_line(run_folder, tmp_path, capsys):
+def test_mistakes_are_refused_with_one_line(run_copy, tmp_path, capsys):
     assert main(["validate", SMOKE, "features.light=sun"]) == 2
     assert main(["validate", SMOKE, "features.threshld=3"]) == 2
     assert "did you mean" in capsys.readouterr().err
-    assert main(["verify", SMOKE, "--data", str(tmp_path / "nowhere"), "--out", str(run_folder)]) == 2
-    out = tmp_path / "edited"
-    shutil.copytree(run_folder, out)
+    out = run_copy
+    assert main(["verify", SMOKE, "--data", str(tmp_path / "nowhere"), "--out", str(out)]) == 2
     coe = out / "export" / "threshold_low.coe"
     coe.write_text(coe.read_text().replace(",", ";", 1))
     assert main(["verify", SMOKE, "--out", str(out)]) == 2
@@ -228,5 +233,5 @@ def test_ghdl_analyses_the_package_and_reads_the_thresholds(run_folder, tmp_path
                          check=True).stdout
     graph = hardware_files.read(run_folder / "export", "coe")
     low, high = graph.params["threshold_low"].words, graph.params["threshold_high"].words
-    threshold = recipes.load(Path(SMOKE), [], SCHEMAS).features.threshold
+    threshold = recipes.load(SMOKE, [], SCHEMAS).features.threshold
     assert f"low={low[0, 0]} high_last={high[-1, -1]} banana=2 threshold={threshold}" in out

@@ -12,7 +12,6 @@ import json
 import struct
 import tracemalloc
 import zlib
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -29,10 +28,8 @@ from toolchain.features.shape_encoder import encode_file
 from toolchain.models.darknet import DarknetModel, count_parameters
 from toolchain.models.darknet_cfg import model_size, parse_cfg, read_cfg, scale_width, set_classes, set_input_size
 from toolchain.plots import detection_examples
+from conftest import STOCK_CFG as STOCK
 
-STOCK = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")
-if not STOCK.exists():
-    STOCK = Path(__file__).resolve().parents[2] / "shared/reference/darknet-yolov3-tiny.cfg"
 needs_stock = pytest.mark.skipif(not STOCK.exists(), reason="needs shared/reference/darknet-yolov3-tiny.cfg")
 
 W, H = 37, 23

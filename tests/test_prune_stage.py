@@ -2,7 +2,6 @@
 
 import json
 import shutil
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -16,15 +15,20 @@ from toolchain.models import darknet
 from toolchain.models.darknet_cfg import layer_sections, read_cfg
 from toolchain.pipelines import SCHEMAS
 from toolchain.pipelines.detector_folder import images_of, load_model
+from conftest import smoke_recipe
 
-SMOKE = "recipes/tydet-smoke.yaml"
+SMOKE = smoke_recipe("tydet")
 
 
-@pytest.fixture(scope="module")
-def run_folder(tmp_path_factory):
-    out = tmp_path_factory.mktemp("tydet") / "run"
-    assert main(["run", SMOKE, "--out", str(out)]) == 0
-    return out
+@pytest.fixture
+def run_folder(smoke_runs):
+    """The session's TYDET smoke run: read only."""
+    return smoke_runs("tydet")
+
+
+@pytest.fixture
+def run_copy(smoke_copy):
+    return smoke_copy("tydet")
 
 
 def test_prune_writes_a_smaller_darknet_model_that_opencv_runs_alike(run_folder):
@@ -35,7 +39,7 @@ def test_prune_writes_a_smaller_darknet_model_that_opencv_runs_alike(run_folder)
     filters = [s.get_int("filters", 1) for s in layer_sections(pruned) if s.type == "convolutional"]
     assert [metrics["channels"][str(i)]["after"] for i in sorted(map(int, metrics["channels"]))] == filters[:-1]
     assert all(n % 8 == 0 for n in filters[:-1]) and filters[-1] == 3 * (5 + 5), "tiles of 8; the head conv whole"
-    recipe = recipes.load(Path(SMOKE), [], SCHEMAS)
+    recipe = recipes.load(SMOKE, [], SCHEMAS)
     model, _ = load_model(recipe, run_folder, "prune")
     assert darknet.count_parameters(model) == metrics["parameters"]["pruned"] < metrics["parameters"]["degraded"]
     samples, _ = read_yolo(run_folder / "data" / "dataset", "test")
@@ -60,14 +64,14 @@ def test_prune_reports_each_model_and_eval_scores_the_pruned_one(run_folder):
         assert (run_folder / "prune" / plot).read_bytes()[:4] == b"\x89PNG"
 
 
-def test_the_gate_fails_the_pruned_model_with_exit_1(run_folder, capsys):
-    code = main(["prune", SMOKE, "gate.min_map50=0.99", "--out", str(run_folder)])
+def test_the_gate_fails_the_pruned_model_with_exit_1(run_copy, capsys):
+    code = main(["prune", str(SMOKE), "gate.min_map50=0.99", "--out", str(run_copy)])
     err = capsys.readouterr().err
     assert code == 1 and err.strip().splitlines()[-1].startswith("failed: gate: pruned test mAP@0.5")
 
 
-def test_prune_without_a_prune_section_is_a_user_error(run_folder, capsys):
-    code = main(["prune", SMOKE, "prune.drop_heads=[]", "prune.rule=none", "--out", str(run_folder)])
+def test_prune_without_a_prune_section_is_a_user_error(run_copy, capsys):
+    code = main(["prune", str(SMOKE), "prune.drop_heads=[]", "prune.rule=none", "--out", str(run_copy)])
     assert code == 2 and "prune: nothing to do" in capsys.readouterr().err
 
 
@@ -75,12 +79,12 @@ def test_fine_tuning_with_distillation_is_another_result_that_later_stages_tell_
     out = tmp_path / "run"
     for stage in ("data", "train"):
         shutil.copytree(run_folder / stage, out / stage)
-    assert main(["prune", SMOKE, "prune.distill=1.0", "--out", str(out)]) == 0
+    assert main(["prune", str(SMOKE), "prune.distill=1.0", "--out", str(out)]) == 0
     made = recipes.load(out / "prune" / "recipe.yaml", [], SCHEMAS)
     assert made.prune.distill == 1.0
     ours, plain = (folder / "prune" / "model.weights" for folder in (out, run_folder))
     assert ours.read_bytes() != plain.read_bytes(), "the teacher's term changed the fine-tuned weights"
-    assert main(["eval", SMOKE, "prune.distill=1.0", "--out", str(out)]) == 0
+    assert main(["eval", str(SMOKE), "prune.distill=1.0", "--out", str(out)]) == 0
     capsys.readouterr()
-    assert main(["eval", SMOKE, "--out", str(out)]) == 2
+    assert main(["eval", str(SMOKE), "--out", str(out)]) == 2
     assert "was made with prune.distill=1.0, the recipe now says 0.0" in capsys.readouterr().err

@@ -1,15 +1,14 @@
 """Recipes: the shipped ones validate and document every key; errors are collected with places."""
 
-from pathlib import Path
-
 import pytest
 import yaml
 
 from toolchain import recipe as recipes
 from toolchain.errors import UserError
 from toolchain.pipelines import SCHEMAS
+from conftest import CHAINCODE_RECIPE, RECIPES as RECIPE_FOLDER
 
-RECIPES = sorted((Path(__file__).parents[1] / "recipes").glob("*.yaml"))
+RECIPES = sorted(RECIPE_FOLDER.glob("*.yaml"))
 
 
 def key_lines(text):
@@ -52,7 +51,7 @@ def test_shipped_recipe_is_valid_and_self_documenting(path):
 
 
 def test_chaincode_recipe_is_the_papers_configuration():
-    r = recipes.load(Path("recipes/chaincode-mlp.yaml"), [], SCHEMAS)
+    r = recipes.load(CHAINCODE_RECIPE, [], SCHEMAS)
     assert (r.features.parts, r.model.hidden, len(r.data.classes)) == (16, 32, 4)
     assert r.features.levels == 32 and r.model.activation == "tansig"
     assert r.data.split == [0.6, 0.2, 0.2] and r.train.loss == "mse" and r.train.optimizer == "gd"
@@ -142,6 +141,6 @@ def test_base_recipe_supplies_the_keys_a_recipe_leaves_out(tmp_path):
 
 
 def test_resolved_recipe_round_trips(tmp_path):
-    r = recipes.load(Path("recipes/chaincode-mlp.yaml"), ["train.epochs=5"], SCHEMAS)
+    r = recipes.load(CHAINCODE_RECIPE, ["train.epochs=5"], SCHEMAS)
     again = recipes.load(write(tmp_path, r.to_yaml()), [], SCHEMAS)
     assert again.to_dict() == r.to_dict() and again.train.epochs == 5

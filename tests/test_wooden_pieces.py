@@ -9,10 +9,11 @@ from toolchain.errors import UserError
 from toolchain.features.shape_encoder import encode_image
 from toolchain.recipe import load
 from toolchain.pipelines import SCHEMAS
+from conftest import CHAINCODE_RECIPE
 
 
 def features():
-    return load("recipes/chaincode-mlp.yaml", [], SCHEMAS).features
+    return load(CHAINCODE_RECIPE, [], SCHEMAS).features
 
 
 def test_same_seed_same_pixels_other_seed_other_pixels():

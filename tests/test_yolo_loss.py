@@ -1,7 +1,6 @@
 """The YOLOv3 loss against hand-computed Darknet behaviour: assignment, ignore mask, box terms."""
 
 import math
-from pathlib import Path
 
 import pytest
 import torch
@@ -9,10 +8,8 @@ import torch
 from toolchain.models.darknet import DarknetModel
 from toolchain.models.darknet_cfg import YoloHead, read_cfg, scale_width, set_classes, set_input_size
 from toolchain.train.yolo_loss import YoloLoss, assign, giou
+from conftest import STOCK_CFG as STOCK
 
-STOCK = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")
-if not STOCK.exists():
-    STOCK = Path(__file__).resolve().parents[2] / "shared/reference/darknet-yolov3-tiny.cfg"
 TINY_ANCHORS = ((10, 14), (23, 27), (37, 58), (81, 82), (135, 169), (344, 319))
 
 
