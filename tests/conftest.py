@@ -32,6 +32,15 @@ if not STOCK_CFG.exists():
     STOCK_CFG = ROOT.parent / "shared" / "reference" / "darknet-yolov3-tiny.cfg"
 
 
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(items):
+    """A test that reads a smoke run is `slow`: the run is a whole pipeline (data to verify), and
+    `-m "not slow"` must not make one. Other slow tests carry the mark themselves."""
+    for item in items:
+        if {"smoke_runs", "smoke_copy"} & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
+
+
 @pytest.fixture(autouse=True)
 def own_signal_handlers():
     """Each test starts with Python's SIGINT / SIGTERM handlers and leaves them so: a test that

@@ -211,6 +211,7 @@ def test_a_trained_model_file_that_does_not_fit_is_refused_in_one_line(mlp_run, 
 
 # ---------------------------------------------------------------- Ctrl-C again and again
 
+@pytest.mark.slow
 def test_ctrl_c_again_and_again_exits_1_in_one_line_and_leaves_a_checkpoint_that_resumes_exactly(
         mlp_run, tmp_path, capsys):
     args, _, ref = mlp_run

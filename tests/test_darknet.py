@@ -452,6 +452,7 @@ def test_removing_the_26x26_head_matches_the_paper():
 
 # ---------------------------------------------------------------- model against Darknet
 
+@pytest.mark.slow
 def test_stock_model_matches_darknet_reference(tmp_path):
     against_reference(stock(), tmp_path, 96, 96)
 
@@ -470,6 +471,7 @@ def test_other_darknet_layers_match_reference(tmp_path):
     against_reference(parse_cfg(FEATURES_CFG), tmp_path, 37, 43, seed=4)  # odd sizes everywhere
 
 
+@pytest.mark.slow
 def test_yolo_decode_matches_darknet_get_yolo_box(tmp_path):
     # (height, width): square, and a 96 x 160 network (3 x 5 and 6 x 10 maps) where a swapped
     # width and height would show.

@@ -207,6 +207,7 @@ def _ddp_rank(rank, port, train, val, out):
     torch.save(model.state_dict(), out / f"rank{rank}.pt")
 
 
+@pytest.mark.slow
 def test_two_process_ddp_on_gloo_ends_with_identical_weights(scenes, tmp_path):
     train, val = scenes
     with socket.socket() as s:

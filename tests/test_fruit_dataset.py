@@ -20,6 +20,7 @@ def scenes(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 def test_every_separate_fruit_becomes_one_labelled_row(scenes):
     plain = labelled_rows(scenes, list(fruit_scenes.KINDS), FrontEnd(shadow_depth=0))
     assert plain.misses == [] and plain.unlabelled == [] and plain.skipped == []   # no fruit touches another here
@@ -30,6 +31,7 @@ def test_every_separate_fruit_becomes_one_labelled_row(scenes):
     assert rows.values[:, 3].min() >= 1 and rows.values[:, 3].max() <= 256          # roundness on 1..256
 
 
+@pytest.mark.slow
 def test_the_classifier_learns_the_rendered_kinds(scenes):
     rows = labelled_rows(scenes, list(fruit_scenes.KINDS), FrontEnd())
     fitted = threshold_classifier.fit(rows.values, rows.labels, list(fruit_scenes.KINDS), list(FEATURES))
@@ -45,6 +47,7 @@ def test_an_empty_platform_has_no_objects_and_sizes_must_match():
         scene_features(background, frame[:100], FrontEnd())
 
 
+@pytest.mark.slow
 def test_bad_scenes_are_skipped_and_other_image_formats_read(scenes, tmp_path):
     root = tmp_path / "mixed"
     names = sorted(p.name for p in scenes.iterdir() if p.is_dir())[:7]
@@ -83,6 +86,7 @@ def test_bad_scenes_are_skipped_and_other_image_formats_read(scenes, tmp_path):
     assert np.array_equal(rows.values[mine], good.values[kept])       # lossless formats of the same pixels
 
 
+@pytest.mark.slow
 def test_every_labelled_fruit_is_a_row_or_a_miss(tmp_path):
     root = tmp_path / "touching"
     fruit_scenes.write_dataset(root, 30, 4, touching=1.0, workers=1)
@@ -156,6 +160,7 @@ def test_front_end_settings_are_checked():
         FrontEnd(separation=-1)
 
 
+@pytest.mark.slow
 def test_workers_give_the_rows_of_one_process(scenes):
     """Two processes share the scenes; the rows, misses and their kinds come out as from one."""
     kinds = list(fruit_scenes.KINDS)

@@ -138,6 +138,7 @@ def paper(tmp_path_factory):
 
 @icarus
 @pytest.mark.parametrize("layout", ["flat", "blocked"])
+@pytest.mark.slow
 def test_paper_core_answers_the_engines_classes_in_52_clocks(paper, layout, tmp_path):
     graph, codes, expected, files, folders = paper
     assert set(files) == {"core_core.v", "core_tb.v"}
@@ -177,6 +178,7 @@ def test_paper_core_text_takes_every_word_length_from_the_graph(paper):
 
 
 @icarus
+@pytest.mark.slow
 def test_a_wrong_expected_class_is_exactly_one_named_mismatch(paper, tmp_path):
     graph, codes, expected, _, folders = paper
     wrong = expected.copy()
@@ -265,6 +267,7 @@ def test_a_core_that_does_not_compile_is_a_run_failure_with_the_first_error(pape
 
 
 @icarus
+@pytest.mark.slow
 def test_rom_files_of_the_other_layout_and_too_few_vectors_are_user_errors(paper, tmp_path):
     _, codes, _, _, folders = paper
     folder = tmp_path / "mixed"
@@ -315,6 +318,7 @@ RTL_MUTATIONS = {
 
 
 @icarus
+@pytest.mark.slow
 def test_the_exported_vectors_catch_a_mutated_verilog_core(paper, tmp_path):
     """The vectors the export stage writes (100 samples, then the coverage vectors) pass the
     generated core and fail each plausible hand edit of it."""
