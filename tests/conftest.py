@@ -32,6 +32,14 @@ if not STOCK_CFG.exists():
     STOCK_CFG = ROOT.parent / "shared" / "reference" / "darknet-yolov3-tiny.cfg"
 
 
+# One torch thread for the whole session. The detector's training sets the count process-wide
+# (train/detector.py use_threads) and leaves it, so without this every in-process run after the
+# first detector test had one thread and those before it all cores: the results and the times
+# of a test depended on which tests ran before it (tiny models on a busy machine run many times
+# slower with more threads than cores free).
+torch.set_num_threads(1)
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(items):
     """A test that reads a smoke run is `slow`: the run is a whole pipeline (data to verify), and
