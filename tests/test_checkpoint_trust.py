@@ -164,6 +164,7 @@ def test_an_unfinished_checkpoint_of_the_run_still_resumes(mlp_run, tmp_path, ca
     (lambda s: s.pop("cfg"), "no 'cfg'"),
     (lambda s: shrink_optimizer_state(s["optimizer"]), "is [2] float32, its parameter"),
 ])
+@pytest.mark.slow
 def test_a_detector_resume_file_that_does_not_fit_the_run_is_refused_in_one_line(detector_run, tmp_path, capsys,
                                                                                   change, why):
     args, saved, _ = detector_run
@@ -171,6 +172,7 @@ def test_a_detector_resume_file_that_does_not_fit_the_run_is_refused_in_one_line
     assert_refused(code, lines, tmp_path / "train" / "last.pt", why)
 
 
+@pytest.mark.slow
 def test_an_unfinished_detector_checkpoint_of_the_run_still_resumes(detector_run, tmp_path, capsys):
     args, saved, _ = detector_run
     code, lines = resume_from(args, unfinished(saved, lambda s: None), tmp_path, capsys)
