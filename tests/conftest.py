@@ -157,7 +157,7 @@ class SmokeRuns:
     Read it, never change it: a test that writes into a run folder takes `smoke_copy(name)`."""
 
     def __init__(self, folder_for):
-        self.folder_for, self.made, self.said = folder_for, {}, {}
+        self.folder_for, self.made, self.said, self.states = folder_for, {}, {}, {}
 
     def __call__(self, name: str) -> Path:
         if name not in self.made:
@@ -170,17 +170,28 @@ class SmokeRuns:
             with contextlib.redirect_stdout(said), contextlib.redirect_stderr(complained):
                 code = main(["run", str(recipe), *overrides, "--out", str(out)])
             assert code == 0, f"toolchain run {recipe.name} {' '.join(overrides)}:\n{complained.getvalue()[-3000:]}"
-            self.made[name], self.said[name] = out, said.getvalue()
+            self.made[name], self.said[name], self.states[name] = out, said.getvalue(), files_of(out)
         return self.made[name]
+
+    def changed(self) -> list[str]:
+        """The runs a test wrote into (a file added, removed or rewritten) since they were made."""
+        return [name for name, out in self.made.items() if files_of(out) != self.states[name]]
 
     def printed(self, name: str) -> str:
         self(name)
         return self.said[name]
 
 
+def files_of(folder: Path) -> dict[str, tuple[int, int]]:
+    return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns) for p in folder.rglob("*")
+            if p.is_file() and p.name != ".toolchain.lock"}
+
+
 @pytest.fixture(scope="session")
 def smoke_runs(tmp_path_factory):
-    return SmokeRuns(lambda name: tmp_path_factory.mktemp(f"smoke-{name}"))
+    runs = SmokeRuns(lambda name: tmp_path_factory.mktemp(f"smoke-{name}"))
+    yield runs
+    assert not runs.changed(), f"tests wrote into the shared smoke runs {runs.changed()}: take smoke_copy instead"
 
 
 @pytest.fixture
