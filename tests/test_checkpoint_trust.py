@@ -133,6 +133,7 @@ def test_a_resume_file_that_needs_pickled_code_is_refused_in_one_line(mlp_run, t
     assert "add_safe_globals" not in lines[0] and "trusted source" not in lines[0]
 
 
+@pytest.mark.slow
 def test_a_damaged_resume_file_is_refused_and_deleting_it_starts_afresh(mlp_run, tmp_path, capsys):
     args, saved, _ = mlp_run
     path = tmp_path / "train" / "last.pt"
@@ -146,6 +147,7 @@ def test_a_damaged_resume_file_is_refused_and_deleting_it_starts_afresh(mlp_run,
     assert "resumed" not in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_an_unfinished_checkpoint_of_the_run_still_resumes(mlp_run, tmp_path, capsys):
     args, saved, _ = mlp_run
     state = unfinished(saved, lambda s: None)

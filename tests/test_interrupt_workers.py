@@ -27,7 +27,9 @@ except KeyboardInterrupt:
 
 
 @pytest.mark.skipif(not hasattr(os, "killpg"), reason="process groups are POSIX")
-@pytest.mark.parametrize("delay", [0.5, 1.5, 3.0])
+# the later Ctrl-Cs (workers deep in their work) are slow: each waits seconds before it
+@pytest.mark.parametrize("delay", [0.5, pytest.param(1.5, marks=pytest.mark.slow),
+                                   pytest.param(3.0, marks=pytest.mark.slow)])
 def test_ctrl_c_to_the_group_prints_one_line(delay):
     run = subprocess.Popen([sys.executable, "-c", SCRIPT], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                            text=True, start_new_session=True, env={**os.environ, "TQDM_DISABLE": "1"})
