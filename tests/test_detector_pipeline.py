@@ -109,6 +109,7 @@ def labelme(folder, name, shapes, width=80, height=60, with_image=True):
     (folder / f"{name}.json").write_text(json.dumps(doc, indent=1))
 
 
+@pytest.mark.slow
 def test_convert_labelme_reports_bad_labels_and_keeps_the_rest(tmp_path):
     source = tmp_path / "labelme"
     source.mkdir()
@@ -135,6 +136,7 @@ def test_convert_labelme_reports_bad_labels_and_keeps_the_rest(tmp_path):
     np.testing.assert_allclose(ring, [20 / 80, 15 / 60, 20 / 80, 10 / 60], atol=1e-6)
 
 
+@pytest.mark.slow
 def test_convert_coco(tmp_path):
     source = tmp_path / "coco"
     source.mkdir()

@@ -78,6 +78,7 @@ def test_a_huge_sparse_weights_file_is_refused_unread(tmp_path):
 
 # ---- 7. a data.yaml of 200,000 names -------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_two_hundred_thousand_class_names_are_read_at_once(tmp_path):
     names = [f"c{i}" for i in range(200_000)]
     (tmp_path / "data.yaml").write_text("train: images/train\nnames:\n" + "".join(f"  - {n}\n" for n in names))
