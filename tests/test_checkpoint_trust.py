@@ -119,6 +119,7 @@ def assert_refused(code: int, lines: list[str], path: Path, why: str) -> None:
     (lambda s: s["optimizer"]["param_groups"].append({"params": [9]}), "'optimizer' has 2 parameter groups"),
     (lambda s: s.__setitem__("best_epoch", 301), "'best_epoch' is 301"),
 ])
+@pytest.mark.slow
 def test_a_resume_file_that_does_not_fit_the_run_is_refused_in_one_line(mlp_run, tmp_path, capsys, change, why):
     args, saved, _ = mlp_run
     code, lines = resume_from(args, unfinished(saved, change), tmp_path, capsys)
@@ -126,6 +127,7 @@ def test_a_resume_file_that_does_not_fit_the_run_is_refused_in_one_line(mlp_run,
     assert (tmp_path / "train" / "last.pt").exists(), "the file is the user's to delete"
 
 
+@pytest.mark.slow
 def test_a_resume_file_that_needs_pickled_code_is_refused_in_one_line(mlp_run, tmp_path, capsys):
     args, saved, _ = mlp_run
     code, lines = resume_from(args, {"digest": saved["digest"], "model": Custom()}, tmp_path, capsys)
@@ -183,6 +185,7 @@ def test_an_unfinished_detector_checkpoint_of_the_run_still_resumes(detector_run
 
 # ---------------------------------------------------------------- the trained model.pt
 
+@pytest.mark.slow
 def test_a_trained_model_file_loads_checked(mlp_run):
     _, _, ref = mlp_run
     model, saved = checkpoint.load_trained_mlp(ref / "train" / "model.pt")
@@ -199,6 +202,7 @@ def test_a_trained_model_file_loads_checked(mlp_run):
     (lambda s: s["features"].__setitem__("parts", 8), "'features.parts' is 8"),
     (lambda s: s.__setitem__("model", Custom()), "pickled code"),
 ])
+@pytest.mark.slow
 def test_a_trained_model_file_that_does_not_fit_is_refused_in_one_line(mlp_run, tmp_path, change, why):
     _, _, ref = mlp_run
     state = torch.load(ref / "train" / "model.pt", weights_only=True)
