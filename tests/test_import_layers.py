@@ -20,7 +20,8 @@ PACKAGE = Path(__file__).resolve().parents[1] / "toolchain"
 LAYERS = [
     ("core", {
         "toolchain": set(), "errors": set(), "messages": set(), "parallel": set(), "worker_signals": set(),
-        "gate": set(), "artifacts": {"errors"}, "recipe": {"errors"}, "run_lock": {"artifacts", "errors"},
+        "gate": set(), "yaml_lines": set(), "artifacts": {"errors"}, "recipe": {"errors", "yaml_lines"},
+        "shipped_recipes": {"errors"}, "run_lock": {"artifacts", "errors"},
         "provenance": {"artifacts", "errors", "recipe"},
     }),
     # integer formats, graphs and their kernels: what every part below the stages computes with
