@@ -119,6 +119,7 @@ def assert_refused(code: int, lines: list[str], path: Path, why: str) -> None:
     (lambda s: s["optimizer"]["param_groups"].append({"params": [9]}), "'optimizer' has 2 parameter groups"),
     (lambda s: s.__setitem__("best_epoch", 301), "'best_epoch' is 301"),
 ])
+@pytest.mark.slow
 def test_a_resume_file_that_does_not_fit_the_run_is_refused_in_one_line(mlp_run, tmp_path, capsys, change, why):
     args, saved, _ = mlp_run
     code, lines = resume_from(args, unfinished(saved, change), tmp_path, capsys)
@@ -126,6 +127,7 @@ def test_a_resume_file_that_does_not_fit_the_run_is_refused_in_one_line(mlp_run,
     assert (tmp_path / "train" / "last.pt").exists(), "the file is the user's to delete"
 
 
+@pytest.mark.slow
 def test_a_resume_file_that_needs_pickled_code_is_refused_in_one_line(mlp_run, tmp_path, capsys):
     args, saved, _ = mlp_run
     code, lines = resume_from(args, {"digest": saved["digest"], "model": Custom()}, tmp_path, capsys)
@@ -133,6 +135,7 @@ def test_a_resume_file_that_needs_pickled_code_is_refused_in_one_line(mlp_run, t
     assert "add_safe_globals" not in lines[0] and "trusted source" not in lines[0]
 
 
+@pytest.mark.slow
 def test_a_damaged_resume_file_is_refused_and_deleting_it_starts_afresh(mlp_run, tmp_path, capsys):
     args, saved, _ = mlp_run
     path = tmp_path / "train" / "last.pt"
@@ -146,6 +149,7 @@ def test_a_damaged_resume_file_is_refused_and_deleting_it_starts_afresh(mlp_run,
     assert "resumed" not in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_an_unfinished_checkpoint_of_the_run_still_resumes(mlp_run, tmp_path, capsys):
     args, saved, _ = mlp_run
     state = unfinished(saved, lambda s: None)
@@ -164,6 +168,7 @@ def test_an_unfinished_checkpoint_of_the_run_still_resumes(mlp_run, tmp_path, ca
     (lambda s: s.pop("cfg"), "no 'cfg'"),
     (lambda s: shrink_optimizer_state(s["optimizer"]), "is [2] float32, its parameter"),
 ])
+@pytest.mark.slow
 def test_a_detector_resume_file_that_does_not_fit_the_run_is_refused_in_one_line(detector_run, tmp_path, capsys,
                                                                                   change, why):
     args, saved, _ = detector_run
@@ -171,6 +176,7 @@ def test_a_detector_resume_file_that_does_not_fit_the_run_is_refused_in_one_line
     assert_refused(code, lines, tmp_path / "train" / "last.pt", why)
 
 
+@pytest.mark.slow
 def test_an_unfinished_detector_checkpoint_of_the_run_still_resumes(detector_run, tmp_path, capsys):
     args, saved, _ = detector_run
     code, lines = resume_from(args, unfinished(saved, lambda s: None), tmp_path, capsys)
@@ -179,6 +185,7 @@ def test_an_unfinished_detector_checkpoint_of_the_run_still_resumes(detector_run
 
 # ---------------------------------------------------------------- the trained model.pt
 
+@pytest.mark.slow
 def test_a_trained_model_file_loads_checked(mlp_run):
     _, _, ref = mlp_run
     model, saved = checkpoint.load_trained_mlp(ref / "train" / "model.pt")
@@ -195,6 +202,7 @@ def test_a_trained_model_file_loads_checked(mlp_run):
     (lambda s: s["features"].__setitem__("parts", 8), "'features.parts' is 8"),
     (lambda s: s.__setitem__("model", Custom()), "pickled code"),
 ])
+@pytest.mark.slow
 def test_a_trained_model_file_that_does_not_fit_is_refused_in_one_line(mlp_run, tmp_path, change, why):
     _, _, ref = mlp_run
     state = torch.load(ref / "train" / "model.pt", weights_only=True)
@@ -211,6 +219,7 @@ def test_a_trained_model_file_that_does_not_fit_is_refused_in_one_line(mlp_run, 
 
 # ---------------------------------------------------------------- Ctrl-C again and again
 
+@pytest.mark.slow
 def test_ctrl_c_again_and_again_exits_1_in_one_line_and_leaves_a_checkpoint_that_resumes_exactly(
         mlp_run, tmp_path, capsys):
     args, _, ref = mlp_run

@@ -27,11 +27,8 @@ from toolchain.models.darknet_cfg import (
     YoloHead, darknet_bflops, parse_cfg, read_cfg, remove_layers, scale_width, scaled_filters, set_classes,
     set_input_size, write_cfg, yolo_heads,
 )
-from conftest import randomised
+from conftest import STOCK_CFG as STOCK, randomised
 
-STOCK = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")
-if not STOCK.exists():
-    STOCK = Path(__file__).resolve().parents[2] / "shared/reference/darknet-yolov3-tiny.cfg"
 pytestmark = pytest.mark.skipif(not STOCK.exists(), reason="needs shared/reference/darknet-yolov3-tiny.cfg")
 
 # Layers with what Darknet can do beyond YOLOv3-tiny: grouped convs, route groups, shortcut,
@@ -455,6 +452,7 @@ def test_removing_the_26x26_head_matches_the_paper():
 
 # ---------------------------------------------------------------- model against Darknet
 
+@pytest.mark.slow
 def test_stock_model_matches_darknet_reference(tmp_path):
     against_reference(stock(), tmp_path, 96, 96)
 
@@ -473,6 +471,7 @@ def test_other_darknet_layers_match_reference(tmp_path):
     against_reference(parse_cfg(FEATURES_CFG), tmp_path, 37, 43, seed=4)  # odd sizes everywhere
 
 
+@pytest.mark.slow
 def test_yolo_decode_matches_darknet_get_yolo_box(tmp_path):
     # (height, width): square, and a 96 x 160 network (3 x 5 and 6 x 10 maps) where a swapped
     # width and height would show.

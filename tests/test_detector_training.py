@@ -4,7 +4,6 @@ import math
 import os
 import signal
 import socket
-from pathlib import Path
 
 import pytest
 import torch
@@ -21,10 +20,8 @@ from toolchain.train import detector
 from toolchain.train.detector import init_head_priors, learning_rate, train_detector
 from toolchain.train.detector_settings import DetectorSettings
 from toolchain.train.yolo_loss import YoloLoss
+from conftest import STOCK_CFG as STOCK
 
-STOCK = Path("/work/shared/reference/darknet-yolov3-tiny.cfg")
-if not STOCK.exists():
-    STOCK = Path(__file__).resolve().parents[2] / "shared/reference/darknet-yolov3-tiny.cfg"
 pytestmark = pytest.mark.skipif(not STOCK.exists(), reason="needs shared/reference/darknet-yolov3-tiny.cfg")
 SIZE = 64
 NO_AUGMENT = dict(flip=0.0, hue=0.0, saturation=1.0, exposure=1.0, scale=0.0, aspect=0.0, translate=0.0)
@@ -211,6 +208,7 @@ def _ddp_rank(rank, port, train, val, out):
     torch.save(model.state_dict(), out / f"rank{rank}.pt")
 
 
+@pytest.mark.slow
 def test_two_process_ddp_on_gloo_ends_with_identical_weights(scenes, tmp_path):
     train, val = scenes
     with socket.socket() as s:
