@@ -19,8 +19,9 @@ from conftest import smoke_recipe
 from toolchain import __version__
 
 # The chain-code export's stage.json records the train stage's fingerprint, which covers the bytes
-# of train/model.pt, and torch.save writes a random serialization id into every archive: that
-# one file differs from run to run (its keys and the export's files do not).
+# of train/model.pt, and model.pt holds the training run's digest, which names the dataset's
+# files by their paths: that one file differs between run folders (two runs into the same folder
+# give the same bytes; its keys and the export's other files do not differ at all).
 UNPINNED = {"chaincode": {"stage.json"}}
 
 
