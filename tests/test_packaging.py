@@ -18,7 +18,7 @@ SOURCES = ("pyproject.toml", "README.md", "toolchain", "recipes")
 
 def test_pyproject_lists_every_package_folder_and_the_recipes():
     """A package folder left out of pyproject's list would be missing from every wheel."""
-    import tomllib
+    tomllib = pytest.importorskip("tomllib")     # Python 3.11 on
     listed = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
     folders = sorted(".".join(init.parent.relative_to(ROOT).parts) for init in (ROOT / "toolchain").rglob("__init__.py"))
     assert sorted(listed) == sorted(folders + ["toolchain.recipes"])
