@@ -79,5 +79,9 @@ def example(rng):
     return description, words, {name: random_words(rng, x, (2,) + shape) for name, (_, shape) in inputs.items()}
 
 
+def surrogate(graph, op, args, params):
+    return torch.cat(args, dim=1)
+
+
 SPEC = OpSpec(KIND, check, kernel, reference, describe, constants, example, cost=traffic_only,
-              output_shape=output_shape)
+              output_shape=output_shape, surrogate=surrogate)

@@ -39,6 +39,7 @@ tile costs a whole one) times the products per channel pair, in clocks.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -391,5 +392,25 @@ def example(rng, winograd_form: bool | None = None):
     return description, words, {"x": random_words(rng, x, (2, cin, h, w))}
 
 
+def surrogate(graph, op, args, params):
+    """The exact sum on real words, the bias at the accumulator's step (Winograd's the same)."""
+    (x,) = args
+    acc, bias = graph.tensors[op.output].format, graph.param(op, "bias").format
+    top, left, bottom, right = attributes.pad(op)
+    b = params["bias"] * 2.0 ** (acc.exp - bias.exp)
+    with torch.backends.nnpack.flags(enabled=False):
+        return F.conv2d(F.pad(x, (left, right, top, bottom)), params["weight"], b, int(op.attrs["stride"]))
+
+
+def refresh(graph, op):
+    """A Winograd layer's U' made again from its (trained) weights."""
+    if op.attrs.get("algorithm", "direct") != "winograd":
+        return graph
+    name = op.params["transformed"]
+    params = dict(graph.params)
+    params[name] = replace(params[name], words=winograd.transform_weights(graph.param(op, "weight").words))
+    return replace(graph, params=params)
+
+
 SPEC = OpSpec(KIND, check, kernel, reference, describe, constants, example, cost=cost,
-              output_shape=output_shape)
+              output_shape=output_shape, surrogate=surrogate, trained=("weight", "bias"), refresh=refresh)

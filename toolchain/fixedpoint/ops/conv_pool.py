@@ -190,4 +190,20 @@ def _chain(graph, conv, readers: dict):
     return act, pool
 
 
-SPEC = OpSpec(KIND, check, kernel, reference, describe, constants, example, cost=cost)
+def surrogate(graph, op, args, params):
+    """Its parts' surrogates in turn (the parts' own roundings and saturations are the
+    straight-through part; the mask is the pooled output's)."""
+    sub, ops = parts(graph, op)
+    value = args[0]
+    for spec, part in _specs(ops):
+        value = spec.surrogate(sub, part, [value], params if part.params else {})
+    return value
+
+
+def refresh(graph, op):
+    """Its conv's: a Winograd U' made again from the (trained) weights."""
+    return conv2d.SPEC.refresh(graph, replace(op, kind=conv2d.KIND, attrs=dict(op.attrs["conv"])))
+
+
+SPEC = OpSpec(KIND, check, kernel, reference, describe, constants, example, cost=cost, surrogate=surrogate,
+              trained=conv2d.SPEC.trained, refresh=refresh)

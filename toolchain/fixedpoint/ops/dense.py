@@ -132,4 +132,11 @@ def example(rng):
     return description, words, {"x": random_words(rng, x, (7, n_in))}
 
 
-SPEC = OpSpec("dense", check, kernel, reference, describe, constants, example)
+def surrogate(graph, op, args, params):
+    """x @ w + the bias at the accumulator's step."""
+    acc, bias = graph.tensors[op.output].format, graph.param(op, "bias").format
+    return args[0] @ params["weight"] + params["bias"] * 2.0 ** (acc.exp - bias.exp)
+
+
+SPEC = OpSpec("dense", check, kernel, reference, describe, constants, example, surrogate=surrogate,
+              trained=("weight", "bias"))

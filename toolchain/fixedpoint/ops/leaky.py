@@ -130,5 +130,11 @@ def example(rng):
     return description, words, {"x": random_words(rng, x, (3,) + shape)}
 
 
+def surrogate(graph, op, args, params):
+    x_fmt, y_fmt = graph.tensors[op.inputs[0]].format, graph.tensors[op.output].format
+    slope = int(op.attrs["multiplier"]) / 2 ** int(op.attrs["shift"])
+    return F.leaky_relu(args[0], slope) * 2.0 ** (y_fmt.exp - x_fmt.exp)
+
+
 SPEC = OpSpec(KIND, check, kernel, reference, describe, constants, example, activation=True,
-              output_shape=output_shape)
+              output_shape=output_shape, surrogate=surrogate)

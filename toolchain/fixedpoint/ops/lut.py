@@ -65,4 +65,17 @@ def example(rng):
     return description, words, {"x": random_words(rng, address, (6, n))}
 
 
-SPEC = OpSpec("lut", check, kernel, reference, describe, constants, example)
+def surrogate(graph, op, args, params):
+    """The table's words at the address, with the table's own slope there as the gradient (its
+    central difference, one-sided at the ends: a ROM sigmoid's derivative, read from the ROM)."""
+    (x,) = args
+    address_fmt = graph.tensors[op.inputs[0]].format
+    table = graph.param(op, "table").words
+    by_value = np.roll(table, -address_fmt.min_int) if address_fmt.signed else table
+    slope = np.gradient(by_value.astype(np.float64)) if len(by_value) > 1 else np.zeros(1)
+    index = (x.detach() - address_fmt.min_int).to(torch.int64)
+    values = torch.as_tensor(by_value, dtype=torch.float64)[index]
+    return values + (x - x.detach()) * torch.as_tensor(slope)[index]
+
+
+SPEC = OpSpec("lut", check, kernel, reference, describe, constants, example, surrogate=surrogate)

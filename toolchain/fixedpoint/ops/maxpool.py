@@ -122,5 +122,12 @@ def example(rng):
     return description, words, {"x": random_words(rng, x, (3, c, h, w))}
 
 
+def surrogate(graph, op, args, params):
+    """The same max on real words (padding never wins): it moves words, so it is its own surrogate."""
+    size, stride = int(op.attrs["size"]), int(op.attrs["stride"])
+    top, left, bottom, right = attributes.pad(op, below=size)
+    return F.max_pool2d(F.pad(args[0], (left, right, top, bottom), value=-float("inf")), size, stride)
+
+
 SPEC = OpSpec(KIND, check, kernel, reference, describe, constants, example, cost=traffic_only,
-              output_shape=output_shape)
+              output_shape=output_shape, surrogate=surrogate)

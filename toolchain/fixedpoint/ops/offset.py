@@ -55,4 +55,8 @@ def example(rng):
     return description, words, {"x": random_words(rng, x, (5, n))}
 
 
-SPEC = OpSpec("offset", check, kernel, reference, describe, constants, example)
+def surrogate(graph, op, args, params):
+    return args[0] - op.attrs["offset"]
+
+
+SPEC = OpSpec("offset", check, kernel, reference, describe, constants, example, surrogate=surrogate)

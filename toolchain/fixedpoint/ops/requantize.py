@@ -53,4 +53,9 @@ def example(rng):
     return description, words, {"x": random_words(rng, x, (3,) + shape)}
 
 
-SPEC = OpSpec("requantize", check, kernel, reference, describe, constants, example, activation=True)
+def surrogate(graph, op, args, params):
+    return args[0] * 2.0 ** (graph.tensors[op.output].format.exp - graph.tensors[op.inputs[0]].format.exp)
+
+
+SPEC = OpSpec("requantize", check, kernel, reference, describe, constants, example, activation=True,
+              surrogate=surrogate)

@@ -20,6 +20,9 @@ An op kind is one module of `fixedpoint/ops/` ending in `SPEC = OpSpec(...)`:
                (`hw/accelerator_cost.py` adds the memory traffic)
     output_shape  (op, input shapes, params by role) -> the output's per-sample shape (the CNN's
                ops: a graph builder sizes a tensor by it; `check` compares with it)
+    surrogate  (graph, op, args, params) -> the op on float64 words, no rounding or saturation,
+               differentiable: the straight-through gradient of its trainable form
+               (`straight_through.forward`, whose words are the kernel's)
     example    (rng) -> a random one-op graph in its disk form (`one_op_graph`) with input
                words: the registry's test runs kernel and reference on it
 
@@ -64,6 +67,13 @@ class OpSpec:
     cost: Callable = field(default=lambda graph, op, tiles: None)
     # (op, input shapes, params by role) -> the per-sample output shape, for ops with a shape rule
     output_shape: Callable | None = None
+    # (graph, op, args, params by role) -> the op on float64 words without rounding or saturation,
+    # differentiable: the gradient of its trainable form (`straight_through`); None: not trainable
+    surrogate: Callable | None = None
+    # the param roles training moves (weights, biases; a LUT's ROM is a function, not trained) and
+    # (graph, op) -> the graph with the params derived from them made again (a Winograd U')
+    trained: tuple = ()
+    refresh: Callable = field(default=lambda graph, op: graph)
     # an elementwise op that writes a layer's map in its stored format (the accelerator's output stage)
     activation: bool = False
 

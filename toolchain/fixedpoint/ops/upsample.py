@@ -68,5 +68,11 @@ def example(rng):
     return description, words, {"x": random_words(rng, x, (2, c, h, w))}
 
 
+def surrogate(graph, op, args, params):
+    s = int(op.attrs["stride"])
+    n, c, h, w = args[0].shape
+    return args[0][:, :, :, None, :, None].expand(n, c, h, s, w, s).reshape(n, c, h * s, w * s)
+
+
 SPEC = OpSpec(KIND, check, kernel, reference, describe, constants, example, cost=traffic_only,
-              output_shape=output_shape)
+              output_shape=output_shape, surrogate=surrogate)
