@@ -9,7 +9,6 @@ import contextlib
 import io
 import shutil
 import signal
-from fractions import Fraction
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -82,19 +81,6 @@ def randomised(sections, seed=0) -> DarknetModel:
             else:
                 layer.conv.bias.normal_(0, 0.2)
     return model.eval()
-
-
-def ref_shift(value: int, shift: int, rounding: str) -> int:
-    if shift <= 0:
-        return value * 2 ** -shift
-    exact = Fraction(value, 2 ** shift)
-    if rounding == "floor":
-        return exact.numerator // exact.denominator
-    if rounding == "half_up":
-        return (exact + Fraction(1, 2)).numerator // (exact + Fraction(1, 2)).denominator
-    if rounding == "half_even":
-        return round(exact)
-    return int(exact)                      # toward zero
 
 
 def core_graph(codes_bits, x, rom1, bias1, acc1, address, rom3, rom2, bias2, acc2, outputs):

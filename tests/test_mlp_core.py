@@ -4,10 +4,11 @@ slow reference written literally from seed 000's description of the hardware."""
 import numpy as np
 import pytest
 import torch
-from conftest import core_graph, paper_core, random_core, ref_shift
+from conftest import core_graph, paper_core, random_core
 
 from toolchain.errors import UserError
 from toolchain.fixedpoint import engine, exact
+from toolchain.fixedpoint.ops.literal import fit as ref_fit, shift as ref_shift
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph, Param
 from toolchain.hw import mlp_core
@@ -43,17 +44,6 @@ def test_hand_computed_two_two_two_network():
 
 
 # -- the literal reference -------------------------------------------------------------------
-
-def ref_fit(value: int, fmt: Fixed) -> tuple[int, bool]:
-    low, high = fmt.min_int, fmt.max_int
-    if low <= value <= high:
-        return value, False
-    if fmt.overflow == "saturate":
-        return (low if value < low else high), True
-    span = 1 << fmt.bits
-    value %= span
-    return (value - span if fmt.signed and value > high else value), True
-
 
 def reference_core(graph: IntegerGraph, codes: list[int]) -> tuple[dict, dict]:
     """The hardware, step by step: serial MACs pre-loaded with the bias, ROM look-ups, the max
