@@ -58,6 +58,27 @@ def same_words(a, b) -> bool:
     return (a.bits, a.exp, a.signed) == (b.bits, b.exp, b.signed)
 
 
+def words_kept(op, input_formats, out, route: bool = False) -> str | None:
+    """The rule of an op that moves words without changing them (a pool, an upsample, a route):
+    every input has the output's word length, exponent and signedness."""
+    for name, fmt in zip(op.inputs, input_formats):
+        if not same_words(fmt, out):
+            return (f"op {op.name} ({op.kind}): input {name} is {fmt}, the output {out}; "
+                    f"it must have the output's word length, exponent and signedness"
+                    + (" (insert a requantize op before the route)" if route else ""))
+    return None
+
+
+def checked(graph, op, output_shape, format_problem=None) -> str | None:
+    """An op's check from its shape rule and its format rule (on input formats, output format)."""
+    try:
+        shape = output_shape(op, [graph.tensors[n].shape for n in op.inputs])
+    except ValueError as exc:
+        return str(exc)
+    return shape_problem(graph, op, shape) or (format_problem and format_problem(
+        op, [graph.tensors[n].format for n in op.inputs], graph.tensors[op.output].format))
+
+
 def shape_problem(graph, op, shape) -> str | None:
     out = graph.tensors[op.output]
     if tuple(out.shape) != tuple(shape):

@@ -26,21 +26,11 @@ def output_shape(op, input_shapes, params=None) -> tuple:
 
 
 def format_problem(op, input_formats, out) -> str | None:
-    for name, fmt in zip(op.inputs, input_formats):
-        if not attributes.same_words(fmt, out):
-            return (f"op {op.name} (concat): input {name} is {fmt}, the output {out}; "
-                    f"it must have the output's word length, exponent and signedness"
-                    " (insert a requantize op before the route)")
-    return None
+    return attributes.words_kept(op, input_formats, out, route=True)
 
 
 def check(graph, op) -> str | None:
-    try:
-        shape = output_shape(op, [graph.tensors[n].shape for n in op.inputs])
-    except ValueError as exc:
-        return str(exc)
-    return (attributes.shape_problem(graph, op, shape)
-            or format_problem(op, [graph.tensors[n].format for n in op.inputs], graph.tensors[op.output].format))
+    return attributes.checked(graph, op, output_shape, format_problem)
 
 
 def kernel(graph, op, args, fmt):

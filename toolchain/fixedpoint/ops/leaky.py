@@ -51,11 +51,7 @@ def output_shape(op, input_shapes, params=None) -> tuple:
 
 
 def check(graph, op) -> str | None:
-    try:
-        shape = output_shape(op, [graph.tensors[n].shape for n in op.inputs])
-    except ValueError as exc:
-        return str(exc)
-    return attributes.shape_problem(graph, op, shape)
+    return attributes.checked(graph, op, output_shape)
 
 
 def _input_bound(graph, op, x) -> float:

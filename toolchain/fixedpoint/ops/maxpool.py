@@ -29,25 +29,13 @@ def output_shape(op, input_shapes, params=None) -> tuple:
                                     attributes.pad(op, below=size))
 
 
-def format_problem(op, x_fmt, out) -> str | None:
-    if not attributes.same_words(x_fmt, out):
-        return (f"op {op.name} (maxpool): input {op.inputs[0]} is {x_fmt}, the output {out}; "
-                f"it must have the output's word length, exponent and signedness")
-    return None
-
-
 def check(graph, op) -> str | None:
-    try:
-        shape = output_shape(op, [graph.tensors[n].shape for n in op.inputs])
-    except ValueError as exc:
-        return str(exc)
-    return (attributes.shape_problem(graph, op, shape)
-            or format_problem(op, graph.tensors[op.inputs[0]].format, graph.tensors[op.output].format))
+    return attributes.checked(graph, op, output_shape, attributes.words_kept)
 
 
 def kernel(graph, op, args, fmt):
     (x,) = args
-    problem = format_problem(op, graph.tensors[op.inputs[0]].format, fmt)
+    problem = attributes.words_kept(op, [graph.tensors[op.inputs[0]].format], fmt)
     if problem:
         raise ValueError(problem)
     size, stride = int(op.attrs["size"]), int(op.attrs["stride"])
