@@ -191,6 +191,21 @@ def smoke_copy(smoke_runs, tmp_path):
     return copy
 
 
+def run_fixtures(name: str):
+    """A test file's fixtures for one smoke run: `run_folder`, the session's shared run (read
+    only), and `run_copy`, a private copy for a test that runs a stage in it or damages a file.
+    In the file: `run_folder, run_copy = run_fixtures("tydet")`."""
+    @pytest.fixture
+    def run_folder(smoke_runs):
+        return smoke_runs(name)
+
+    @pytest.fixture
+    def run_copy(smoke_copy):
+        return smoke_copy(name)
+
+    return run_folder, run_copy
+
+
 def smoke_recipe(name: str) -> Path:
     return SMOKE_RUNS[name][0]
 

@@ -21,21 +21,12 @@ from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.hw import rom_layout
 from toolchain.provenance import data_suffix
-from conftest import smoke_recipe
+from conftest import run_fixtures, smoke_recipe
 
 SMOKE = str(smoke_recipe("tydet"))
 
 
-@pytest.fixture
-def run_folder(smoke_runs):
-    """The session's TYDET smoke run: read only."""
-    return smoke_runs("tydet")
-
-
-@pytest.fixture
-def run_copy(smoke_copy):
-    """A copy of it for a test that runs a stage in it or damages a file."""
-    return smoke_copy("tydet")
+run_folder, run_copy = run_fixtures("tydet")
 
 
 def read_json(path: Path) -> dict:

@@ -20,21 +20,12 @@ from toolchain.data.yolo_labels import read_yolo
 from toolchain.pipelines import SCHEMAS
 from toolchain.pipelines.detector_folder import load_model
 from toolchain.provenance import data_suffix
-from conftest import smoke_recipe
+from conftest import run_fixtures, smoke_recipe
 
 SMOKE = str(smoke_recipe("yolov3-tiny"))
 
 
-@pytest.fixture
-def run_folder(smoke_runs):
-    """The session's YOLOv3-tiny smoke run: read only."""
-    return smoke_runs("yolov3-tiny")
-
-
-@pytest.fixture
-def run_copy(smoke_copy):
-    """A copy of it for a test that runs a stage in it."""
-    return smoke_copy("yolov3-tiny")
+run_folder, run_copy = run_fixtures("yolov3-tiny")
 
 
 def test_run_writes_every_stage(run_folder):

@@ -29,21 +29,12 @@ from toolchain.fixedpoint.format import Fixed
 from toolchain.pipelines import SCHEMAS
 from toolchain.models import threshold_classifier as tc
 from toolchain.provenance import data_suffix
-from conftest import smoke_recipe
+from conftest import run_fixtures, smoke_recipe
 
 SMOKE = str(smoke_recipe("fruit"))
 
 
-@pytest.fixture
-def run_folder(smoke_runs):
-    """The session's fruit-sorter smoke run: read only."""
-    return smoke_runs("fruit")
-
-
-@pytest.fixture
-def run_copy(smoke_copy):
-    """A copy of it for a test that runs a stage in it."""
-    return smoke_copy("fruit")
+run_folder, run_copy = run_fixtures("fruit")
 
 
 def _intervals(out: Path) -> tc.Intervals:

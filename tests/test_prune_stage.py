@@ -5,7 +5,6 @@ import shutil
 
 import cv2
 import numpy as np
-import pytest
 import torch
 
 from toolchain import recipe as recipes
@@ -15,20 +14,12 @@ from toolchain.models import darknet
 from toolchain.models.darknet_cfg import layer_sections, read_cfg
 from toolchain.pipelines import SCHEMAS
 from toolchain.pipelines.detector_folder import images_of, load_model
-from conftest import smoke_recipe
+from conftest import run_fixtures, smoke_recipe
 
 SMOKE = smoke_recipe("tydet")
 
 
-@pytest.fixture
-def run_folder(smoke_runs):
-    """The session's TYDET smoke run: read only."""
-    return smoke_runs("tydet")
-
-
-@pytest.fixture
-def run_copy(smoke_copy):
-    return smoke_copy("tydet")
+run_folder, run_copy = run_fixtures("tydet")
 
 
 def test_prune_writes_a_smaller_darknet_model_that_opencv_runs_alike(run_folder):
