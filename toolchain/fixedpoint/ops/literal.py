@@ -55,12 +55,3 @@ def each_word(x, one) -> tuple[list, int]:
         events += count
         return word
     return walk(x), events
-
-
-def shape_of(x) -> tuple:
-    """The shape of nested lists (of equal lengths), samples first."""
-    shape = []
-    while isinstance(x, list):
-        shape.append(len(x))
-        x = x[0] if x else None
-    return tuple(shape)

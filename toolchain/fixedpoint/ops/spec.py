@@ -52,7 +52,6 @@ class Cost:
     word_bits: int = 0
     compute_cycles: int = 0
     computes: bool = False                  # False: a pool, upsample or route (memory traffic only)
-    full_size: tuple | None = None          # the (C, H, W) map it computes when it stores a smaller one
 
 
 @dataclass(frozen=True)
