@@ -98,6 +98,12 @@ quantize:                  # dynamic fixed point: a power-of-two exponent per te
   overflow: saturate       # default overflow: saturate or wrap
   tensors: {}              # per-tensor overrides, e.g. {acc1: {overflow: wrap}, address: {rounding: floor}, rom1: {exp: 10}}
 
+qat:                       # fine-tuning of the quantized core in its own arithmetic (toolchain qat), after quantize
+  epochs: 0                # passes over the training split; 0 = none (the 12-bit ROMs lose nothing); 20 at 3-bit ROMs
+  lr: 0.001                # Adam's learning rate on the weights' and biases' real values
+  batch_size: 64           # samples per step
+  checkpoint_every: 1      # epochs between checkpoints (a stopped run resumes from the last)
+
 export:                    # hardware files written into <out>/export/
   layout: blocked          # weight ROMs: blocked (one wide word per input, as the paper) or flat (one word per weight)
   formats: [coe, mem, mif, c, vhdl]   # Xilinx COE, Verilog $readmemh MEM, Intel MIF, C header, VHDL package

@@ -132,6 +132,16 @@ quantize:                  # dynamic fixed point of the deployed model (toolchai
       conv: null           # direct or winograd
       pool: null           # separate or fused
   layers: {}               # overrides of one layer by name, e.g. layer13: {weight_bits: 6} (Darknet's layer index i)
+  search:                  # per-layer word lengths narrowed under a budget (writes quantize/search.yaml)
+    budget: null           # largest accepted drop of deployed val mAP@0.5 from float; null = no search
+    widths: [7, 6, 5, 4]   # word lengths tried below each layer's own, widest first
+    images: 100            # val images each trial is scored on
+
+qat:                       # fine-tuning of the quantized graph in its own arithmetic (toolchain qat), after quantize
+  epochs: 0                # passes over the training split; 0 = none (export writes quantize's graph)
+  lr: 0.0001               # Adam's learning rate on the weights' and biases' real values
+  batch_size: 8            # images per step
+  checkpoint_every: 1      # epochs between checkpoints (a stopped run resumes from the last)
 
 export:                    # files for the accelerator (toolchain export)
   tiles: [8, 8]            # [Tcout, Tcin] of WeightBuffer[Tcout][Tcin][K][K]: weights stored tile by tile, zero-padded

@@ -177,7 +177,7 @@ def in_folder(folder, *args):
 def test_a_shipped_recipe_runs_by_name_from_any_folder_and_writes_only_there(tmp_path):
     before = {path: path.stat().st_mtime_ns for path in SHIPPED[0].parent.rglob("*")}
     code, out, err = in_folder(tmp_path, "validate", "chaincode-mlp")
-    assert code == 0 and out == "ok: chaincode-mlp is a valid chaincode recipe (60 keys)\n", err
+    assert code == 0 and out == "ok: chaincode-mlp is a valid chaincode recipe (64 keys)\n", err
     code, out, err = in_folder(tmp_path, "data", "chaincode-mlp-smoke", "data.scenes.per_class=5", "workers=1")
     assert code == 0 and "data: 20 images in 4 classes at exports/chaincode-mlp-smoke/data/images" in out, err
     assert (tmp_path / "exports" / "chaincode-mlp-smoke" / "data" / "stage.json").is_file()

@@ -12,7 +12,11 @@ from toolchain.recipe import NOT_ADDED, Key, Section
 SCHEMAS = {"toy": Section("a toy pipeline", task=Key(str, "toy", "the family"), train=Section(
     "training", lr=Key(float, 0.1, "learning rate"),
     distill=Key(float, 0.5, "added in a later version; 0 did what the toolchain did before", before=0.0),
-    other=Key(int, 0, "added later without saying what it was before")))}
+    other=Key(int, 0, "added later without saying what it was before"),
+    search=Section("a section added later, each key saying what it was before",
+                   budget=Key(float, None, "null did what the toolchain did before", nullable=True, before=None),
+                   images=Key(int, 100, "any number did the same before", before=100)),
+    loose=Section("a section added later with a key that does not say", steps=Key(int, 1, "no before"))))}
 STAGES = Stages({"train": ("train",)})
 
 
@@ -60,3 +64,16 @@ def test_a_key_added_later_set_otherwise_and_a_changed_key_are_refused(tmp_path)
     with pytest.raises(UserError) as refused:
         STAGES.require(out, load(tmp_path, "train.lr=0.3", "train.distill=0.0"), "train")
     assert "train.lr=0.2, the recipe now says 0.3" in str(refused.value)
+
+
+def test_a_section_added_later_is_no_difference_where_every_key_in_it_is_at_its_before_value(tmp_path):
+    out = older_record(tmp_path, "search", "loose")
+    recipe = load(tmp_path, "train.distill=0.5")
+    with pytest.raises(UserError) as refused:           # loose.steps says nothing of what was before
+        STAGES.require(out, recipe, "train")
+    problems = refused.value.problems
+    assert any("train.loose=null, the recipe now says {\"steps\": 1}" in line for line in problems), problems
+    assert not any("train.search" in line for line in problems), problems
+    with pytest.raises(UserError) as refused:
+        STAGES.require(out, load(tmp_path, "train.search.budget=0.01"), "train")
+    assert any("train.search=null" in line and "0.01" in line for line in refused.value.problems)

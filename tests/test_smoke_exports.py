@@ -7,7 +7,9 @@ replaced: the toolchain version by VERSION, the recipe's path (recipe.yaml says 
 resolved from) by RECIPE, and, where one file lists another's sha256 (manifest.json,
 .written-by-toolchain.json), that sha256 by `sha256:NAME` (the file itself is pinned apart).
 Recorded at 4c85011, before issue 23's refactoring (the same bytes as its baseline runs): what a
-user gets must not change with it.
+user gets must not change with it. Issue 24 added the recipe sections `qat` and
+`quantize.search`: the files that hold the resolved recipe or its keys (recipe.yaml,
+manifest.json, stage.json) were pinned again then, every other file kept its bytes.
 """
 
 import hashlib
@@ -44,8 +46,8 @@ PINNED = {
         "bias2.mem": "8cf1cc3cfe2d65d7", "bias2.mif": "73d6d726c936ca46",
         "chaincode_mlp_smoke_core.h": "ee97949f97d23b29", "chaincode_mlp_smoke_core.v": "a5b79d883f41155c",
         "chaincode_mlp_smoke_core_pkg.vhd": "e0badddeffb05bd6", "chaincode_mlp_smoke_tb.v": "0834ddbde0b0b3b6",
-        "manifest.json": "beab021669265e34", "metrics.json": "8d0fa42496c107b6", "mlp.onnx": "3867857d03ed568b",
-        "recipe.yaml": "06ba51a8ac693145", "rom1.coe": "86a003f76d5dedd8", "rom1.mem": "90824c2eb078fc3b",
+        "manifest.json": "0c8b973aab7ba823", "metrics.json": "8d0fa42496c107b6", "mlp.onnx": "3867857d03ed568b",
+        "recipe.yaml": "a3c284f4c39a54c9", "rom1.coe": "86a003f76d5dedd8", "rom1.mem": "90824c2eb078fc3b",
         "rom1.mif": "b11f3780e22b8c7a", "rom2.coe": "75db9b5e7f24a66e", "rom2.mem": "d019c9145ff2d7a7",
         "rom2.mif": "6f8786d741d34f41", "rom3.coe": "093749377a4d0d3f", "rom3.mem": "48d5be0312b430ad",
         "rom3.mif": "ee5a59b9e54ce137", "vectors_in.mem": "f9ca34e9042e70bf",
@@ -94,8 +96,8 @@ PINNED = {
         "layer8.bias.coe": "c86aab6b12a052ae", "layer8.bias.mem": "39fbe5338624251f",
         "layer8.bias.mif": "984cee4ce708d083", "layer8.weight.coe": "fc559677116a116d",
         "layer8.weight.mem": "aeb220847a3ae55a", "layer8.weight.mif": "5558226500e447b0",
-        "manifest.json": "c97888694ca2168a", "metrics.json": "95c48696795de41d", "model.cfg": "f14c900450cc734d",
-        "recipe.yaml": "7ae3451439397853", "stage.json": "6e8ca2ca7abc644b",
+        "manifest.json": "30ab4b4012774f3e", "metrics.json": "95c48696795de41d", "model.cfg": "f14c900450cc734d",
+        "recipe.yaml": "b5a7c5cc952ac903", "stage.json": "e366828aef75754a",
         "tydet_smoke_accelerator.h": "24a8fcc597cec590", "vectors_in.mem": "f83204fe06fd27c1",
         "vectors_layer15.mem": "dd8253f248eb4d5f", "weights.bin": "cbfa1180cafc2b88",
     },
@@ -139,9 +141,9 @@ PINNED = {
         "layer6.weight.mif": "12f125cf0db720b9", "layer8.bias.coe": "ab4bcd55e37c621c",
         "layer8.bias.mem": "e93c5b8b5fc65ca7", "layer8.bias.mif": "2f13b9c95126cde1",
         "layer8.weight.coe": "c5390eed2ae91d5a", "layer8.weight.mem": "43b53db0a6d98b2e",
-        "layer8.weight.mif": "c9847eac12f2d0b7", "manifest.json": "5207c4a671e69d68",
-        "metrics.json": "b2e8c85760e8aa01", "model.cfg": "c12e98241baca460", "recipe.yaml": "aef025e555060a33",
-        "stage.json": "1e1a6cf05bcc21a7", "vectors_in.mem": "f83204fe06fd27c1",
+        "layer8.weight.mif": "c9847eac12f2d0b7", "manifest.json": "c5b5a82ee1e1d753",
+        "metrics.json": "b2e8c85760e8aa01", "model.cfg": "c12e98241baca460", "recipe.yaml": "574dfbcfb80d3786",
+        "stage.json": "da162dc252b016a9", "vectors_in.mem": "f83204fe06fd27c1",
         "vectors_layer15.mem": "190e87fa666862f8", "vectors_layer22.mem": "9e02b0df657352cc",
         "weights.bin": "9f8eda010789ded4", "yolov3_tiny_smoke_accelerator.h": "4fd96025a11f3fcf",
     },

@@ -28,6 +28,7 @@ COMMANDS = {
     "prune": "detector recipes: head contributions, drop heads, prune channels by the BN layers, fine-tune",
     "eval": "evaluate the trained network on the test split, or on --data DIR",
     "quantize": "dynamic fixed point: the trained network as an integer graph",
+    "qat": "chaincode and detector recipes: fine-tune the quantized graph in its own arithmetic (qat.epochs)",
     "export": "write ROM images (COE/MEM/MIF), C and VHDL headers, ONNX, test vectors, manifest",
     "verify": "run the exported files bit-true on the test split (or --data DIR) and apply the gate",
     "run": "every stage in order, from data to verify",

@@ -2,7 +2,9 @@
 
 The MLP's training plot follows MATLAB's performance plot: train, validation and test loss
 per epoch on a log scale, with the best validation epoch marked. The detector's shows its
-loss terms per epoch and the validation mAP where it was measured; `pr_curves` its
+loss terms per epoch and the validation mAP where it was measured; `qat_curves` the
+fine-tuning in the deployed arithmetic (loss, and the deployed validation figure);
+`word_lengths` the bits the word-length search chose per layer; `pr_curves` its
 precision-recall curves per class; `detection_examples` draws test images with their
 labelled and predicted boxes; `fixed_point_profile` a quantized detector's values per layer
 against the ranges of their formats.
@@ -45,6 +47,51 @@ def training_curves(history: dict, best_epoch: int, loss_name: str, path: Path) 
     ax.set_ylabel(loss_name)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
+    fig.tight_layout()
+    write_with(path, lambda tmp: fig.savefig(tmp, format="png"))
+    plt.close(fig)
+
+
+def qat_curves(history: dict, best_epoch: int, figure: str, path: Path) -> None:
+    """Quantization-aware fine-tuning per epoch: the training loss on the deployed words, and the
+    deployed graph's validation figure, epoch 0 being the quantize stage's graph, the kept one marked."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=100)
+    trained = [(e, v) for e, v in zip(history["epoch"], history["loss"]) if v is not None]
+    if trained:
+        ax.plot(*zip(*trained), color="tab:blue", label="training loss")
+        ax.set_yscale("log")
+    ax.set_xlabel("epoch (0: post-training quantization)")
+    ax.set_ylabel("training loss")
+    ax.grid(True, which="both", alpha=0.3)
+    twin = ax.twinx()
+    twin.plot(history["epoch"], history["val"], "o-", color="tab:green", label=f"validation {figure}")
+    twin.plot([best_epoch], [history["val"][best_epoch]], "o", mfc="none", color="black", ms=10)
+    twin.set_ylabel(f"validation {figure} (deployed)")
+    twin.set_title(f"kept: epoch {best_epoch}, validation {figure} {history['val'][best_epoch]:.4f}")
+    for axis, where in ((ax, "upper left"), (twin, "lower right")):
+        if axis.get_legend_handles_labels()[0]:
+            axis.legend(loc=where)
+    fig.tight_layout()
+    write_with(path, lambda tmp: fig.savefig(tmp, format="png"))
+    plt.close(fig)
+
+
+def word_lengths(rows: list[dict], budget: float, path: Path) -> None:
+    """The word-length search's choice per conv layer: weight and feature-map bits before (the
+    recipe's cascade) and after, with each layer's words on a second axis."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(max(6.4, 0.55 * len(rows) + 2), 4.2), dpi=100)
+    x = np.arange(len(rows))
+    for offset, key, colour, label in ((-0.2, "weight_bits", "tab:blue", "weights"),
+                                       (0.2, "activation_bits", "tab:orange", "feature map")):
+        ax.bar(x + offset, [r["before"][key] for r in rows], 0.38, color=colour, alpha=0.25,
+               label=f"{label}, before")
+        ax.bar(x + offset, [r["after"][key] for r in rows], 0.38, color=colour, label=f"{label}, chosen")
+    ax.set_xticks(x, [r["layer"] for r in rows], rotation=45, ha="right")
+    ax.set_ylabel("word length, bits")
+    ax.set_title(f"word-length search, budget {budget:g} of val mAP@0.5")
+    ax.legend(fontsize=8, loc="upper left", ncol=2)
     fig.tight_layout()
     write_with(path, lambda tmp: fig.savefig(tmp, format="png"))
     plt.close(fig)

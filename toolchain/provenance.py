@@ -168,16 +168,23 @@ def _differences(path: str, old, new, before_of):
 
     A key the record does not have is a difference, unless the schema says it was added later
     (`Key.before`) and the recipe now sets it to the value that does what the toolchain did
-    before it existed. (A whole section added later is always a difference.)
+    before it existed; a section added later is none where that holds for every key in it.
     """
     if isinstance(old, dict) and isinstance(new, dict):
         for key in sorted(set(old) | set(new)):
             sub = f"{path}.{key}"
-            if key not in old and before_of(sub) is not NOT_ADDED and new[key] == before_of(sub):
+            if key not in old and _as_before(sub, new[key], before_of):
                 continue
             yield from _differences(sub, old.get(key), new.get(key), before_of)
     elif old != new:
         yield path, old, new
+
+
+def _as_before(path: str, value, before_of) -> bool:
+    """Whether `value` at `path` (a key or a section added later) does what the toolchain did before it."""
+    if isinstance(value, dict):
+        return bool(value) and all(_as_before(f"{path}.{k}", v, before_of) for k, v in value.items())
+    return before_of(path) is not NOT_ADDED and value == before_of(path)
 
 
 def _short(value, most: int = 60) -> str:

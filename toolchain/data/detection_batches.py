@@ -205,9 +205,14 @@ class DetectionImages(torch.utils.data.Dataset):
 
     def batch(self, indices) -> tuple[torch.Tensor, torch.Tensor]:
         """(images (N, 3, H, W) float [0, 1] channels_last, targets (K, 6)) of `indices`, in that order."""
+        canvas, targets = self.rendered(indices)
+        return _to_tensor(canvas), targets
+
+    def rendered(self, indices) -> tuple[np.ndarray, torch.Tensor]:
+        """(images (N, H, W, 3) uint8, targets (K, 6)): `batch` as bytes, what an integer graph reads."""
         canvas = np.empty((len(indices), self.net_h, self.net_w, 3), np.uint8)
         labels = [self.render(int(i), canvas[k]) for k, i in enumerate(indices)]
-        return _to_tensor(canvas), _targets(labels)
+        return canvas, _targets(labels)
 
 
 def _corner_labels(sample: LabelledImage, box: Letterbox) -> tuple[np.ndarray, np.ndarray]:

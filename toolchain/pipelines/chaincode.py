@@ -4,11 +4,12 @@
     train     pre-process, split 60/20/20, back-propagation, early stopping -> <out>/train/
     eval      the float network on the test split or on --data DIR        -> <out>/eval[-DIR]/
     quantize  dynamic fixed point into the MLP core's integer graph       -> <out>/quantize/
+    qat       its weights fine-tuned through the ROMs, where qat.epochs asks -> <out>/qat/
     export    ROM images, C/VHDL headers, ONNX, test vectors, manifest    -> <out>/export/
     verify    the exported files run bit-true; accuracy and the gate      -> <out>/verify[-DIR]/
     run       all of them in order
 
-quantize, export and verify are the shared deployment stages (`pipelines/deployment.py`);
+quantize, qat, export and verify are the shared deployment stages (`pipelines/deployment.py`);
 `Deployment` below is this family's adapter to them.
 
 Each stage writes its resolved recipe, metrics.json and stage.json (the keys and earlier
@@ -43,6 +44,7 @@ from toolchain.pipelines import family_commands
 from toolchain.train import checkpoint
 from toolchain.train.device import checked_device
 from toolchain.train.classifier import fit, loss_fn
+from toolchain.train.qat import QatTask
 
 __all__ = ["SCHEMA", "COMMANDS"]
 
@@ -50,10 +52,11 @@ __all__ = ["SCHEMA", "COMMANDS"]
 _DATA = ("seed", "data.path", "data.classes", "data.scenes")
 _TRAIN = _DATA + ("data.split", "features", "model", "train")
 _QUANTIZE = _TRAIN + ("hardware", "quantize")
+_QAT = _QUANTIZE + ("qat",)
 STAGES = provenance.Stages({
-    "data": _DATA, "train": _TRAIN, "eval": _TRAIN, "quantize": _QUANTIZE,
-    "export": _QUANTIZE + ("export",), "verify": _QUANTIZE + ("export", "verify", "gate"),
-}, ignored=("train.checkpoint_every",))
+    "data": _DATA, "train": _TRAIN, "eval": _TRAIN, "quantize": _QUANTIZE, "qat": _QAT,
+    "export": _QAT + ("export",), "verify": _QAT + ("export", "verify", "gate"),
+}, ignored=("train.checkpoint_every", "qat.checkpoint_every"))
 
 
 dataset_root = functools.partial(family_commands.dataset_root, rendered="images")
@@ -287,6 +290,40 @@ class Deployment:
                 f"train-split agreement with float {agreement:.4f}")
         return deployment.Quantized(graph, metrics, line)
 
+    def qat_task(self, recipe, out: Path, graph: IntegerGraph):
+        """Cross-entropy on the output accumulators' real values (the ROM sigmoid looked up forward,
+        its slope between neighbouring words back); scored by deployed accuracy on val, then by
+        the deployed words' cross-entropy there (the tie-break where accuracy is already 1)."""
+        classes = graph.meta["classes"]
+        splits = {}
+        for name in ("train", "val", "test"):
+            encoded = encoded_split(recipe, out, classes, name)
+            splits[name] = (encoded.codes[encoded.found], torch.from_numpy(encoded.labels[encoded.found]),
+                            encoded)
+        step = 2.0 ** -graph.tensors["acc2"].format.exp
+        codes, labels, _ = splits["train"]
+        if not len(codes):
+            raise UserError(f"{dataset_root(recipe, out)}: no training image gives codes to fine-tune on")
+
+        def loss(words, targets):
+            return torch.nn.functional.cross_entropy(words["acc2"] * step, targets)
+
+        def score(tuned):
+            x, y, _ = splits["val"]
+            run_ = engine.run(tuned, {"codes": x}, keep=["acc2", "class"])
+            logits = torch.from_numpy(run_.words("acc2").astype(np.float64) * step)
+            return (float((run_.words("class") == y.numpy()).mean()) if len(x) else 0.0,
+                    -float(torch.nn.functional.cross_entropy(logits, y)) if len(x) else 0.0)
+
+        def test(tuned):    # verify's deployed accuracy: a test image without a code vector is a miss
+            x, y, encoded = splits["test"]
+            scored = int(encoded.readable.sum())
+            return float((engine.run(tuned, {"codes": x}).words("class") == y.numpy()).sum() / max(scored, 1))
+
+        return QatTask(count=len(codes), batch=lambda indices, epoch: ({"codes": codes[indices]}, labels[indices]),
+                       until=frozenset({"acc2"}), loss=loss, score=score, figure="accuracy", test=test,
+                       test_inputs=lambda: [{"codes": splits["test"][0]}])
+
     def export(self, recipe, out: Path, graph: IntegerGraph, folder: Path) -> deployment.Exported:
         """ROM images, headers, the float ONNX model, test vectors and the Verilog core."""
         model, saved = load_model(out, recipe)
@@ -385,8 +422,5 @@ def _simulate_rtl(graph: IntegerGraph, export_folder: Path, codes: np.ndarray, e
 
 
 DEPLOYMENT = Deployment()
-quantize, export, verify = (deployment.commands(DEPLOYMENT)[name] for name in ("quantize", "export", "verify"))
-
-
-COMMANDS = family_commands.commands({"data": data, "train": train, "eval": evaluate, "quantize": quantize,
-                                     "export": export, "verify": verify})
+COMMANDS = family_commands.commands({"data": data, "train": train, "eval": evaluate,
+                                     **deployment.commands(DEPLOYMENT)})

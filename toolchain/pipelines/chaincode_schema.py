@@ -15,6 +15,7 @@ from toolchain.hw.mlp_core_tensors import OVERRIDABLE
 from toolchain.hw.rom_layout import LAYOUTS
 from toolchain.features.slope_codes import ENCODINGS
 from toolchain.models.mlp_arch import ACTIVATIONS
+from toolchain.pipelines.qat_schema import qat_section
 from toolchain.recipe import Key, Section, Table
 from toolchain.train.classifier_choices import LOSSES, OPTIMIZERS
 
@@ -151,6 +152,7 @@ SCHEMA = Section(
                               overflow=Key(str, None, "overflow of this tensor", choices=OVERFLOWS, nullable=True),
                               exp=Key(int, None, "fixed exponent instead of the search", nullable=True))),
     ),
+    qat=qat_section(0.001, 64, "A few dozen lift narrow ROM words (3 bits: 0.62 -> 0.99 test accuracy in 5)."),
     export=Section(
         "hardware files",
         layout=Key(str, "blocked", "ROM layout of weight matrices: flat (one word per weight) or blocked "

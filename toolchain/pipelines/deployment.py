@@ -1,14 +1,18 @@
-"""quantize, export and verify: the deployment stages, written once for every network family.
+"""quantize, qat, export and verify: the deployment stages, written once for every network family.
 
     quantize  the trained model (the pruned one where the recipe prunes) in dynamic fixed
               point: the integer graph, calibrated on training data        -> <out>/quantize/
-    export    the graph as the files the hardware loads (memory images, headers, the
-              manifest, test vectors)                                      -> <out>/export/
+    qat       that graph's weights and biases fine-tuned in its own arithmetic
+              (`train/qat.py`), where the recipe asks (qat.epochs)          -> <out>/qat/
+    export    the graph (qat's where the recipe fine-tunes, else quantize's) as the files
+              the hardware loads (memory images, headers, the manifest, test
+              vectors)                                                      -> <out>/export/
     verify    the graph rebuilt from those files alone, run bit-true beside the float
               model on the test split or --data DIR; then the gate        -> <out>/verify[-DIR]/
 
 A family (a pipeline module) plugs in a `Family` adapter: how its model becomes a graph,
-which files it writes beside the hardware files, and how a run of the graph is scored.
+which files it writes beside the hardware files, how a run of the graph is scored, and
+(for a family with trained weights) what one fine-tuning batch is and its loss.
 What is the same for every family is here once: the provenance checks and records, the
 staged export folder (nothing half-written), the manifest and reading the files back, and
 the gate, which compares the delivered figure (accuracy, mAP@0.5, ...) with the float
@@ -21,8 +25,8 @@ import functools
 from pathlib import Path
 from typing import NamedTuple, Protocol
 
-from toolchain import artifacts, gate, provenance
-from toolchain.errors import RunFailure
+from toolchain import artifacts, gate, plots, provenance
+from toolchain.errors import RunFailure, UserError
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.messages import say
 
@@ -31,6 +35,7 @@ class Quantized(NamedTuple):
     graph: IntegerGraph
     metrics: dict
     line: str                   # what the CLI prints after "quantize: "
+    files: dict = {}            # file name -> writer(path): what the family writes beside the graph
 
 
 class Exported(NamedTuple):
@@ -67,6 +72,10 @@ class Family(Protocol):
     def quantize(self, recipe, out: Path) -> Quantized:
         """The model as an integer graph, calibrated."""
 
+    def qat_task(self, recipe, out: Path, graph: IntegerGraph):
+        """What fine-tuning `graph` trains on and is scored by (a `train.qat.QatTask`); only the
+        families with a `qat:` recipe section have it."""
+
     def export(self, recipe, out: Path, graph: IntegerGraph, folder: Path) -> Exported:
         """Write every export file into `folder` (a staging folder) and return the manifest."""
 
@@ -86,15 +95,62 @@ def _required(family: Family, recipe, out: Path, *stages: str, data_dir: Path | 
 def quantize(family: Family, recipe, out: Path) -> str:
     folder = out / "quantize"
     inputs = _required(family, recipe, out)
+    family.stages.writable(folder, "graph.json", "graph.npz")
     result = family.quantize(recipe, out)
     result.graph.save(folder)
+    for name, write in result.files.items():
+        write(folder / name)
     family.stages.record(folder, "quantize", recipe, result.metrics, inputs, ("graph.json", "graph.npz"))
     return f"quantize: {result.line} -> {folder}"
 
 
-def export(family: Family, recipe, out: Path) -> str:
+def fine_tunes(recipe) -> bool:
+    """Whether the recipe fine-tunes the quantized graph (then export writes qat's)."""
+    return bool(getattr(recipe, "qat", None) and recipe.qat.epochs)
+
+
+def qat(family: Family, recipe, out: Path) -> str:
+    from toolchain.train import checkpoint, qat as qat_loop    # torch's training parts, only when fine-tuning
+
+    if not fine_tunes(recipe):
+        raise UserError(f"{recipe.name}: qat.epochs is 0, so there is nothing to fine-tune; set qat.epochs "
+                        f"(for example qat.epochs=5)")
+    folder = out / "qat"
     inputs = _required(family, recipe, out, "quantize")
+    family.stages.writable(folder, "graph.json", "graph.npz", "curves.png")
     graph = IntegerGraph.load(out / "quantize")
+    task = family.qat_task(recipe, out, graph)
+    q = recipe.qat
+    settings = qat_loop.QatSettings(q.epochs, q.lr, q.batch_size, q.checkpoint_every)
+    digest = checkpoint.digest(recipe.seed, q.to_dict(), inputs["quantize"])
+    result = qat_loop.fine_tune(graph, task, settings, recipe.seed, folder / "last.pt", digest)
+    exact = qat_loop.check_exact(result.graph, task)
+    figures = {"quantize": task.test(graph), "qat": task.test(result.graph)}
+    result.graph.save(folder)
+    plots.qat_curves(result.history, result.best_epoch, task.figure, folder / "curves.png")
+    metrics = {"figure": task.figure, "val": {"quantize": result.history["val"][0],
+                                              "qat": result.history["val"][result.best_epoch]},
+               "test": figures, "best_epoch": result.best_epoch, "epochs": q.epochs,
+               "resumed_from": result.resumed_from, "seconds": round(result.seconds, 2),
+               "exponents_refitted": 0, "words_equal_to_training_forward": exact, "history": result.history}
+    family.stages.record(folder, "qat", recipe, metrics, inputs, ("graph.json", "graph.npz"))
+    kept = (f"epoch {result.best_epoch} of {q.epochs}" if result.best_epoch
+            else f"quantize's graph (no epoch of {q.epochs} scored better on validation)")
+    resumed = f", resumed at epoch {result.resumed_from}" if result.resumed_from else ""
+    return (f"qat: test {task.figure} {figures['quantize']:.4f} -> {figures['qat']:.4f}, validation "
+            f"{metrics['val']['quantize']:.4f} -> {metrics['val']['qat']:.4f}; kept {kept}{resumed}; formats "
+            f"unchanged; {exact['samples']} test samples' words equal to the training forward pass -> {folder}")
+
+
+def deployed_stage(recipe) -> str:
+    """The stage whose graph export writes."""
+    return "qat" if fine_tunes(recipe) else "quantize"
+
+
+def export(family: Family, recipe, out: Path) -> str:
+    stage = deployed_stage(recipe)
+    inputs = _required(family, recipe, out, *dict.fromkeys(("quantize", stage)))
+    graph = IntegerGraph.load(out / stage)
     folder = out / "export"
     with artifacts.staged_folder(folder) as tmp:
         result = family.export(recipe, out, graph, tmp)
@@ -123,6 +179,9 @@ def verify(family: Family, recipe, out: Path, data_dir: Path | None = None) -> s
 
 
 def commands(family: Family) -> dict:
-    """The three CLI commands of a family, bound to its adapter."""
-    return {"quantize": functools.partial(quantize, family), "export": functools.partial(export, family),
-            "verify": functools.partial(verify, family)}
+    """The CLI commands of a family, bound to its adapter: quantize, qat where it has a qat task,
+    export and verify."""
+    found = {"quantize": functools.partial(quantize, family)}
+    if hasattr(family, "qat_task"):
+        found["qat"] = functools.partial(qat, family)
+    return found | {"export": functools.partial(export, family), "verify": functools.partial(verify, family)}

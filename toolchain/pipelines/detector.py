@@ -12,11 +12,12 @@
            pruned model if the recipe prunes, on the test split or --data DIR
                                                                          -> <out>/eval[-DIR]/
     quantize  the eval'd model in the accelerator's dynamic fixed point   -> <out>/quantize/
+    qat       that graph fine-tuned in its own arithmetic (qat.epochs)     -> <out>/qat/
     export    weights.bin + index, block-RAM images, C header, vectors     -> <out>/export/
     verify    bit-true mAP from the exported files, SQNR per layer, gate   -> <out>/verify[-DIR]/
-    run    data + train (+ prune) + eval + quantize + export + verify
+    run    data + train (+ prune) + eval + quantize (+ qat) + export + verify
 
-quantize, export and verify are the shared deployment stages (`pipelines/deployment.py`),
+quantize, qat, export and verify are the shared deployment stages (`pipelines/deployment.py`),
 through this family's adapter (`pipelines/detector_deployment.py`).
 
 Every stage of the network reads and writes the one model description: the Darknet cfg
@@ -359,14 +360,10 @@ def evaluate(recipe, out: Path, data_dir: Path | None = None) -> str:
             + (f" ({len(skipped)} skipped)" if skipped else "") + f" -> {folder}")
 
 
-quantize, export, verify = (deployment.commands(DEPLOYMENT)[name] for name in ("quantize", "export", "verify"))
-
-
 def _not_run(recipe) -> tuple:
     """What `run` leaves out: anchors (train fits its own where model.anchors asks), prune unless the recipe prunes."""
     return ("anchors",) + (() if prunes(recipe) else ("prune",))
 
 
 COMMANDS = family_commands.commands({"data": data, "anchors": anchors, "train": train, "prune": prune,
-                                     "eval": evaluate, "quantize": quantize, "export": export, "verify": verify},
-                                    _not_run)
+                                     "eval": evaluate, **deployment.commands(DEPLOYMENT)}, _not_run)

@@ -25,10 +25,12 @@ import numpy as np
 import torch
 
 from toolchain import artifacts, plots
+from toolchain.compress import word_lengths
 from toolchain.errors import UserError
-from toolchain.evaluation.detector import evaluate_images
+from toolchain.evaluation.detector import evaluate_images, truths_in_pixels
 from toolchain.export import hardware_files, test_vectors
 from toolchain.fixedpoint import engine
+from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.fixedpoint.ops import leaky
 from toolchain.hw import accelerator_cost, darknet_accelerator
@@ -39,6 +41,10 @@ from toolchain.models.yolo_postprocess import detections
 from toolchain.pipelines import deployment
 from toolchain.pipelines.detector_folder import (STAGES, dataset_root, evaluation_set, images_of, load_model,
                                                 model_stage, read_split)
+from toolchain.recipe import Node
+from toolchain.train.detector import detector_settings
+from toolchain.train.qat import QatTask
+from toolchain.train.yolo_loss import YoloLoss
 
 PROFILE_VALUES = 1 << 16        # values per layer drawn in the profiling plot
 
@@ -72,17 +78,122 @@ class Deployment:
         model, names = load_model(recipe, out)
         words = calibration_words(recipe, out, model)
         graph, saturated = quantized_graph(model, names, words, recipe.quantize)
+        searched, files = None, {}
+        if recipe.quantize.search.budget is not None:
+            searched, cascade = self._search(recipe, out, model, names, words, graph)
+            graph, saturated = quantized_graph(model, names, words, cascade)
+            files = {"search.yaml": lambda path: artifacts.write_text(path, _search_yaml(recipe, searched)),
+                     "search.png": lambda path: plots.word_lengths(searched["layers"], searched["budget"], path)}
         weights = sum(p.words.size for name, p in graph.params.items() if name.endswith(".weight"))
         layers = layer_formats(graph)
         metrics = {"calibration": {"images": len(words), "saturated": saturated,
                                    "saturated_total": sum(saturated.values())},
-                   "weight_words": int(weights), "layers": layers}
+                   "weight_words": int(weights), "layers": layers, "search": searched}
         d = recipe.quantize.default
         line = (f"{sum(1 for row in layers if 'weight' in row)} conv layers, {weights:,} weight words; default "
                 f"{d.weight_bits}-bit weights, {d.activation_bits}-bit activations, leaky 0.1 as "
                 f"{_slope(graph)}; calibrated on {len(words)} training images, "
                 f"{sum(saturated.values())} saturated words")
-        return deployment.Quantized(graph, metrics, line)
+        if searched:
+            before, after = searched["bits_before"], searched["bits_after"]
+            line += (f"; word-length search ({len(searched['trials'])} trials, val mAP@0.5 {searched['float']:.4f} "
+                     f"float, {searched['deployed']:.4f} deployed): weights {before['weight_bits']:,} -> "
+                     f"{after['weight_bits']:,} bits, maps {before['activation_bits']:,} -> "
+                     f"{after['activation_bits']:,} bits per image")
+        return deployment.Quantized(graph, metrics, line, files)
+
+    def _search(self, recipe, out: Path, model, names, calibration, graph) -> tuple[dict, Node]:
+        """The word-length search on `quantize.search.images` val images (compress/word_lengths.py)."""
+        s, e = recipe.quantize.search, recipe.eval
+        samples = read_split(recipe, dataset_root(recipe, out), "val")
+        if not samples:
+            raise UserError(f"{dataset_root(recipe, out)}: quantize.search scores its trials on the val split, "
+                            f"which has no usable image")
+        images = images_of(recipe, [samples[i] for i in spread(len(samples), s.images)], model)
+        floating = evaluate_images(model, images, names, e.conf, e.nms_iou, e.threshold, recipe.device).report["map50"]
+        truths = truths_in_pixels(images)
+        start, words = {}, {}
+        for row in layer_formats(graph):
+            if "weight" in row:
+                name = darknet_accelerator.layer_name(row["layer"])
+                start[name] = {"weight_bits": Fixed.parse(row["weight"]).bits,
+                               "activation_bits": Fixed.parse(row["format"]).bits}
+                words[name] = {"weight_bits": int(graph.params[f"{name}.weight"].words.size),
+                               "activation_bits": int(np.prod(graph.tensors[row["tensor"]].shape))}
+        given = recipe.quantize.to_dict()
+
+        def cascade(bits) -> Node:
+            layers = {name: {**given["layers"].get(name, {}), **bits[name]} for name in bits}
+            return Node({**given, "layers": {**given["layers"], **layers}})
+
+        def score(bits) -> float:
+            trial, _ = quantized_graph(model, names, calibration, cascade(bits))
+            found, _ = deployed_detections(trial, images, e.conf, e.nms_iou)
+            return evaluate(found, truths, len(names), names, e.threshold)["map50"] or 0.0
+
+        def said(row):
+            say(f"  search: {row['layer']} {row['key']} {row['bits']}: val mAP@0.5 {row['figure']:.4f} "
+                f"({'kept' if row['kept'] else 'over budget'})")
+
+        found = word_lengths.search(start, words, list(s.widths), score, (floating or 0.0) - s.budget, said)
+        rows = [{"layer": name, "weight_words": words[name]["weight_bits"],
+                 "map_words": words[name]["activation_bits"], "before": start[name], "after": found.layers[name]}
+                for name in start]
+        searched = {"budget": s.budget, "images": len(images), "float": floating,
+                    "deployed": score(found.layers), "trials": found.trials, "layers": rows,
+                    "bits_before": word_lengths.memory_bits(start, words),
+                    "bits_after": word_lengths.memory_bits(found.layers, words)}
+        return searched, cascade(found.layers)
+
+    def qat_task(self, recipe, out: Path, graph: IntegerGraph):
+        """The training loss (`YoloLoss`, the train section's box loss) on the heads' real values
+        (words x 2^-exp) of plain letterboxed training images; scored by deployed mAP@0.5 on the
+        val split, as verify scores the test split, then by the loss there."""
+        model, names = load_model(recipe, out)
+        root, e = dataset_root(recipe, out), recipe.eval
+        train_images = images_of(recipe, read_split(recipe, root, "train"), model)
+        val_images = images_of(recipe, read_split(recipe, root, "val"), model)
+        if not len(train_images) or not len(val_images):
+            raise UserError(f"{root}: qat needs training images to fine-tune on and val images to choose the "
+                            f"epoch by ({len(train_images)} and {len(val_images)} here)")
+        settings = detector_settings(recipe.train.to_dict())
+        criterion = YoloLoss(model.yolo_heads, model.net_width, model.net_height, settings.box_loss,
+                             settings.iou_normalizer)
+        steps = [2.0 ** -graph.tensors[name].format.exp for name in graph.outputs]
+        val_truths = truths_in_pixels(val_images)
+        test_set = []           # the test split's images, read when first asked for
+
+        def test_images():
+            if not test_set:
+                test_set.append(images_of(recipe, evaluation_set(recipe, out, names, None)[0], model))
+            return test_set[0]
+
+        def batch(indices, epoch):
+            canvas, targets = train_images.rendered(indices)
+            return {"image": canvas.transpose(0, 3, 1, 2)}, targets
+
+        def loss(words, targets):
+            return criterion([words[name] * step for name, step in zip(graph.outputs, steps)], targets)[0]
+
+        def mean_ap(tuned, images, truths, losses=None):
+            found, _ = deployed_detections(tuned, images, e.conf, e.nms_iou, on_heads=losses)
+            return evaluate(found, truths, len(names), names, e.threshold)["map50"] or 0.0
+
+        def score(tuned):       # mAP, then (where mAPs tie) the loss on the deployed words
+            total = []
+            on_heads = lambda indices, raws: total.append(criterion(raws, val_images.rendered(indices)[1])[0]
+                                                          * len(indices))
+            return mean_ap(tuned, val_images, val_truths, on_heads), -float(sum(total)) / len(val_images)
+
+        def test_inputs():
+            images, step = test_images(), engine.chunk_size(graph)
+            for start in range(0, len(images), step):
+                yield {"image": darknet_accelerator.image_words(images, range(start, min(start + step, len(images))))}
+
+        return QatTask(count=len(train_images), batch=batch, until=frozenset(graph.outputs), loss=loss,
+                       score=score, figure="mAP@0.5",
+                       test=lambda tuned: mean_ap(tuned, test_images(), truths_in_pixels(test_images())),
+                       test_inputs=test_inputs)
 
     def export(self, recipe, out: Path, graph: IntegerGraph, folder: Path) -> deployment.Exported:
         model, names = load_model(recipe, out)
@@ -182,10 +293,11 @@ def quantized_graph(model, names: list[str], calibration: np.ndarray, quantize) 
     return graph, saturated
 
 
-def deployed_detections(graph: IntegerGraph, images, conf: float, nms_iou: float) -> tuple[list, dict]:
+def deployed_detections(graph: IntegerGraph, images, conf: float, nms_iou: float, on_heads=None) -> tuple[list, dict]:
     """The engine's head words for every image, decoded and NMS'd in float; saturations per tensor.
 
-    Images go through in chunks (`engine.chunk_size`), keeping only the heads' words."""
+    Images go through in chunks (`engine.chunk_size`), keeping only the heads' words; each chunk's
+    heads' real values go to `on_heads(indices, raws)` too where it is given."""
     heads = yolo_heads(graph)
     _, net_h, net_w = graph.tensors["image"].shape
     found, saturated = [], {}
@@ -196,6 +308,8 @@ def deployed_detections(graph: IntegerGraph, images, conf: float, nms_iou: float
         raws = [torch.from_numpy(graph.tensors[name].format.to_float(result.words(name))).float()
                 for name in graph.outputs]
         found += detections(raws, heads, net_w, net_h, [images.letterboxes[i] for i in indices], conf, nms_iou)
+        if on_heads is not None:
+            on_heads(indices, raws)
         for name, count in result.saturated.items():
             saturated[name] = saturated.get(name, 0) + count
     return found, saturated
@@ -252,6 +366,19 @@ def layer_formats(graph: IntegerGraph) -> list[dict]:
                       else "separate", **{k: attrs[k] for k in ("u_bits", "v_bits", "m_bits") if k in attrs}}
         rows.append(entry)
     return rows
+
+
+def _search_yaml(recipe, searched: dict) -> str:
+    """The chosen bits as a recipe's `quantize.layers`, to paste or edit (YAML flow maps, one layer a line)."""
+    lines = [f"# quantize.layers chosen by the word-length search of {recipe.name} (quantize.search.budget "
+             f"{searched['budget']}: deployed val mAP@0.5 {searched['deployed']:.4f}, float {searched['float']:.4f},",
+             f"# on {searched['images']} val images). Paste into a recipe's quantize section and set "
+             f"quantize.search.budget: null to quantize with these bits without searching again.",
+             "quantize:", "  layers:"]
+    for row in searched["layers"]:
+        lines.append(f"    {row['layer']}: {{weight_bits: {row['after']['weight_bits']}, "
+                     f"activation_bits: {row['after']['activation_bits']}}}")
+    return "\n".join(lines) + "\n"
 
 
 def _slope(graph: IntegerGraph) -> str:

@@ -15,6 +15,7 @@ from toolchain.fixedpoint.format import OVERFLOWS, ROUNDINGS
 from toolchain.messages import quote
 from toolchain.data.image_folder import DEFAULT_MAX_PIXELS, split_counts
 from toolchain.models.darknet_cfg import MAX_FEATURE_MAP_ELEMENTS, MAX_PARAMETERS
+from toolchain.pipelines.qat_schema import qat_section
 from toolchain.recipe import Key, Section, Table
 from toolchain.train.detector_settings import AMPS, BOX_LOSSES, OPTIMIZERS, SCHEDULES, WARMUPS, DetectorSettings
 
@@ -228,7 +229,18 @@ SCHEMA = Section(
         ),
         layers=Table("overrides of one layer, by name layer<i> (Darknet's layer index i; after its kind)",
                      _formats("overrides of one layer")),
+        search=Section(
+            "per-layer word-length search (compress/word_lengths.py): each conv layer's weight and map word "
+            "lengths narrowed while the deployed val mAP@0.5 stays within `budget` of float; the chosen bits "
+            "become the cascade's layer entries, written to quantize/search.yaml",
+            budget=Key(float, None, "largest accepted drop of deployed val mAP@0.5 from float; null = no search",
+                       nullable=True, low=0.0, high=1.0, before=None),
+            widths=Key(list, [7, 6, 5, 4], "word lengths tried below each layer's own, widest first", of=int,
+                       length=(1, 16), low=2, high=32, before=[7, 6, 5, 4]),
+            images=Key(int, 100, "val images each trial is scored on (spread over the split)", low=1, before=100),
+        ),
     ),
+    qat=qat_section(0.0001, 8, "One or two recover most of what 8-bit heads or 6-bit maps lose."),
     export=Section(
         "files for the accelerator",
         tiles=Key(list, [8, 8], "[Tcout, Tcin]: the weight buffers' output- and input-channel tile "

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Callable
 
 from toolchain.messages import say
+from toolchain.pipelines import deployment
 
 
 def timed(stage, recipe, out: Path) -> str:
@@ -32,9 +33,11 @@ def run_in_order(recipe, out: Path, stages: list, last) -> str:
 def commands(stages: dict, left_out: Callable[..., tuple] = lambda recipe: ()) -> dict:
     """A family's COMMANDS: `stages` (CLI command -> stage, in the order `run` takes them, verify
     last) and `run`, the whole flow: every stage but data where data.path names the user's own
-    data, and but those `left_out(recipe)` names."""
+    data, but qat where the recipe does not fine-tune (qat.epochs 0), and but those
+    `left_out(recipe)` names."""
     def run(recipe, out: Path) -> str:
-        skipped = set(left_out(recipe)) | ({"data"} if recipe.data.path else set())
+        skipped = (set(left_out(recipe)) | ({"data"} if recipe.data.path else set())
+                   | (set() if deployment.fine_tunes(recipe) else {"qat"}))
         return run_in_order(recipe, out, [stage for name, stage in stages.items()
                                           if name != "verify" and name not in skipped], stages["verify"])
 

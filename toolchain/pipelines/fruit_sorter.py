@@ -388,9 +388,8 @@ class Deployment:
         return deployment.Scored(report, suffix, figure, failure, line)
 
 
-DEPLOYMENT = Deployment()
-quantize, export, verify = (deployment.commands(DEPLOYMENT)[name] for name in ("quantize", "export", "verify"))
+DEPLOYMENT = Deployment()      # no qat: the classifier has no trained weights to fine-tune
 
 
-COMMANDS = family_commands.commands({"data": data, "train": train, "eval": evaluate, "quantize": quantize,
-                                     "export": export, "verify": verify})
+COMMANDS = family_commands.commands({"data": data, "train": train, "eval": evaluate,
+                                     **deployment.commands(DEPLOYMENT)})

@@ -15,7 +15,8 @@ its module: the same op on words without rounding or saturation, differentiable)
 straight through the rounding; it is 0 where a parameter or an output word saturated or
 wrapped (a clipped straight-through estimator), since there the deployed word does not move
 with the value. Words are carried in float64 (exact below 2^53, where every kernel of a
-trained network stays).
+trained network stays); the surrogate, which only gives the gradient, runs in float32, half
+the time of float64 in the convolutions (TYDET: 23 against 11 training images a second).
 """
 
 from __future__ import annotations
@@ -26,6 +27,9 @@ import numpy as np
 import torch
 
 from toolchain.fixedpoint.ops.spec import OpSpec
+
+
+SURROGATE = torch.float32      # the dtype of the gradient's path; the words' own is float64
 
 
 class _Exact(torch.autograd.Function):
@@ -73,6 +77,7 @@ def forward(spec: OpSpec, graph, op, args: list[torch.Tensor], params: dict | No
     fmt = trained.tensors[op.output].format
     words = [a.to(torch.float64) for a in args]
     exact, _ = spec.kernel(trained, op, [w.detach() for w in words], fmt)
-    surrogate = spec.surrogate(trained, op, words, word_params)
+    surrogate = spec.surrogate(trained, op, [w.to(SURROGATE) for w in words],
+                               {role: p.to(SURROGATE) for role, p in word_params.items()})
     inside = ((surrogate.detach() >= fmt.min_int - 1) & (surrogate.detach() <= fmt.max_int + 1)).to(torch.float64)
     return _Exact.apply(surrogate, exact.to(torch.float64), inside)
