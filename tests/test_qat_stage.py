@@ -8,6 +8,8 @@ test accuracy to every digit. The same recipe gives the same bytes again; a run 
 after an epoch resumes to the very values of an unstopped one; the kept epoch is the best on
 validation, quantize's own graph included; the user's mistakes are one line, exit 2 (no
 epochs asked for, a family without trained weights, a qat result older than the recipe).
+On the TYDET smoke run, direct and Winograd + fused, export writes qat's graph and verify's
+deployed mAP is qat's test figure.
 """
 
 import json
@@ -177,9 +179,11 @@ tydet_folder, tydet_copy = run_fixtures("tydet")
 
 
 @pytest.mark.slow
-def test_the_detectors_qat_graph_is_what_verify_scores(tydet_copy, capsys):
+@pytest.mark.parametrize("form", [[], ["quantize.default.conv=winograd", "quantize.default.pool=fused"]],
+                         ids=["direct", "winograd-fused"])
+def test_the_detectors_qat_graph_is_what_verify_scores(tydet_copy, capsys, form):
     recipe = smoke_recipe("tydet")
-    tuned = ["qat.epochs=1", "quantize.kinds.head.activation_bits=8"]
+    tuned = ["qat.epochs=1", "quantize.kinds.head.activation_bits=8", *form]
     for command in ("quantize", "qat", "export", "verify"):
         code, out, err = run_cli(capsys, command, recipe, *tuned, "--out", tydet_copy)
         assert code == 0, err
@@ -188,5 +192,6 @@ def test_the_detectors_qat_graph_is_what_verify_scores(tydet_copy, capsys):
     assert len(qat["history"]["loss"]) == 2 and qat["history"]["loss"][1] > 0
     assert metrics(tydet_copy / "verify")["deployed"]["map50"] == qat["test"]["qat"]
     exported, tuned_graph = hardware_files.read(tydet_copy / "export", "bin"), IntegerGraph.load(tydet_copy / "qat")
+    assert any(op.kind == "conv_pool" for op in tuned_graph.ops) == bool(form)
     for name, param in tuned_graph.params.items():
         assert np.array_equal(exported.params[name].words, param.words), name
