@@ -122,7 +122,9 @@ def qat(family: Family, recipe, out: Path) -> str:
     task = family.qat_task(recipe, out, graph)
     q = recipe.qat
     settings = qat_loop.QatSettings(q.epochs, q.lr, q.batch_size, q.checkpoint_every)
-    digest = checkpoint.digest(recipe.seed, q.to_dict(), inputs["quantize"])
+    # what decides the run (a checkpoint of other settings is not resumed): the graph, seed, qat, scoring
+    digest = checkpoint.digest(recipe.seed, {k: v for k, v in q.to_dict().items() if k != "checkpoint_every"},
+                               inputs["quantize"], recipe.to_dict().get("eval"))
     result = qat_loop.fine_tune(graph, task, settings, recipe.seed, folder / "last.pt", digest)
     exact = qat_loop.check_exact(result.graph, task)
     figures = {"quantize": task.test(graph), "qat": task.test(result.graph)}
