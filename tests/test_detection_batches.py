@@ -237,3 +237,17 @@ def test_mosaic_draws_other_images_per_epoch(tmp_path):
         mixed.set_epoch(epoch)
         classes |= {tuple(sorted(set(mixed[0][1][:, 0].astype(int))))}
     assert len(classes) > 1 and any(len(c) > 1 for c in classes)      # image 0 meets other images
+
+
+def test_an_integer_graphs_words_are_the_letterbox_the_float_model_reads(tmp_path):
+    from toolchain.hw.darknet_accelerator import image_words
+
+    # images of two other shapes than the network's square: each padded with grey to 96 x 96
+    samples = [rectangle_sample(tmp_path), rectangle_sample(tmp_path, "tall.png", 90, 160, (20, 30, 60, 100))]
+    data = DetectionImages(samples, 96, 96)
+    words = image_words(data, [0, 1])
+    floats, _ = data.batch([0, 1])
+    assert words.shape == (2, 3, 96, 96) and words.dtype == np.uint8
+    assert np.array_equal(words, (floats * 255).round().numpy().astype(np.uint8))
+    assert words[0, :, 0, 0].tolist() == [GREY] * 3 and words[1, :, 0, 0].tolist() == [GREY] * 3
+    assert np.array_equal(words[0].transpose(1, 2, 0), data[0][0])

@@ -20,12 +20,12 @@ import torch
 from conftest import error_lines, random_core, run_cli, run_fixtures, smoke_recipe
 
 from toolchain import recipe as recipes
-from toolchain.errors import RunFailure
+from toolchain.errors import RunFailure, UserError
 from toolchain.export import hardware_files
 from toolchain.fixedpoint import engine, graph_training
 from toolchain.fixedpoint.graph import IntegerGraph
-from toolchain.pipelines import SCHEMAS, family_commands, pipeline
-from toolchain.train import qat as qat_loop
+from toolchain.pipelines import SCHEMAS, deployment, family_commands, pipeline
+from toolchain.train import checkpoint, qat as qat_loop
 
 run_folder, run_copy = run_fixtures("chaincode")
 # 3-bit ROM words, 20 short epochs (120 training images); the gate is not what is tested here
@@ -112,6 +112,15 @@ def test_run_takes_qat_between_quantize_and_export_only_where_the_recipe_fine_tu
     assert taken == ["data", "train", "quantize", "qat", "export", "verify"]
 
 
+def test_a_checkpoint_is_resumed_across_checkpoint_every_and_not_across_other_qat_settings():
+    load = lambda *keys: recipes.load(smoke_recipe("chaincode"), ["qat.epochs=5", *keys], SCHEMAS)
+    digest = deployment.qat_digest(load(), "f" * 16)
+    assert deployment.qat_digest(load("qat.checkpoint_every=3"), "f" * 16) == digest
+    for other in (["qat.lr=0.01"], ["qat.epochs=6"], ["qat.batch_size=8"], ["seed=1"]):
+        assert deployment.qat_digest(load(*other), "f" * 16) != digest, other
+    assert deployment.qat_digest(load(), "e" * 16) != digest          # another quantize result
+
+
 # ---- the loop itself, on a random MLP core --------------------------------------------------
 
 def core_task(graph, rng):
@@ -153,6 +162,26 @@ def test_a_stopped_fine_tuning_resumes_to_the_values_of_one_never_stopped(tmp_pa
     assert resumed.history == whole.history and resumed.best_epoch == whole.best_epoch
     for name in ("rom1", "bias1", "rom2", "bias2"):
         assert np.array_equal(resumed.graph.params[name].words, whole.graph.params[name].words), name
+
+
+def test_a_damaged_checkpoint_is_one_line_saying_to_delete_it(tmp_path):
+    graph = random_core(np.random.default_rng(11))
+    settings = qat_loop.QatSettings(epochs=3, lr=0.05, batch_size=16, checkpoint_every=1)
+    task, _ = core_task(graph, np.random.default_rng(1))
+    qat_loop.fine_tune(graph, task, settings, 5, tmp_path / "c.pt", "d")
+    saved = torch.load(tmp_path / "c.pt", weights_only=True)
+    saved["finished"], saved["epoch"], saved["best_epoch"] = False, 1, 0     # as if stopped after epoch 1 ...
+    saved["history"] = {name: values[:2] for name, values in saved["history"].items()}
+    good = dict(saved)
+    saved["values"] = {**saved["values"], "rom1": saved["values"]["rom1"][:1]}     # ... with a cut tensor
+    checkpoint.save(tmp_path / "c.pt", saved)             # as the toolchain writes one (so it owns it)
+    with pytest.raises(UserError) as refused:
+        qat_loop.fine_tune(graph, task, settings, 5, tmp_path / "c.pt", "d")
+    line = str(refused.value)
+    assert line.startswith(f"{tmp_path / 'c.pt'}: not a usable checkpoint of this run (values['rom1'] is ")
+    assert line.endswith("; delete it to start afresh") and "\n" not in line
+    checkpoint.save(tmp_path / "c.pt", good)               # the same file whole resumes
+    assert qat_loop.fine_tune(graph, task, settings, 5, tmp_path / "c.pt", "d").resumed_from == 1
 
 
 def test_the_kept_graph_is_the_best_on_validation_with_quantizes_own_graph_taking_part(tmp_path):

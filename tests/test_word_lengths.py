@@ -46,17 +46,26 @@ def test_the_greedy_search_keeps_the_widths_worked_out_by_hand():
 def test_the_searched_cascade_is_a_recipe_section_that_gives_the_same_graph(run_copy, capsys):
     recipe = smoke_recipe("tydet")
     search = ["quantize.search.budget=0.5", "quantize.search.widths=[6,4]", "quantize.search.images=4"]
-    code, out, err = run_cli(capsys, "quantize", recipe, *search, "--out", run_copy)
+    own = ["quantize.layers.layer0.rounding=floor", "quantize.layers.layer2.bias_bits=12",
+           "quantize.layers.layer5.activation_bits=6"]              # the recipe's own entries stay in the cascade
+    code, out, err = run_cli(capsys, "quantize", recipe, *search, *own, "--out", run_copy)
     assert code == 0, err
     searched = json.loads((run_copy / "quantize" / "metrics.json").read_text())["search"]
     graph = (run_copy / "quantize" / "graph.npz").read_bytes()
     assert searched["bits_after"]["weight_bits"] < searched["bits_before"]["weight_bits"]
-    assert all(row["figure"] >= searched["float"] - 0.5 for row in searched["trials"] if row["kept"])
+    # each quantity's widths were tried narrowest last, and none after its first that failed
+    tried = {}
+    for row in searched["trials"]:
+        earlier = tried.setdefault((row["layer"], row["key"]), [])
+        assert not earlier or (earlier[-1]["kept"] and earlier[-1]["bits"] > row["bits"]), row
+        earlier.append(row)
     layers = yaml.safe_load((run_copy / "quantize" / "search.yaml").read_text())["quantize"]["layers"]
-    assert sorted(layers) == sorted(row["layer"] for row in searched["layers"])
+    assert set(layers) == {row["layer"] for row in searched["layers"]} | {"layer5"}
+    assert layers["layer0"]["rounding"] == "floor" and layers["layer2"]["bias_bits"] == 12
     assert (run_copy / "quantize" / "search.png").stat().st_size > 0
 
     pasted = [f"quantize.layers.{name}.{key}={bits}" for name, entry in layers.items() for key, bits in entry.items()]
     code, out, err = run_cli(capsys, "quantize", recipe, *pasted, "--out", run_copy)
     assert code == 0, err
     assert (run_copy / "quantize" / "graph.npz").read_bytes() == graph
+    assert not (run_copy / "quantize" / "search.yaml").exists()     # an earlier search's, for another graph

@@ -79,7 +79,7 @@ def qat_curves(history: dict, best_epoch: int, figure: str, path: Path) -> None:
 
 def word_lengths(rows: list[dict], budget: float, path: Path) -> None:
     """The word-length search's choice per conv layer: weight and feature-map bits before (the
-    recipe's cascade) and after, with each layer's words on a second axis."""
+    recipe's cascade, pale) and after."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(max(6.4, 0.55 * len(rows) + 2), 4.2), dpi=100)
     x = np.arange(len(rows))

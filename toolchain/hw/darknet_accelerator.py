@@ -270,8 +270,9 @@ def build_graph(model: DarknetModel, calibration: np.ndarray, quantize) -> tuple
 
 
 def image_words(images, indices) -> np.ndarray:
-    """(N, C, H, W) uint8 bytes of letterboxed images (`data.detection_batches.DetectionImages`):
-    the input words as they are (a copy in int64 would be 8 times the memory), in the images'
-    own H, W, C memory order. The engine keeps that channels-last layout through the network,
-    where PyTorch's CPU convolutions run about twice as fast (the words are the same)."""
-    return np.stack([images.images[i] for i in indices]).transpose(0, 3, 1, 2)
+    """(N, C, H, W) uint8 bytes of letterboxed images (`data.detection_batches.DetectionImages`,
+    the resized image on grey at the network size, as the float model reads it): the input
+    words as they are (a copy in int64 would be 8 times the memory), in H, W, C memory order.
+    The engine keeps that channels-last layout through the network, where PyTorch's CPU
+    convolutions run about twice as fast (the words are the same)."""
+    return images.rendered(indices)[0].transpose(0, 3, 1, 2)

@@ -299,30 +299,29 @@ class Deployment:
         for name in ("train", "val", "test"):
             encoded = encoded_split(recipe, out, classes, name)
             splits[name] = (encoded.codes[encoded.found], torch.from_numpy(encoded.labels[encoded.found]),
-                            encoded)
-        step = 2.0 ** -graph.tensors["acc2"].format.exp
+                            int(encoded.readable.sum()))
+        for name, (codes, _, _) in splits.items():
+            if name != "test" and not len(codes):
+                raise UserError(f"{dataset_root(recipe, out)}: no {name} image gives a code vector, and qat needs "
+                                f"{'training samples to fine-tune on' if name == 'train' else 'val samples to choose its epoch by'}")
+        step = graph.tensors["acc2"].format.step
         codes, labels, _ = splits["train"]
-        if not len(codes):
-            raise UserError(f"{dataset_root(recipe, out)}: no training image gives codes to fine-tune on")
 
         def loss(words, targets):
             return torch.nn.functional.cross_entropy(words["acc2"] * step, targets)
 
-        def score(tuned):
-            x, y, _ = splits["val"]
-            run_ = engine.run(tuned, {"codes": x}, keep=["acc2", "class"])
-            logits = torch.from_numpy(run_.words("acc2").astype(np.float64) * step)
-            return (float((run_.words("class") == y.numpy()).mean()) if len(x) else 0.0,
-                    -float(torch.nn.functional.cross_entropy(logits, y)) if len(x) else 0.0)
-
-        def test(tuned):    # verify's deployed accuracy: a test image without a code vector is a miss
-            x, y, encoded = splits["test"]
-            scored = int(encoded.readable.sum())
+        def accuracy(tuned, split):     # as verify counts it: an image without a code vector is a miss
+            x, y, scored = splits[split]
             return float((engine.run(tuned, {"codes": x}).words("class") == y.numpy()).sum() / max(scored, 1))
 
+        def score(tuned):
+            x, y, _ = splits["val"]
+            logits = torch.from_numpy(engine.run(tuned, {"codes": x}, keep=["acc2"]).words("acc2") * step)
+            return accuracy(tuned, "val"), -float(torch.nn.functional.cross_entropy(logits, y))
+
         return QatTask(count=len(codes), batch=lambda indices, epoch: ({"codes": codes[indices]}, labels[indices]),
-                       until=frozenset({"acc2"}), loss=loss, score=score, figure="accuracy", test=test,
-                       test_inputs=lambda: [{"codes": splits["test"][0]}])
+                       until=frozenset({"acc2"}), loss=loss, score=score, figure="accuracy",
+                       test=lambda tuned: accuracy(tuned, "test"), test_inputs=lambda: [{"codes": splits["test"][0]}])
 
     def export(self, recipe, out: Path, graph: IntegerGraph, folder: Path) -> deployment.Exported:
         """ROM images, headers, the float ONNX model, test vectors and the Verilog core."""

@@ -152,7 +152,7 @@ SCHEMA = Section(
                               overflow=Key(str, None, "overflow of this tensor", choices=OVERFLOWS, nullable=True),
                               exp=Key(int, None, "fixed exponent instead of the search", nullable=True))),
     ),
-    qat=qat_section(0.001, 64, "A few dozen lift narrow ROM words (3 bits: 0.62 -> 0.99 test accuracy in 5)."),
+    qat=qat_section(0.001, 64, "20 lift 3-bit ROM words from 0.62 to 0.996 test accuracy."),
     export=Section(
         "hardware files",
         layout=Key(str, "blocked", "ROM layout of weight matrices: flat (one word per weight) or blocked "

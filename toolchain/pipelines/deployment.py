@@ -29,6 +29,7 @@ from toolchain import artifacts, gate, plots, provenance
 from toolchain.errors import RunFailure, UserError
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.messages import say
+from toolchain.train import checkpoint, qat as qat_loop
 
 
 class Quantized(NamedTuple):
@@ -70,7 +71,8 @@ class Family(Protocol):
         """The stage whose model is deployed: train, or prune where the recipe prunes."""
 
     def quantize(self, recipe, out: Path) -> Quantized:
-        """The model as an integer graph, calibrated."""
+        """The model as an integer graph, calibrated (and the `Quantized.files` beside it, of the
+        adapter's `quantize_files` where it has any: those an earlier run left are removed)."""
 
     def qat_task(self, recipe, out: Path, graph: IntegerGraph):
         """What fine-tuning `graph` trains on and is scored by (a `train.qat.QatTask`); only the
@@ -97,9 +99,13 @@ def quantize(family: Family, recipe, out: Path) -> str:
     inputs = _required(family, recipe, out)
     family.stages.writable(folder, "graph.json", "graph.npz")
     result = family.quantize(recipe, out)
+    family.stages.writable(folder, *result.files)        # before anything is replaced
     result.graph.save(folder)
     for name, write in result.files.items():
         write(folder / name)
+    for name in set(getattr(family, "quantize_files", ())) - set(result.files):
+        if (folder / name).is_file() and artifacts.owned(folder / name):
+            (folder / name).unlink()         # an earlier run's, which would describe another graph
     family.stages.record(folder, "quantize", recipe, result.metrics, inputs, ("graph.json", "graph.npz"))
     return f"quantize: {result.line} -> {folder}"
 
@@ -110,8 +116,6 @@ def fine_tunes(recipe) -> bool:
 
 
 def qat(family: Family, recipe, out: Path) -> str:
-    from toolchain.train import checkpoint, qat as qat_loop    # torch's training parts, only when fine-tuning
-
     if not fine_tunes(recipe):
         raise UserError(f"{recipe.name}: qat.epochs is 0, so there is nothing to fine-tune; set qat.epochs "
                         f"(for example qat.epochs=5)")
@@ -122,10 +126,8 @@ def qat(family: Family, recipe, out: Path) -> str:
     task = family.qat_task(recipe, out, graph)
     q = recipe.qat
     settings = qat_loop.QatSettings(q.epochs, q.lr, q.batch_size, q.checkpoint_every)
-    # what decides the run (a checkpoint of other settings is not resumed): the graph, seed, qat, scoring
-    digest = checkpoint.digest(recipe.seed, {k: v for k, v in q.to_dict().items() if k != "checkpoint_every"},
-                               inputs["quantize"], recipe.to_dict().get("eval"))
-    result = qat_loop.fine_tune(graph, task, settings, recipe.seed, folder / "last.pt", digest)
+    result = qat_loop.fine_tune(graph, task, settings, recipe.seed, folder / "last.pt",
+                                qat_digest(recipe, inputs["quantize"]))
     exact = qat_loop.check_exact(result.graph, task)
     figures = {"quantize": task.test(graph), "qat": task.test(result.graph)}
     result.graph.save(folder)
@@ -134,14 +136,31 @@ def qat(family: Family, recipe, out: Path) -> str:
                                               "qat": result.history["val"][result.best_epoch]},
                "test": figures, "best_epoch": result.best_epoch, "epochs": q.epochs,
                "resumed_from": result.resumed_from, "seconds": round(result.seconds, 2),
-               "exponents_refitted": 0, "words_equal_to_training_forward": exact, "history": result.history}
+               "formats_changed": _formats_changed(graph, result.graph), "words_equal_to_training_forward": exact,
+               "history": result.history}
     family.stages.record(folder, "qat", recipe, metrics, inputs, ("graph.json", "graph.npz"))
     kept = (f"epoch {result.best_epoch} of {q.epochs}" if result.best_epoch
             else f"quantize's graph (no epoch of {q.epochs} scored better on validation)")
     resumed = f", resumed at epoch {result.resumed_from}" if result.resumed_from else ""
+    changed = metrics["formats_changed"]
+    formats = f"formats of {', '.join(changed)} changed" if changed else "formats unchanged"
     return (f"qat: test {task.figure} {figures['quantize']:.4f} -> {figures['qat']:.4f}, validation "
-            f"{metrics['val']['quantize']:.4f} -> {metrics['val']['qat']:.4f}; kept {kept}{resumed}; formats "
-            f"unchanged; {exact['samples']} test samples' words equal to the training forward pass -> {folder}")
+            f"{metrics['val']['quantize']:.4f} -> {metrics['val']['qat']:.4f}; kept {kept}{resumed}; {formats}; "
+            f"{exact['samples']} test samples' words equal to the training forward pass -> {folder}")
+
+
+def qat_digest(recipe, quantized: str) -> str:
+    """What decides a qat run, so that a checkpoint of other settings is not resumed: the graph
+    (`quantized`, quantize's fingerprint, whose record holds the keys it was made from), the seed
+    and the qat keys but checkpoint_every."""
+    return checkpoint.digest(recipe.seed, {k: v for k, v in recipe.qat.to_dict().items() if k != "checkpoint_every"},
+                             quantized)
+
+
+def _formats_changed(before: IntegerGraph, after: IntegerGraph) -> list[str]:
+    """The tensors and params whose format fine-tuning changed: none, since it never re-fits one."""
+    return sorted(name for group in ("tensors", "params") for name, item in getattr(before, group).items()
+                  if str(getattr(after, group)[name].format) != str(item.format))
 
 
 def deployed_stage(recipe) -> str:

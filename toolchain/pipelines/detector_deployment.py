@@ -70,6 +70,7 @@ class Deployment:
     """The YOLO detector's adapter (see the module text)."""
 
     stages = STAGES
+    quantize_files = ("search.yaml", "search.png")      # where quantize.search runs
 
     def model_stage(self, recipe) -> str:
         return model_stage(recipe)
@@ -82,7 +83,7 @@ class Deployment:
         if recipe.quantize.search.budget is not None:
             searched, cascade = self._search(recipe, out, model, names, words, graph)
             graph, saturated = quantized_graph(model, names, words, cascade)
-            files = {"search.yaml": lambda path: artifacts.write_text(path, _search_yaml(recipe, searched)),
+            files = {"search.yaml": lambda path: artifacts.write_text(path, _search_yaml(recipe, searched, cascade)),
                      "search.png": lambda path: plots.word_lengths(searched["layers"], searched["budget"], path)}
         weights = sum(p.words.size for name, p in graph.params.items() if name.endswith(".weight"))
         layers = layer_formats(graph)
@@ -159,7 +160,7 @@ class Deployment:
         settings = detector_settings(recipe.train.to_dict())
         criterion = YoloLoss(model.yolo_heads, model.net_width, model.net_height, settings.box_loss,
                              settings.iou_normalizer)
-        steps = [2.0 ** -graph.tensors[name].format.exp for name in graph.outputs]
+        steps = [graph.tensors[name].format.step for name in graph.outputs]
         val_truths = truths_in_pixels(val_images)
         test_set = []           # the test split's images, read when first asked for
 
@@ -169,8 +170,8 @@ class Deployment:
             return test_set[0]
 
         def batch(indices, epoch):
-            canvas, targets = train_images.rendered(indices)
-            return {"image": canvas.transpose(0, 3, 1, 2)}, targets
+            return ({"image": darknet_accelerator.image_words(train_images, indices)},
+                    train_images.rendered(indices)[1])
 
         def loss(words, targets):
             return criterion([words[name] * step for name, step in zip(graph.outputs, steps)], targets)[0]
@@ -368,16 +369,17 @@ def layer_formats(graph: IntegerGraph) -> list[dict]:
     return rows
 
 
-def _search_yaml(recipe, searched: dict) -> str:
-    """The chosen bits as a recipe's `quantize.layers`, to paste or edit (YAML flow maps, one layer a line)."""
+def _search_yaml(recipe, searched: dict, cascade: Node) -> str:
+    """The searched cascade's `quantize.layers` (the recipe's own entries with the chosen bits), to
+    paste or edit: YAML flow maps, one layer a line, the keys set."""
     lines = [f"# quantize.layers chosen by the word-length search of {recipe.name} (quantize.search.budget "
              f"{searched['budget']}: deployed val mAP@0.5 {searched['deployed']:.4f}, float {searched['float']:.4f},",
              f"# on {searched['images']} val images). Paste into a recipe's quantize section and set "
              f"quantize.search.budget: null to quantize with these bits without searching again.",
              "quantize:", "  layers:"]
-    for row in searched["layers"]:
-        lines.append(f"    {row['layer']}: {{weight_bits: {row['after']['weight_bits']}, "
-                     f"activation_bits: {row['after']['activation_bits']}}}")
+    for name, entry in cascade.layers.to_dict().items():
+        keys = ", ".join(f"{key}: {value}" for key, value in entry.items() if value is not None)
+        lines.append(f"    {name}: {{{keys}}}")
     return "\n".join(lines) + "\n"
 
 

@@ -25,9 +25,8 @@ _TRAIN = ("seed", "data", "model", "train")
 # prune's head table (and so auto_drop_below's choice) is scored with the eval settings.
 _PRUNE = _TRAIN + ("prune", "eval.conf", "eval.nms_iou", "eval.threshold")
 _QUANTIZE = _PRUNE + ("quantize",)
-# qat scores its validation split as verify scores the test split (the eval settings).
 STAGES = provenance.Stages({"data": ("seed", "data"), "train": _TRAIN, "prune": _PRUNE, "eval": _PRUNE + ("eval",),
-                            "quantize": _QUANTIZE, "qat": _QUANTIZE + ("qat", "eval"),
+                            "quantize": _QUANTIZE, "qat": _QUANTIZE + ("qat",),
                             "export": _QUANTIZE + ("qat", "export"),
                             "verify": _QUANTIZE + ("qat", "export", "verify", "gate", "eval"),
                             "anchors": ("seed", "data", "model.cfg", "model.size")},

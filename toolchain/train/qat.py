@@ -16,7 +16,8 @@ re-fitted: a trained value that leaves its format's range saturates as it would 
 deployed (and its gradient stops there, the clipped straight-through estimator).
 
 Checkpoints (`checkpoint.save`) hold the values, the optimizer, the best values and the
-history; Ctrl-C is taken at the next epoch boundary, as in the other training loops.
+history; Ctrl-C is taken at the next epoch boundary (a second one stops at once, saving
+nothing more), and the same command resumes.
 """
 
 from __future__ import annotations
@@ -66,7 +67,6 @@ class QatResult:
     graph: IntegerGraph
     history: dict                 # per epoch 0..N: epoch, mean training loss (None at 0), validation figure
     best_epoch: int               # 0: no epoch scored better on validation than the quantize stage's graph
-    best_score: tuple
     resumed_from: int | None
     seconds: float                # this call's wall time (a resumed run's earlier epochs not counted)
 
@@ -75,7 +75,6 @@ def fine_tune(graph: IntegerGraph, task: QatTask, settings: QatSettings, seed: i
               run_digest: str) -> QatResult:
     """The graph whose trained parameters scored best on validation (see the module text)."""
     started = time.perf_counter()
-    torch.manual_seed(seed)
     values = graph_training.trainable_values(graph)
     optimizer = torch.optim.Adam(list(values.values()), lr=settings.lr)
     saved = checkpoint.resumable(checkpoint_path, run_digest, lambda s: _expect(s, values, optimizer, settings))
@@ -139,7 +138,7 @@ def fine_tune(graph: IntegerGraph, task: QatTask, settings: QatSettings, seed: i
         bar.close()
     save(settings.epochs, True)
     tuned = graph_training.with_values(graph, best["values"])
-    return QatResult(tuned, history, best["epoch"], best["score"], None if saved is None else start,
+    return QatResult(tuned, history, best["epoch"], None if saved is None else start,
                      time.perf_counter() - started)
 
 
