@@ -53,8 +53,9 @@ def test_qat_wins_back_narrow_rom_words_and_verify_reports_its_figure_exactly(ru
     # the exported graph is qat's, not quantize's
     tuned = IntegerGraph.load(run_copy / "qat")
     assert not np.array_equal(tuned.params["rom1"].words, IntegerGraph.load(run_copy / "quantize").params["rom1"].words)
-    manifest = json.loads((run_copy / "export" / "manifest.json").read_text())
-    assert manifest["roms"]["rom1"]["format"] == str(tuned.params["rom1"].format)
+    exported = hardware_files.read(run_copy / "export", "coe")
+    for name in ("rom1", "bias1", "rom2", "bias2"):
+        assert np.array_equal(exported.params[name].words, tuned.params[name].words), name
 
     # its words on the test split are those of the fine-tuning forward pass, checked here again
     loaded = recipes.load(recipe, NARROW, SCHEMAS)

@@ -71,8 +71,9 @@ class Family(Protocol):
         """The stage whose model is deployed: train, or prune where the recipe prunes."""
 
     def quantize(self, recipe, out: Path) -> Quantized:
-        """The model as an integer graph, calibrated (and the `Quantized.files` beside it, of the
-        adapter's `quantize_files` where it has any: those an earlier run left are removed)."""
+        """The model as an integer graph, calibrated (and the `Quantized.files` beside it, named in
+        the adapter's `quantize_files` where it has any: checked replaceable before the stage
+        starts, and those an earlier run left and this one did not write removed)."""
 
     def qat_task(self, recipe, out: Path, graph: IntegerGraph):
         """What fine-tuning `graph` trains on and is scored by (a `train.qat.QatTask`); only the
@@ -97,9 +98,8 @@ def _required(family: Family, recipe, out: Path, *stages: str, data_dir: Path | 
 def quantize(family: Family, recipe, out: Path) -> str:
     folder = out / "quantize"
     inputs = _required(family, recipe, out)
-    family.stages.writable(folder, "graph.json", "graph.npz")
+    family.stages.writable(folder, "graph.json", "graph.npz", *getattr(family, "quantize_files", ()))
     result = family.quantize(recipe, out)
-    family.stages.writable(folder, *result.files)        # before anything is replaced
     result.graph.save(folder)
     for name, write in result.files.items():
         write(folder / name)

@@ -18,6 +18,7 @@ the float decode of the engine's head words.
 
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 
@@ -30,7 +31,6 @@ from toolchain.errors import UserError
 from toolchain.evaluation.detector import evaluate_images, truths_in_pixels
 from toolchain.export import hardware_files, test_vectors
 from toolchain.fixedpoint import engine
-from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.fixedpoint.ops import leaky
 from toolchain.hw import accelerator_cost, darknet_accelerator
@@ -117,10 +117,9 @@ class Deployment:
         for row in layer_formats(graph):
             if "weight" in row:
                 name = darknet_accelerator.layer_name(row["layer"])
-                start[name] = {"weight_bits": Fixed.parse(row["weight"]).bits,
-                               "activation_bits": Fixed.parse(row["format"]).bits}
-                words[name] = {"weight_bits": int(graph.params[f"{name}.weight"].words.size),
-                               "activation_bits": int(np.prod(graph.tensors[row["tensor"]].shape))}
+                weight, output = graph.params[f"{name}.weight"], graph.tensors[row["tensor"]]
+                start[name] = {"weight_bits": weight.format.bits, "activation_bits": output.format.bits}
+                words[name] = {"weight_bits": int(weight.words.size), "activation_bits": int(np.prod(output.shape))}
         given = recipe.quantize.to_dict()
 
         def cascade(bits) -> Node:
@@ -162,12 +161,10 @@ class Deployment:
                              settings.iou_normalizer)
         steps = [graph.tensors[name].format.step for name in graph.outputs]
         val_truths = truths_in_pixels(val_images)
-        test_set = []           # the test split's images, read when first asked for
 
+        @functools.cache            # the test split's images, read when first asked for
         def test_images():
-            if not test_set:
-                test_set.append(images_of(recipe, evaluation_set(recipe, out, names, None)[0], model))
-            return test_set[0]
+            return images_of(recipe, evaluation_set(recipe, out, names, None)[0], model)
 
         def batch(indices, epoch):
             return ({"image": darknet_accelerator.image_words(train_images, indices)},

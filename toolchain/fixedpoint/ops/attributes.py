@@ -69,6 +69,16 @@ def words_kept(op, input_formats, out, route: bool = False) -> str | None:
     return None
 
 
+def kept_input(graph, op, args, out):
+    """The one input of an op that moves words unchanged (a pool, an upsample), its format
+    checked against the output's (`words_kept`; a ValueError where it differs)."""
+    problem = words_kept(op, [graph.tensors[op.inputs[0]].format], out)
+    if problem:
+        raise ValueError(problem)
+    (x,) = args
+    return x
+
+
 def checked(graph, op, output_shape, format_problem=None) -> str | None:
     """An op's check from its shape rule and its format rule (on input formats, output format)."""
     try:

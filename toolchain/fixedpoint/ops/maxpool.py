@@ -34,10 +34,7 @@ def check(graph, op) -> str | None:
 
 
 def kernel(graph, op, args, fmt):
-    (x,) = args
-    problem = attributes.words_kept(op, [graph.tensors[op.inputs[0]].format], fmt)
-    if problem:
-        raise ValueError(problem)
+    x = attributes.kept_input(graph, op, args, fmt)
     size, stride = int(op.attrs["size"]), int(op.attrs["stride"])
     top, left, bottom, right = attributes.pad(op, below=size)
     if x.is_floating_point():

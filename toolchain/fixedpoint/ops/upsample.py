@@ -23,10 +23,7 @@ def check(graph, op) -> str | None:
 
 
 def kernel(graph, op, args, fmt):
-    (x,) = args
-    problem = attributes.words_kept(op, [graph.tensors[op.inputs[0]].format], fmt)
-    if problem:
-        raise ValueError(problem)
+    x = attributes.kept_input(graph, op, args, fmt)
     s = int(op.attrs["stride"])
     n, c, h, w = x.shape
     return x[:, :, :, None, :, None].expand(n, c, h, s, w, s).reshape(n, c, h * s, w * s), 0
