@@ -38,6 +38,10 @@ eval:
 quantize:
   calibration_images: 4    # training images the feature maps' exponents are chosen on
 
+export:
+  hls:
+    vectors: 16            # a smoke run's layer vectors: enough to pin every reading, fewer weight words
+
 verify:
   sqnr_images: 4           # test images of the SQNR table and the profiling plot
 

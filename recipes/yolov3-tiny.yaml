@@ -150,6 +150,10 @@ export:                    # files for the accelerator (toolchain export)
   test_vectors: 2          # test images written as input words with their expected head words
   clock_mhz: 150.0         # the accelerator's clock, for the cost table's frames per second (seed 001: 150 MHz)
   bytes_per_cycle: 8.0     # memory bytes moved per clock (one 64-bit AXI port), for the cost table
+  hls:                     # the accelerator as HLS C++ (seed 001's Algorithm 1) with its C simulation test bench
+    enabled: true          # write hls_accelerator.cpp/.h, hls_layers.h, hls_testbench.cpp, Makefile, CMakeLists.txt
+    pixel_tiles: [26, 26]  # [rows, columns] of a conv's output map per pixel tile (even)
+    vectors: 64            # synthesised layer-vector cases per layer at most (hls_layer_vectors.mem)
 
 verify:                    # the bit-true check of the exported files (toolchain verify)
   source: bin              # the files the engine rebuilds the graph from: bin or c

@@ -186,11 +186,13 @@ def test_test_vectors_hold_the_bus_words_in_order_and_the_engines_answers(tmp_pa
 
 # sha256 (first 16 hex digits, the toolchain version replaced by VERSION) of every file the MLP
 # writers produce for one fixed random core, recorded before the deployment stages were shared
-# by the families: the MLP's exported bytes must not change with them.
+# by the families: the MLP's exported bytes must not change with them. Issue 25 put the C
+# header's arrays inside `#ifndef <NAME>_CONSTANTS_ONLY` (the HLS layer table includes the
+# header for its numbers): pin_core.h was pinned again then, its numbers and arrays unchanged.
 PINNED_MLP_FILES = {
     "bias1.coe": "b3d1f1f4e492b91c", "bias1.mem": "d529bdbdc05b68f5", "bias1.mif": "cd30a4337850b4f8",
     "bias2.coe": "b843a5cc64cea9d4", "bias2.mem": "7511486218d8105a", "bias2.mif": "f93b8c6cfcc035f0",
-    "pin_core.h": "eff8e20ca0e3a8b2", "pin_core.v": "8260cbf5c5d9a138", "pin_core_pkg.vhd": "6596d4e9ce86d910",
+    "pin_core.h": "38c20d356604be86", "pin_core.v": "8260cbf5c5d9a138", "pin_core_pkg.vhd": "6596d4e9ce86d910",
     "pin_tb.v": "cf91f098310cad9f", "rom1.coe": "7ad6d31312ed3dc4", "rom1.mem": "32f1a399309c027e",
     "rom1.mif": "913b5fab50cd4ead", "rom2.coe": "1d5db46ff472ea55", "rom2.mem": "e5ec2eff74971dd8",
     "rom2.mif": "1aca153269c38835", "rom3.coe": "32050c6db5592b1a", "rom3.mem": "1da55dba03c004b7",

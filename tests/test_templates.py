@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from conftest import random_core
 
-from toolchain.export import source_headers, templates, verilog_core
+from toolchain.export import hls_source, source_headers, templates, verilog_core, weight_blob
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -43,7 +43,13 @@ def test_verilog_braces_and_c_braces_are_left_alone():
     assert templates.fill_text(text, {"N": 2}) == text.replace("@@N@@", "2")
 
 
-def test_every_template_is_filled_by_a_writer_and_every_placeholder_gets_a_value(monkeypatch):
+def hls_graph():
+    """A conv + leaky + 2x2 pool, as the detector's graphs are built."""
+    from test_cnn_contract import cnn
+    return cnn()
+
+
+def test_every_template_is_filled_by_a_writer_and_every_placeholder_gets_a_value(monkeypatch, tmp_path):
     filled = {}
     real = templates.fill
 
@@ -57,6 +63,10 @@ def test_every_template_is_filled_by_a_writer_and_every_placeholder_gets_a_value
     texts = [verilog_core.render_core(graph, "core", layout) for layout in ("flat", "blocked")]
     texts += [verilog_core.render_bench(graph, "core"), source_headers.c_header(graph, "core", "1"),
               source_headers.vhdl_package(graph, "core", "1")]
+    cnn = hls_graph()
+    hls_source.write(cnn, tmp_path, "cnn.h", weight_blob.write(tmp_path / "weights.bin", [
+        (name, param.words.reshape(-1), param.format.bits, True) for name, param in cnn.params.items()]),
+        (2, 2), (2, 2), [], "1", "cnn")
     assert sorted(filled) == templates.names()             # no template is dead, no writer reads a missing one
     for name, out in filled.items():
         assert "@@" not in out, name

@@ -59,7 +59,7 @@ def arithmetic(graph: IntegerGraph) -> dict:
         "params": {name: {**full_format(p.format), "shape": list(p.words.shape)} for name, p in graph.params.items()},
         "ops": ops,
     }
-    for key in ("bus", "cycles", "front_end"):
+    for key in ("bus", "cycles", "front_end", "accelerator"):
         if key in graph.meta:
             section[key] = graph.meta[key]
     return section
@@ -96,6 +96,13 @@ def constants(graph: IntegerGraph) -> list[tuple[str, int, str]]:
             if isinstance(item, int) and not isinstance(item, bool):
                 suffix = f"_{i}" if isinstance(value, list) else ""
                 rows.append((f"FRONT_END_{identifier(key)}{suffix}", item, "front end setting (manifest front_end)"))
+    accelerator = graph.meta.get("accelerator")
+    if accelerator:
+        order = accelerator["weight_order"]
+        rows += [("WEIGHT_TILE_COUT", accelerator["weight_tiles"][0], f"Tcout; weights.bin holds {order}"),
+                 ("WEIGHT_TILE_CIN", accelerator["weight_tiles"][1], "Tcin; a partial tile is zero-padded"),
+                 ("PIXEL_TILE_ROWS", accelerator["pixel_tiles"][0], "rows of a conv's map per pixel tile"),
+                 ("PIXEL_TILE_COLS", accelerator["pixel_tiles"][1], "columns of a conv's map per pixel tile")]
     if "cycles" in graph.meta:
         rows.append(("CYCLES_TOTAL", graph.meta["cycles"]["total"], "clocks from word 0 taken to the class out"))
     return rows

@@ -24,7 +24,7 @@ import numpy as np
 
 from toolchain import __version__, artifacts
 from toolchain.errors import UserError
-from toolchain.export import contract, memory_files, source_headers, weight_blob
+from toolchain.export import contract, hls_source, memory_files, source_headers, weight_blob
 from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.hw import rom_layout
@@ -55,14 +55,15 @@ def _rom_entry(graph: IntegerGraph, pname: str, layout: str, tiles) -> dict:
 
 def write(graph: IntegerGraph, folder: Path, name: str, layout: str, formats: list[str], recipe: dict,
           extra_files: dict[str, str] | None = None, tiles: tuple[int, int] | None = None,
-          rom_max_bits: int | None = None) -> dict:
+          rom_max_bits: int | None = None, hls: dict | None = None) -> dict:
     """Write the ROMs and headers of `graph` into `folder`; return the manifest.
 
     `extra_files` maps further files already written into the folder (ONNX model, test
     vectors) to a line saying what they are, so the manifest lists and hashes them too.
     `tiles` = (Tcout, Tcin) stores (Cout, Cin, K, K) weights tile by tile (`rom_layout`);
     `rom_max_bits` leaves larger parameters out of the memory images (not out of the blob
-    or the headers).
+    or the headers). `hls` ({pixel_tiles, cases}) also writes the HLS accelerator's source,
+    test bench and layer vectors (`hls_source`), which read the blob and the C header.
     """
     folder = Path(folder)
     files: dict[str, str] = {}
@@ -101,6 +102,9 @@ def write(graph: IntegerGraph, folder: Path, name: str, layout: str, formats: li
             files[path.name] = what
             for entry in roms.values():
                 entry["files"][kind] = path.name
+    if hls is not None:
+        files.update(hls_source.write(graph, folder, f"{source_headers.file_stem(name)}.h", index, tiles,
+                                      hls["pixel_tiles"], hls["cases"], __version__, name))
     files.update(extra_files or {})
     manifest = {
         "manifest_version": MANIFEST_VERSION,

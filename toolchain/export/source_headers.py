@@ -86,16 +86,19 @@ def c_header(graph: IntegerGraph, name: str, version: str) -> str:
     declarations = [f"#define {n} {v if v >= 0 else f'({v})'}" + (f"  /* {_comment(c)} */" if c else "")
                     for n, v, c in constants(graph)]
     notes = _notes(graph)
+    arrays = []
     for pname, param in graph.params.items():
         values = {**_array_values(pname, param, notes[pname]), "C_TYPE": _c_type(param.format.bits),
                   "ROWS": "\n".join(f"    {row}," for row in _rows(param.words))}
-        declarations += ["", templates.fill("graph_constants_array.h", values).removesuffix("\n")]
+        arrays += ["", templates.fill("graph_constants_array.h", values).removesuffix("\n")]
     op_lines = [f" *   {op.name}: {op.kind} {', '.join(op.inputs)} -> {op.output}"
                 + (f" with {', '.join(f'{r}={p}' for r, p in op.params.items())}" if op.params else "")
                 for op in graph.ops]
     return templates.fill("graph_constants.h", {"MAGIC": MAGIC, "NAME": name, "VERSION": version,
                                                 "GUARD": f"{_identifier(name)}_H", "OP_LINES": "\n".join(op_lines),
-                                                "DECLARATIONS": "\n".join(declarations)})
+                                                "DECLARATIONS": "\n".join(declarations),
+                                                "ONLY": f"{_identifier(name)}_CONSTANTS_ONLY",
+                                                "ARRAYS": "\n".join(arrays[1:])})
 
 
 def vhdl_package(graph: IntegerGraph, name: str, version: str) -> str:

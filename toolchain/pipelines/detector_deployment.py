@@ -29,7 +29,7 @@ from toolchain import artifacts, plots
 from toolchain.compress import word_lengths
 from toolchain.errors import UserError
 from toolchain.evaluation.detector import evaluate_images, truths_in_pixels
-from toolchain.export import hardware_files, test_vectors
+from toolchain.export import hardware_files, hls_source, layer_vectors, test_vectors
 from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.fixedpoint.ops import leaky
@@ -197,7 +197,7 @@ class Deployment:
         model, names = load_model(recipe, out)
         artifacts.write_text(folder / "model.cfg", model.cfg_text())
         extra = {"model.cfg": "the Darknet cfg of the deployed model: its [yolo] sections decode the heads"}
-        samples = []
+        samples, words = [], None
         if recipe.export.test_vectors:
             samples = evaluation_set(recipe, out, names, None)[0][:recipe.export.test_vectors]
             images = images_of(recipe, samples, model)
@@ -206,15 +206,30 @@ class Deployment:
             extra |= test_vectors.write_images(folder, words, graph.tensors["image"].format.bits,
                                                [(name, result.words(name), graph.tensors[name].format)
                                                 for name in graph.outputs])
+        hls, hls_report = None, None
+        if recipe.export.hls.enabled:
+            problem = hls_source.fmap_problem(graph)
+            if problem:
+                raise UserError(f"export.hls.enabled: {problem}; set export.hls.enabled=false or narrow the layer")
+            graph = hls_source.with_contract(graph, recipe.export.tiles, recipe.export.hls.pixel_tiles)
+            cases, hls_report = layer_vectors.choose(graph, None if words is None else words[:1],
+                                                     recipe.export.hls.vectors, recipe.seed, recipe.export.tiles)
+            hls = {"pixel_tiles": list(recipe.export.hls.pixel_tiles), "cases": cases}
         manifest = hardware_files.write(graph, folder, f"{recipe.name}_accelerator", "flat", recipe.export.formats,
                                         recipe.to_dict(), extra, tiles=tuple(recipe.export.tiles),
-                                        rom_max_bits=recipe.export.rom_max_bits)
+                                        rom_max_bits=recipe.export.rom_max_bits, hls=hls)
         roms = [name for name, rom in manifest["roms"].items() if "mem" in rom["files"] or "coe" in rom["files"]]
         rows = accelerator_cost.layer_costs(graph, tuple(recipe.export.tiles), recipe.export.bytes_per_cycle)
         total = accelerator_cost.summary(rows, recipe.export.clock_mhz)
         for line in accelerator_cost.table(rows, total):
             say(line)
-        metrics = {"tiles": list(recipe.export.tiles), "block_ram_params": roms,
+        estimate = None
+        if hls is not None:
+            estimate = hls_source.estimate(graph, recipe.export.tiles, recipe.export.hls.pixel_tiles)
+            for line in hls_source.resource_lines(estimate):
+                say(line)
+        metrics = {"tiles": list(recipe.export.tiles), "block_ram_params": roms, "layer_vectors": hls_report,
+                   "hls_resources": estimate,
                    "blob_bytes": sum(e["bytes"] for e in manifest.get("blob", {}).get("entries", [])),
                    "cost": {"layers": rows, "total": total}}
         tco, tci = recipe.export.tiles
@@ -222,6 +237,11 @@ class Deployment:
                 f"images (at most {recipe.export.rom_max_bits:,} bits), {len(samples)} test images; "
                 f"{total['multiplications']:,} multiplications per image, estimated {total['fps']:.1f} FPS at "
                 f"{recipe.export.clock_mhz:g} MHz")
+        if hls_report is not None:
+            summary = hls_report["summary"]
+            line += (f"; HLS source with {hls_report['cases']} layer vectors: {summary['readings_caught']} readings "
+                     f"caught, {summary['readings_equivalent']} proven equivalent, {summary['readings_left']} left; "
+                     f"{summary['weight_words_caught']:,} of {summary['weight_words']:,} weight words pinned to +-1")
         return deployment.Exported(manifest, metrics, line)
 
     def read_export(self, recipe, folder: Path) -> IntegerGraph:

@@ -68,6 +68,15 @@ def _rules(r) -> list[tuple[str, str]]:
     if "bin" not in r.export.formats and "c" not in r.export.formats:
         problems.append(("export.formats", "needs bin or c: only those hold every layer (mem, coe and mif hold the "
                          "layers of at most export.rom_max_bits)"))
+    if r.export.hls.enabled:
+        missing = [kind for kind in ("bin", "c") if kind not in r.export.formats]
+        if missing:
+            problems.append(("export.hls.enabled", f"the HLS source reads weights.bin and the C header: add "
+                             f"{' and '.join(missing)} to export.formats, or set export.hls.enabled=false"))
+        odd = [n for n in r.export.hls.pixel_tiles if n % 2]
+        if odd:
+            problems.append(("export.hls.pixel_tiles", f"{list(r.export.hls.pixel_tiles)} holds an odd size: a fused "
+                             "pool's 2x2 windows and Winograd's 2x2 tiles need even pixel tiles"))
     if sum(split) <= 0:
         problems.append(("data.scenes.split", "the fractions add up to 0"))
     elif r.data.path is None:
@@ -256,6 +265,17 @@ SCHEMA = Section(
                       "150 MHz)", low=0.001),
         bytes_per_cycle=Key(float, 8.0, "memory bytes the accelerator moves per clock (one 64-bit AXI port)",
                             low=0.001),
+        hls=Section(
+            "the accelerator as HLS C++ (seed 001's Algorithm 1) with its C simulation test bench",
+            enabled=Key(bool, True, "write the HLS source, the test bench, a Makefile and CMakeLists.txt and the "
+                        "layer vectors (needs bin and c among the formats)", before=False),
+            pixel_tiles=Key(list, [26, 26], "[rows, columns] of a conv's output map computed per pixel tile "
+                            "(even: a fused pool's windows and Winograd's 2x2 tiles never straddle two)", of=int,
+                            length=2, low=2, high=1024, before=[26, 26]),
+            vectors=Key(int, 64, "synthesised layer-vector cases per layer at most (each one input map), added to "
+                        "the first test image's where it leaves a rounding tie, a saturation or a weight word "
+                        "untested", low=0, high=4096, before=64),
+        ),
     ),
     verify=Section(
         "the bit-true check of the exported files",

@@ -12,4 +12,10 @@
  * standing for w * 2^-EXP; shifts are right shifts, a negative one shifts left. */
 @@DECLARATIONS@@
 
+/* Every parameter as a constant array; a file that needs only the numbers above (the HLS
+ * layer table) defines @@ONLY@@ before including this one. */
+#ifndef @@ONLY@@
+@@ARRAYS@@
+#endif /* @@ONLY@@ */
+
 #endif /* @@GUARD@@ */

@@ -46,7 +46,7 @@ import torch
 import torch.nn.functional as F
 
 from toolchain.fixedpoint import exact, winograd
-from toolchain.fixedpoint.format import Fixed
+from toolchain.fixedpoint.format import OVERFLOWS, ROUNDINGS, Fixed
 from toolchain.fixedpoint.ops import accumulator, attributes, literal
 from toolchain.fixedpoint.ops.spec import (Cost, OpSpec, one_op_graph, random_format, random_words,
                                            roles as roles_of)
@@ -305,6 +305,10 @@ def describe(graph, op) -> dict:
         "product": {"bits": x.bits + weight.format.bits, "exp": x.exp + weight.format.exp,
                     "rule": "input word x signed integer product with the weight word, exact"},
         "bias_alignment": accumulator.bias_alignment(bias.format, acc),
+        "preload": {"bits": acc.bits, "rounding": acc.rounding, "overflow": acc.overflow,
+                    "rule": (f"a register of the accumulator's {acc.bits} bits, loaded with each output channel's "
+                             "bias word brought to the accumulator's exponent (bias_alignment) before the first "
+                             "product is added")},
         "sum": (f"s[co, oy, ox] = preload[co] + the sum over ci < {cin}, ky < {k}, kx < {k} of "
                 f"x[ci, row, column] * {w}[co][ci][ky][kx], exact (in any order)"),
         "accumulator": {"exp_rule": f"exp = {op.inputs[0]}.exp + {w}.exp = {acc.exp}", "overflow": acc.overflow,
@@ -318,7 +322,7 @@ def describe(graph, op) -> dict:
 
 def _winograd_text(op, acc: Fixed) -> dict:
     """How the F(2x2, 3x3) form computes the same sums (fixedpoint/winograd.py)."""
-    return {"G'": winograd.G2.tolist(), "B^T": winograd.BT.tolist(), "A^T": winograd.AT.tolist(),
+    return {"transformed": op.params["transformed"], "G'": winograd.G2.tolist(), "B^T": winograd.BT.tolist(), "A^T": winograd.AT.tolist(),
             "u_bits": op.attrs["u_bits"], "v_bits": op.attrs["v_bits"], "m_bits": op.attrs["m_bits"],
             "overflow": acc.overflow,
             "rule": ("per 2x2 output tile at (2ty, 2tx) and input channel ci: d = the 4x4 input tile from row "
@@ -336,9 +340,19 @@ def constants(prefix, described) -> list[tuple]:
     rows += attributes.window_constants(prefix, described)
     rows += [(f"{prefix}_BIAS_SHIFT", attributes.signed_shift(alignment["shift"], alignment["direction"]),
               alignment["rule"]),
+             (f"{prefix}_PRELOAD_BITS", described["preload"]["bits"], "the accumulator register the bias is "
+                                                                       "pre-loaded into"),
+             (f"{prefix}_PRELOAD_ROUNDING", ROUNDINGS.index(described["preload"]["rounding"]),
+              f"{described['preload']['rounding']}: the bias alignment's rounding (when BIAS_SHIFT > 0)"),
+             (f"{prefix}_ACC_OVERFLOW", OVERFLOWS.index(described["accumulator"]["overflow"]),
+              f"{described['accumulator']['overflow']}: the preload's and the written sum's overflow (Winograd: "
+              "U', V and M's too)"),
              (f"{prefix}_CAN_OVERFLOW", int(described["accumulator"]["can_overflow"]),
               f"no sum exceeds {described['accumulator']['partial_sum_bound']} in size"),
-             (f"{prefix}_WINOGRAD", int(described["algorithm"] == "winograd"), "1: F(2x2, 3x3), see the manifest")]
+             (f"{prefix}_WINOGRAD", int(described["algorithm"] == "winograd"),
+              f"1: F(2x2, 3x3) from U' = parameter {described['winograd']['transformed']} (4 x G g G^T, 16 words per "
+              f"kernel), not {described['weight']}" if described["algorithm"] == "winograd"
+              else "1: F(2x2, 3x3), see the manifest")]
     if described["algorithm"] == "winograd":
         rows += [(f"{prefix}_{key.upper()}", described["winograd"][key], f"word length of {what}")
                  for key, what in (("u_bits", "U' = G' g G'^T"), ("v_bits", "V = B^T d B"),
@@ -413,4 +427,5 @@ def refresh(graph, op):
 
 
 SPEC = OpSpec(KIND, check, kernel, reference, describe, constants, example, cost=cost,
-              output_shape=output_shape, surrogate=surrogate, trained=("weight", "bias"), refresh=refresh)
+              output_shape=output_shape, surrogate=surrogate, trained=("weight", "bias"), refresh=refresh,
+              hls="conv2d.cpp", layer="conv")

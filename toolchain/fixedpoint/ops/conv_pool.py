@@ -105,7 +105,11 @@ def reference(graph, op, args):
 def describe(graph, op) -> dict:
     """Each part as it is described alone."""
     sub, ops = parts(graph, op)
-    return {"inputs": list(op.inputs), "accumulator": op.attrs["accumulator"],
+    internal = {name: {"format": str(sub.tensors[name].format), "bits": sub.tensors[name].format.bits,
+                       "exp": sub.tensors[name].format.exp, "shape": list(sub.tensors[name].shape), "what": what}
+                for name, what in ((ops[0].output, "the conv's accumulator, full size, in registers"),
+                                   (ops[1].output, "the activation's words, full size, before the pool"))}
+    return {"inputs": list(op.inputs), "accumulator": op.attrs["accumulator"], "internal": internal,
             "parts": [{"name": part.name, "op": part.kind, "input": part.inputs[0], "output": part.output,
                        **spec.describe(sub, part)} for spec, part in _specs(ops)],
             "rule": (f"{op.output} = the 2x2 max-pool of leaky of the conv, computed as one op: the activation on "
@@ -115,6 +119,9 @@ def describe(graph, op) -> dict:
 
 def constants(prefix, described) -> list[tuple]:
     rows = []
+    for name, tensor in described["internal"].items():
+        rows += [(f"{identifier(name)}_BITS", tensor["bits"], f"internal {tensor['format']}: {tensor['what']}"),
+                 (f"{identifier(name)}_EXP", tensor["exp"], "a word w stands for w * 2^-EXP")]
     for spec, part in zip(PARTS, described["parts"]):
         rows += spec.constants(f"OP_{identifier(part['name'])}", part)
     return rows
@@ -206,4 +213,4 @@ def refresh(graph, op):
 
 
 SPEC = OpSpec(KIND, check, kernel, reference, describe, constants, example, cost=cost, surrogate=surrogate,
-              trained=conv2d.SPEC.trained, refresh=refresh)
+              trained=conv2d.SPEC.trained, refresh=refresh, hls="conv_pool.cpp", layer="conv")

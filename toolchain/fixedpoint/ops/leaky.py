@@ -133,4 +133,4 @@ def surrogate(graph, op, args, params):
 
 
 SPEC = OpSpec(KIND, check, kernel, reference, describe, constants, example, activation=True,
-              output_shape=output_shape, surrogate=surrogate)
+              output_shape=output_shape, surrogate=surrogate, hls="leaky.cpp")

@@ -58,4 +58,4 @@ def surrogate(graph, op, args, params):
 
 
 SPEC = OpSpec("requantize", check, kernel, reference, describe, constants, example, activation=True,
-              surrogate=surrogate)
+              surrogate=surrogate, hls="requantize.cpp")

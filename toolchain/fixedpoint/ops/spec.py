@@ -23,6 +23,10 @@ An op kind is one module of `fixedpoint/ops/` ending in `SPEC = OpSpec(...)`:
     surrogate  (graph, op, args, params) -> the op on float64 words, no rounding or saturation,
                differentiable: the straight-through gradient of its trainable form
                (`straight_through.forward`, whose words are the kernel's)
+    hls        the file beside the module holding the op's C++ form in the detector's HLS
+               accelerator (`conv2d.cpp`), put together by `export/hls_source.py`
+    layer      the accelerator layer the op starts (conv, pool, upsample, route), or None for
+               an activation the layer before it (or a route after it) runs
     example    (rng) -> a random one-op graph in its disk form (`one_op_graph`) with input
                words: the registry's test runs kernel and reference on it
 
@@ -75,6 +79,11 @@ class OpSpec:
     refresh: Callable = field(default=lambda graph, op: graph)
     # an elementwise op that writes a layer's map in its stored format (the accelerator's output stage)
     activation: bool = False
+    # its C++ form in the detector's HLS accelerator: a file beside the module (`export/hls_source.py`)
+    hls: str | None = None
+    # the accelerator layer the op starts (conv, pool, upsample, route); None: an activation folded
+    # into the layer before it, or a route's alignment
+    layer: str | None = None
 
 
 def identifier(text: str) -> str:

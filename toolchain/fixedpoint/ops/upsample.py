@@ -60,4 +60,4 @@ def surrogate(graph, op, args, params):
 
 
 SPEC = OpSpec(KIND, check, kernel, reference, describe, constants, example, cost=traffic_only,
-              output_shape=output_shape, surrogate=surrogate)
+              output_shape=output_shape, surrogate=surrogate, hls="upsample.cpp", layer="upsample")
