@@ -50,10 +50,14 @@ def test_run_deploys_the_pruned_model_and_verify_reports_it(run_folder):
 
 
 def test_every_source_rebuilds_the_quantized_graph_word_for_word(run_folder):
+    """The exported graph is quantize's, with the accelerator's statement (export.hls) added to its meta."""
     graph = IntegerGraph.load(run_folder / "quantize")
     for source in ("bin", "c"):
         rebuilt = hardware_files.read(run_folder / "export", source)
-        assert rebuilt.describe() == graph.describe()
+        stated = rebuilt.describe()
+        assert set(stated["meta"]) - set(graph.describe()["meta"]) == {"accelerator"}
+        del stated["meta"]["accelerator"]
+        assert stated == graph.describe()
         for name, param in graph.params.items():
             assert np.array_equal(rebuilt.params[name].words, param.words), (source, name)
 

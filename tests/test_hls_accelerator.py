@@ -377,3 +377,16 @@ def test_the_pool_floor_is_below_every_tile_max():
     acc = np.einsum("nchw,oc->nohw", values, weights[:, :, 0, 0]) + model.preload[None, :, None, None]
     least = acc.reshape(len(values), 3, 4).max(axis=2).min(axis=0)
     assert floor <= least.min()
+
+
+def test_every_accelerator_op_has_its_cpp_form_beside_it_and_the_source_uses_each_once():
+    """An op that starts a layer or is folded into one carries its C++ form (`OpSpec.hls`), a
+    file of its module's package; the source puts each together once, in HLS_ORDER."""
+    from toolchain.fixedpoint.ops import REGISTRY
+    with_form = {kind for kind, s in REGISTRY.items() if s.hls}
+    assert with_form == set(hls_source.HLS_ORDER)
+    assert {kind for kind, s in REGISTRY.items() if s.layer} <= with_form
+    source = hls_source.accelerator_source("test")
+    for kind in hls_source.HLS_ORDER:
+        text = hls_source.op_source(kind)
+        assert text.startswith(f"/* {kind} (toolchain/fixedpoint/ops/{kind}.py)") and source.count(text) == 1, kind

@@ -86,5 +86,5 @@ def test_an_installed_copy_resolves_a_recipe_by_name_from_any_folder(wheel, tmp_
     assert cfg == installed / "recipes" / "cfg" / "yolov3-tiny.cfg" and cfg.is_file()
     done = subprocess.run([sys.executable, "-m", "toolchain", "validate", "tydet-smoke"], capture_output=True,
                           text=True, cwd=elsewhere, env=env)
-    assert done.returncode == 0 and done.stdout == "ok: tydet-smoke is a valid detector recipe (129 keys)\n", done.stderr
+    assert done.returncode == 0 and done.stdout == "ok: tydet-smoke is a valid detector recipe (132 keys)\n", done.stderr
     assert not any(elsewhere.iterdir())

@@ -88,8 +88,8 @@ def _readings_for(stated: str, kind: str) -> tuple:
 class ConvModel:
     """A conv layer (conv2d + leaky/requantize, or conv_pool): sums, preload, fit, activation, pool."""
 
-    def __init__(self, graph, layer):
-        self.layer = layer
+    def __init__(self, graph, layer, tiles):
+        self.layer, self.tiles = layer, tuple(tiles)
         if layer.ops[0].kind == conv_pool.KIND:
             sub, (conv, act, pool) = parts(graph, layer.ops[0])
             self.pool = pool
@@ -167,8 +167,6 @@ class ConvModel:
         with torch.backends.nnpack.flags(enabled=False):
             out = F.conv2d(xt, torch.as_tensor(np.asarray(words, np.float64)), None, self.stride)
         return out.round().to(torch.int64).numpy()
-
-    tiles = (8, 8)
 
     def unfitted(self, acc: np.ndarray, reading: dict) -> np.ndarray:
         """The activation's words before its overflow rule (where they pass the range, it saturates)."""
@@ -358,9 +356,7 @@ class PoolModel:
 
 def model_for(graph, layer, tiles):
     if layer.role == "conv":
-        model = ConvModel(graph, layer)
-        model.tiles = tuple(tiles)
-        return model
+        return ConvModel(graph, layer, tiles)
     if layer.role == "route":
         return ConcatModel(graph, layer)
     return PoolModel(graph, layer)

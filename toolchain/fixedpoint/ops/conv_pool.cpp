@@ -1,8 +1,9 @@
 /* conv_pool (toolchain/fixedpoint/ops/conv_pool.py), the paper's writeOutputBufMaxPool: the
- * activation on each accumulator word of an output channel's tile (`tile`, the conv's OutputBuffer), then the largest of each 2x2 output tile
- * (three comparators), so the conv's full-size map is never stored. A pixel tile starts on an
- * even row and column and is an even number of words across, so no pool window straddles two
- * tiles; window positions past the conv's map are ignored, as the pool's padding is. */
+ * activation on each accumulator word of an output channel's tile (`tile`, the conv's
+ * OutputBuffer), then the largest of each 2x2 output tile (three comparators), so the conv's
+ * full-size map is never stored. A pixel tile starts on an even row and column and is an even
+ * number of words across, so no pool window straddles two tiles; window positions past the
+ * conv's map are ignored, as the pool's padding is. */
 
 static void pool_output_tile(const layer_t &L, const word64_t tile[TILE_ROWS][TILE_COLS], int to, int a, int ty, int tx,
                              int rows, int cols, fmap_t *fmaps) {
