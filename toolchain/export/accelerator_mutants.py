@@ -36,6 +36,14 @@ OVERFLOW_READINGS = ("saturate", "wrap")
 WEIGHT_ORDERS = ("[to][ti][co][ci][ky][kx]", "[to][ti][ci][co][ky][kx]", "[ti][to][co][ci][ky][kx]",
                  "[to][ti][co][ci][kx][ky]")
 SCAN_CHUNK = 1 << 20
+POOL_GRID = 12                 # the weights of a pool tile's four accumulators in steps of 1/POOL_GRID
+
+
+def quarter_grid(count: int, steps: int) -> list[tuple]:
+    """Every `count` non-negative integers summing to `steps` (the weights of a tile's accumulators)."""
+    if count == 1:
+        return [(steps,)]
+    return [(first, *rest) for first in range(steps + 1) for rest in quarter_grid(count - 1, steps - first)]
 
 
 def shift_reading(values: np.ndarray, shift: int, reading: str) -> np.ndarray:
@@ -224,7 +232,8 @@ class ConvModel:
         accumulator below it. A lower bound of min over inputs of the tile's max accumulator,
         by weak duality: for weights l of the four (l >= 0, sum 1) the max is at least the
         l-weighted mean, whose least value over the input range is exact; the best l of a
-        grid of quarters is kept, and the least over the output channels. None without a pool."""
+        grid of 1/POOL_GRID steps is kept, and the least over the output channels. None without
+        a pool."""
         if self.pool is None:
             return None
         k, s = self.kernel, self.stride
@@ -234,11 +243,10 @@ class ConvModel:
         for q, (dy, dx) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
             columns[q, :, :, dy * s:dy * s + k, dx * s:dx * s + k] = self.weight.words
         best = np.full(self.cout, np.iinfo(np.int64).min)
-        grid = [(a, b, c, 4 - a - b - c) for a in range(5) for b in range(5 - a) for c in range(5 - a - b)]
-        for weights in grid:
+        for weights in quarter_grid(4, POOL_GRID):
             mean = np.tensordot(np.asarray(weights, np.int64), columns, axes=1).reshape(self.cout, -1)
-            least = 4 * self.preload + np.minimum(mean * low, mean * high).sum(axis=1)
-            best = np.maximum(best, -((-least) // 4))      # ceil: the accumulators are integers
+            least = POOL_GRID * self.preload + np.minimum(mean * low, mean * high).sum(axis=1)
+            best = np.maximum(best, -((-least) // POOL_GRID))      # ceil: the accumulators are integers
         return int(best.min())
 
     # -- the words an activation can see -------------------------------------------------

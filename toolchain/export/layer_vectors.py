@@ -37,8 +37,8 @@ import numpy as np
 import torch
 
 from toolchain.export import hls_source
-from toolchain.export.accelerator_mutants import (ConcatModel, ConvModel, PoolModel, activation_differences,
-                                                  misread, model_for)
+from toolchain.export.accelerator_mutants import (POOL_GRID, ConcatModel, ConvModel, PoolModel,
+                                                  activation_differences, misread, model_for, quarter_grid)
 from toolchain.fixedpoint import engine, winograd
 from toolchain.fixedpoint.graph import IntegerGraph
 
@@ -573,30 +573,40 @@ class _Chooser:
 
     def _place_extreme(self, x, fixed, oy, ox, co, target, positive: bool = False) -> bool:
         """The free taps of (oy, ox)'s window (with a fused pool, its tile's four windows) at the end
-        of their range that moves the accumulators toward `target`, which must then be passed."""
+        of their range that moves the accumulators toward `target`, which all must then pass. For
+        a tile, each tap's end follows the sign of a weighted sum of its four coefficients (the
+        weights of a grid of quarters, the best kept: the primal side of `pool_floor`'s bound)."""
         m = self.model
         hc, wc = self._conv_map()
         quads = [(oy, ox)] if m.pool is None else [(qy, qx) for qy, qx in
                                                    ((oy, ox), (oy, ox + 1), (oy + 1, ox), (oy + 1, ox + 1))
                                                    if qy < hc and qx < wc]
-        pull = {}
-        for qy, qx in quads:
+        pixels = sorted({(iy, ix) for qy, qx in quads for _, _, iy, ix in self._window(qy, qx)})
+        index = {p: i for i, p in enumerate(pixels)}
+        columns = np.zeros((len(quads), len(pixels), m.cin), np.int64)          # (quad, pixel, ci)
+        for q, (qy, qx) in enumerate(quads):
             for ky, kx, iy, ix in self._window(qy, qx):
-                pull.setdefault((iy, ix), np.zeros(m.cin, np.int64))
-                pull[(iy, ix)] += m.weight.words[co, :, ky, kx]
+                columns[q, index[(iy, ix)]] = m.weight.words[co, :, ky, kx]
+        current = np.stack([x[:, iy, ix] for iy, ix in pixels])                   # (pixel, ci)
+        free = ~np.stack([fixed[:, iy, ix] for iy, ix in pixels])
         up = target > m.preload[co]
-        trial = x.copy()
-        for (iy, ix), weights in pull.items():
-            free = ~fixed[:, iy, ix]
-            extreme = np.where((weights > 0) == up, m.x_fmt.max_int, m.x_fmt.min_int)
-            trial[free, iy, ix] = extreme[free]
-        sums = [int(m.preload[co]) + sum(int(m.weight.words[co, ci, ky, kx]) * int(trial[ci, iy, ix])
-                                         for ky, kx, iy, ix in self._window(qy, qx) for ci in range(m.cin))
-                for qy, qx in quads]
-        if not all((a >= target) if up else (a <= target) for a in sums):
+        sign = 1 if up else -1                     # maximise the least of sign * accumulator
+        best = None
+        for weights in quarter_grid(len(quads), POOL_GRID):
+            mean = np.tensordot(np.asarray(weights, np.int64), columns, axes=1)
+            trial = np.where(free, np.where((mean > 0) == up, m.x_fmt.max_int, m.x_fmt.min_int), current)
+            worst = int((sign * (int(m.preload[co]) + (columns * trial[None]).sum(axis=(1, 2)))).min())
+            if best is None or worst > best[0]:
+                best = (worst, trial)
+        trial = best[1]
+        if len(quads) > 1 and best[0] < sign * target:
+            trial = _balance(columns, trial, free, int(m.preload[co]), sign, m.x_fmt.min_int, m.x_fmt.max_int)
+        worst = int((sign * (int(m.preload[co]) + (columns * trial[None]).sum(axis=(1, 2)))).min())
+        if worst < sign * target:
             return False
-        x[...] = trial
-        for iy, ix in pull:
+        best = (worst, trial)
+        for (iy, ix), values in zip(pixels, best[1]):
+            x[:, iy, ix] = values
             fixed[:, iy, ix] = True
         return True
 
@@ -636,6 +646,24 @@ class _Chooser:
                                 "minus": int(self.minus.sum()), "both": int((self.plus & self.minus).sum()),
                                 "analysed": analysed}
         return entry
+
+
+def _balance(columns, x, free, preload, sign, low, high, passes: int = 6):
+    """A coordinate ascent of the least of sign * the accumulators over the free taps, each tap
+    tried at both ends of its range (an end is where a linear objective's optimum lies)."""
+    flat = columns.reshape(columns.shape[0], -1)
+    x, free = x.reshape(-1).copy(), free.reshape(-1)
+    acc = preload + flat @ x
+    for _ in range(passes):
+        moved = False
+        for j in np.flatnonzero(free):
+            for value in (low, high):
+                trial = acc + flat[:, j] * (value - x[j])
+                if (sign * trial).min() > (sign * acc).min():
+                    acc, x[j], moved = trial, value, True
+        if not moved:
+            break
+    return x.reshape(columns.shape[1:])
 
 
 def _pool_others(y: np.ndarray) -> np.ndarray:
