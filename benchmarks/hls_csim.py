@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from stage_copies import fresh_copy
 from toolchain import recipe as recipes
 from toolchain.evaluation.detector import truths_in_pixels
 from toolchain.export import hardware_files, hls_source, memory_files
@@ -46,7 +47,6 @@ from toolchain.pipelines.detector_deployment import yolo_heads
 from toolchain.pipelines.detector_folder import evaluation_set, images_of, load_model
 
 CONFIGS = {"direct": "", "winograd-fused": "quantize.default.conv=winograd quantize.default.pool=fused"}
-MODEL_STAGES = ("data", "train", "prune", "anchors")
 BATCH = 25
 PAPER_FPS = {"yolov3-tiny": 1.07, "tydet": 2.11}
 
@@ -121,13 +121,7 @@ def main() -> None:
     rows = []
     for name, overrides in configs.items():
         print(f"{name}: {overrides or '(the recipe as it is)'}", flush=True)
-        folder = args.out / "benchmarks" / f"hls-{name}"
-        if folder.exists():
-            shutil.rmtree(folder)
-        folder.mkdir(parents=True)
-        for stage in MODEL_STAGES:
-            if (args.out / stage).is_dir():
-                shutil.copytree(args.out / stage, folder / stage, symlinks=True)
+        folder = fresh_copy(args.out, f"hls-{name}")
         keys = overrides.split()
         for command in ("quantize", "export", "verify"):
             toolchain(command, args.recipe, *keys, "--out", folder)

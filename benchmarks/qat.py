@@ -24,12 +24,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from stage_copies import fresh_copy
 from toolchain import recipe as recipes
 from toolchain.pipelines import SCHEMAS
 from toolchain.provenance import data_suffix
@@ -40,7 +40,6 @@ DETECTOR = {
     "w4-m8": "quantize.default.weight_bits=4",
 }
 CHAINCODE = {"rom-4": "hardware.rom1_bits=4 hardware.rom2_bits=4", "rom-3": "hardware.rom1_bits=3 hardware.rom2_bits=3"}
-MODEL_STAGES = ("data", "train", "prune", "anchors")
 
 
 def toolchain(*args) -> float:
@@ -78,13 +77,7 @@ def main() -> None:
     rows = []
     for name, overrides in configs.items():
         print(f"{name}: {overrides}", flush=True)
-        folder = args.out / "benchmarks" / f"qat-{name}"
-        if folder.exists():
-            shutil.rmtree(folder)
-        folder.mkdir(parents=True)
-        for stage in MODEL_STAGES:
-            if (args.out / stage).is_dir():
-                shutil.copytree(args.out / stage, folder / stage, symlinks=True)
+        folder = fresh_copy(args.out, f"qat-{name}")
         given = [*overrides.split(), *args.extra.split(), f"qat.epochs={epochs}"]
         post = [*given[:-1], "qat.epochs=0"]
         row = {"config": name}

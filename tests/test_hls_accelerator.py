@@ -303,6 +303,12 @@ def test_the_contract_states_tiles_transformed_weights_fused_tensors_and_preload
     assert "/* bias_rounding */ OP_LAYER0_CONV_POOL_CONV_PRELOAD_ROUNDING," in layers_h
 
 
+def test_a_map_wider_than_the_memory_words_is_named():
+    from test_cnn_contract import cnn
+    assert hls_source.fmap_problem(cnn(acc=Fixed(40, 5))) is None          # an accumulator is a register
+    assert "y is a map of 34-bit words" in hls_source.fmap_problem(cnn(acc=Fixed(40, 5), y=Fixed(34, 3)))
+
+
 def test_a_table_value_that_disagrees_with_the_header_is_refused():
     row = hls_source._Row({"OP_X_SHIFT": 3})
     row.put("out_shift", 3, "OP_X_SHIFT")

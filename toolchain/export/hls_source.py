@@ -363,10 +363,13 @@ def resource_lines(estimate: dict) -> list[str]:
 
 
 def fmap_problem(graph: IntegerGraph) -> str | None:
-    """Why the accelerator's 32-bit feature-map words cannot hold the graph's stored maps, or None."""
-    widest = max(graph.tensors.values(), key=lambda t: t.format.bits)
-    if widest.format.bits > 32:
-        return f"a feature map of {widest.format.bits} bits (the HLS source stores maps in 32-bit words)"
+    """Why the accelerator's 32-bit feature-map words cannot hold a stored map, or None (the
+    tensors inside a layer, a conv's accumulator, live in 64-bit registers)."""
+    rows = layers(graph)
+    for name in [graph.inputs[0]] + [layer.output for layer in rows]:
+        if graph.tensors[name].format.bits > 32:
+            return (f"{name} is a map of {graph.tensors[name].format.bits}-bit words (the HLS source stores maps in "
+                    f"32-bit words)")
     return None
 
 

@@ -5,7 +5,8 @@ seldom saturate, and leave most weight words where a wrong word would not change
 For each layer of the HLS table (`hls_source.layers`) this module chooses input maps (cases)
 and writes them with the words the layer must give (the bit-true engine's, on the layer alone):
 
-  - the first test image's map at the layer, when the export has test images;
+  - the first test image's map at the layer (its top-left corner), when the export has test
+    images;
   - synthesised maps, at most `budget` per layer, for what the real one leaves untested:
       * every reading of every site of the layer (`accelerator_mutants`: each rounding, wrap
         for saturate, the leaky's slope floored first, the weight stream's other nestings, a
@@ -24,9 +25,15 @@ and writes them with the words the layer must give (the bit-true engine's, on th
     down by their own taps. Whatever a case is meant to do, what it does is measured on its
     words; a goal is only marked met by an output that differs.
 
-`choose` returns the cases (layer index, input maps, output map) and the report: per layer the
-cases, each site's readings caught, proven equivalent (with why) and left, the saturations, and
-the weight words whose +-1 is caught. Everything is deterministic for a seed.
+A case's map is the layer's, or at most CROP x CROP of it (the same parity, so a pool reaches
+its padding where the network's map does): the table's arithmetic runs on any map up to its
+own, and the test bench runs the row on the case's geometry. A layer's search ends when every
+goal is met, at `budget` cases, or when a case that only chases weight words pins fewer than
+SMALL_GAIN of them.
+
+`choose` returns the cases (layer index, input maps, output map, geometry) and the report: per
+layer the cases, each site's readings caught, proven equivalent (with why) and left, the
+saturations, and the weight words whose +-1 is caught. Everything is deterministic for a seed.
 """
 
 from __future__ import annotations

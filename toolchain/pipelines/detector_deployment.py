@@ -211,7 +211,10 @@ class Deployment:
             problem = hls_source.fmap_problem(graph)
             if problem:
                 raise UserError(f"export.hls.enabled: {problem}; set export.hls.enabled=false or narrow the layer")
-            graph = hls_source.with_contract(graph, recipe.export.tiles, recipe.export.hls.pixel_tiles)
+            try:       # a user's cfg may hold what the source has no layer for (a route of 5 sources)
+                graph = hls_source.with_contract(graph, recipe.export.tiles, recipe.export.hls.pixel_tiles)
+            except ValueError as exc:
+                raise UserError(f"export.hls.enabled: {exc}; set export.hls.enabled=false") from None
             cases, hls_report = layer_vectors.choose(graph, None if words is None else words[:1],
                                                      recipe.export.hls.vectors, recipe.seed, recipe.export.tiles)
             hls = {"pixel_tiles": list(recipe.export.hls.pixel_tiles), "cases": cases}
