@@ -37,7 +37,7 @@ import torch
 from stage_copies import fresh_copy
 from toolchain import recipe as recipes
 from toolchain.evaluation.detector import truths_in_pixels
-from toolchain.export import hardware_files, hls_source, memory_files
+from toolchain.export import hardware_files, hls_source, test_vectors
 from toolchain.fixedpoint import engine
 from toolchain.hw import darknet_accelerator
 from toolchain.metrics.detection import evaluate
@@ -75,22 +75,17 @@ def simulate(recipe, folder: Path, bench: Path, graph, limit: int | None) -> dic
             indices = range(start, min(start + BATCH, len(images)))
             words = darknet_accelerator.image_words(images, indices)
             run = engine.run(graph, {"image": words}, keep=graph.outputs)
-            memory_files.write(memory_files.Image("vectors_in", 8, np.asarray(words).reshape(-1).tolist(), "batch"),
-                               scratch / "vectors_in.mem", "mem")
-            for name in graph.outputs:
-                fmt = graph.tensors[name].format
-                memory_files.write(memory_files.Image(f"vectors_{name}", fmt.bits,
-                                                      fmt.to_unsigned(run.words(name)).reshape(-1).tolist(), "batch"),
-                                   scratch / f"vectors_{name}.mem", "mem")
+            test_vectors.write_images(scratch, words, graph.tensors["image"].format.bits,
+                                      [(name, run.words(name), graph.tensors[name].format) for name in graph.outputs])
             done = subprocess.run([str(bench), "network", "--data", str(scratch), "--write-heads",
                                    str(scratch / "heads.bin")], capture_output=True, text=True)
+            if done.returncode not in (0, 1) or "network:" not in done.stdout:
+                raise SystemExit(f"the test bench failed: {done.stdout[-1000:]} {done.stderr[-1000:]}")
             line = done.stdout.strip().splitlines()[-1]
             numbers = line.split()
             compared += int(numbers[numbers.index("head") - 1])
             mismatches += int(numbers[numbers.index("mismatches,") - 1])
             seconds += float(numbers[numbers.index("s") - 1]) * len(indices)
-            if done.returncode not in (0, 1):
-                raise SystemExit(f"the test bench failed: {done.stderr}")
             flat = np.fromfile(scratch / "heads.bin", "<i4").astype(np.int64)
             raws, at = [], 0
             per_image = [int(np.prod(graph.tensors[n].shape)) for n in graph.outputs]
@@ -133,7 +128,7 @@ def main() -> None:
             raise SystemExit(built.stderr[-3000:])
         print(f"    built the test bench with {args.compiler} in {time.perf_counter() - started:.1f} s", flush=True)
         layers = subprocess.run(["./hls_testbench", "layers"], cwd=export, capture_output=True, text=True)
-        print("    " + layers.stdout.strip().splitlines()[-1], flush=True)
+        print("    " + (layers.stdout.strip() or layers.stderr.strip()), flush=True)
         graph = hardware_files.read(export, "bin")
         result = simulate(recipe, folder, export / "hls_testbench", graph, args.images)
         verify = json.loads((folder / "verify" / "metrics.json").read_text())["deployed"]

@@ -269,11 +269,13 @@ def test_the_caught_readings_differ_through_the_engine(exports, variant):
     assert checked > 10
 
 
-def test_pixel_tiles_change_no_word(run_copy, tmp_path):
+def test_pixel_tiles_change_no_word(run_folder, run_copy, tmp_path):
     """Tiles of 4 x 6 (partial tiles at every edge) run the same words; the vectors are the same file."""
     from toolchain.cli import main
     assert main(["export", str(smoke_recipe("tydet")), "export.hls.pixel_tiles=[4,6]", "--out", str(run_copy)]) == 0
     assert "#define TILE_ROWS 4" in (run_copy / "export" / "hls_layers.h").read_text()
+    assert (run_copy / "export" / "hls_layer_vectors.mem").read_bytes() == \
+        (run_folder / "export" / "hls_layer_vectors.mem").read_bytes()
     folder = built(run_copy / "export", tmp_path / "sim")
     for mode in ("network", "layers"):
         done = bench(folder, mode)
@@ -303,23 +305,26 @@ def test_the_contract_states_tiles_transformed_weights_fused_tensors_and_preload
     assert "/* bias_rounding */ OP_LAYER0_CONV_POOL_CONV_PRELOAD_ROUNDING," in layers_h
 
 
-def test_a_map_wider_than_the_memory_words_is_named():
+def test_what_the_source_cannot_run_exactly_is_named():
     from test_cnn_contract import cnn
-    assert hls_source.fmap_problem(cnn(acc=Fixed(40, 5))) is None          # an accumulator is a register
-    assert "y is a map of 34-bit words" in hls_source.fmap_problem(cnn(acc=Fixed(40, 5), y=Fixed(34, 3)))
+    assert hls_source.hls_problem(cnn(acc=Fixed(40, 5))) is None          # an accumulator is a register
+    assert "y is a map of fixed<34,3> words" in hls_source.hls_problem(cnn(acc=Fixed(40, 5), y=Fixed(34, 3)))
+    assert "y is a map of ufixed<32,3> words" in hls_source.hls_problem(cnn(y=Fixed(32, 3, signed=False)))
+    assert "conv: its leaky's products take 63 bits" in hls_source.hls_problem(cnn(acc=Fixed(56, 5)))
 
 
-def test_a_table_value_that_disagrees_with_the_header_is_refused():
+def test_a_define_the_header_lacks_is_refused():
     row = hls_source._Row({"OP_X_SHIFT": 3})
-    row.put("out_shift", 3, "OP_X_SHIFT")
+    row.name("out_shift", "OP_X_SHIFT")
     assert row.fields["out_shift"] == "OP_X_SHIFT"
-    with pytest.raises(ValueError, match="OP_X_SHIFT is 3, the table needs 4"):
-        row.put("out_shift", 4, "OP_X_SHIFT")
+    with pytest.raises(ValueError, match="the header has no OP_Y_SHIFT for the table's out_shift"):
+        row.name("out_shift", "OP_Y_SHIFT")
 
 
 @pytest.mark.parametrize("keys, problem", [
     (["export.formats=[bin]"], "export.hls.enabled: the HLS source reads weights.bin and the C header: add c"),
     (["export.hls.pixel_tiles=[5,6]"], "export.hls.pixel_tiles: [5, 6] holds an odd size"),
+    (["export.test_vectors=0"], "export.hls.enabled: the test bench runs the network on the exported test images"),
 ])
 def test_hls_settings_a_build_cannot_use_are_one_line(capsys, keys, problem):
     code, out, err = run_cli(capsys, "validate", smoke_recipe("tydet"), *keys)
@@ -356,19 +361,21 @@ def test_the_weight_stream_misreadings_permute_the_words():
 
 def test_solve_hits_the_word_exactly_in_range():
     rng = np.random.default_rng(1)
+    solved = 0
     for _ in range(200):
         w = rng.integers(-40, 41, int(rng.integers(6, 40))).tolist()
         target = int(rng.integers(-3000, 3000))
         x = layer_vectors._solve(w, target, -128, 127, rng, [1] * len(w))
         if x is not None:
             assert sum(a * b for a, b in zip(w, x)) == target and all(-128 <= v <= 127 for v in x)
+            solved += 1
+    assert solved >= 190
     assert sum(a * b for a, b in zip([3, 5], layer_vectors._solve([3, 5], 19, 0, 10, rng, [0, 0]))) == 19
 
 
 def test_the_pool_floor_is_below_every_tile_max():
-    """For a 1x1 conv fused with a 2x2 pool, every input of 2-bit words tried: no tile's four
-    accumulators all fall below the floor (the proof's bound), and some tile's max is within
-    the floor's reach."""
+    """For a 1x1 conv fused with a 2x2 pool, every input of 2-bit words tried: the least tile max
+    over all of them is the floor (the proof's bound is exact where the windows share no tap)."""
     from types import SimpleNamespace
     rng = np.random.default_rng(2)
     weights = rng.integers(-5, 6, (3, 2, 1, 1))
@@ -382,7 +389,7 @@ def test_the_pool_floor_is_below_every_tile_max():
     values = np.array(np.meshgrid(*[[-2, -1, 0, 1]] * 8, indexing="ij")).reshape(8, -1).T.reshape(-1, 2, 2, 2)
     acc = np.einsum("nchw,oc->nohw", values, weights[:, :, 0, 0]) + model.preload[None, :, None, None]
     least = acc.reshape(len(values), 3, 4).max(axis=2).min(axis=0)
-    assert floor <= least.min()
+    assert floor == least.min()       # a 1x1 conv's four windows share no tap: the bound is the truth
 
 
 def test_every_accelerator_op_has_its_cpp_form_beside_it_and_the_source_uses_each_once():

@@ -70,9 +70,9 @@ PINNED = {
     },
     "tydet": {
         ".written-by-toolchain.json": "f0106cda225f3a94", "CMakeLists.txt": "a68992a23e5729f3", "Makefile":
-        "4aa1f621aca8c238", "hls_accelerator.cpp": "b8fa21b9aee23abb", "hls_accelerator.h": "1bc25c6c95fe6d43",
-        "hls_layer_vectors.mem": "84cc6f76688bbc78", "hls_layers.h": "8f5cd278fd5f6b64", "hls_testbench.cpp":
-        "e2edc29a651265c0", "layer0.bias.coe": "4b3bdce09ff62bd7", "layer0.bias.mem": "6fbb41199b20618b",
+        "4aa1f621aca8c238", "hls_accelerator.cpp": "31c0fd80e707e78b", "hls_accelerator.h": "24f0e350f73662b2",
+        "hls_layer_vectors.mem": "84cc6f76688bbc78", "hls_layers.h": "82ecd45326d4577f", "hls_testbench.cpp":
+        "ea6235aec3688bf8", "layer0.bias.coe": "4b3bdce09ff62bd7", "layer0.bias.mem": "6fbb41199b20618b",
         "layer0.bias.mif": "91cf57c7c052928c", "layer0.weight.coe": "14c798b05330885d", "layer0.weight.mem":
         "c1068628ee3c103d", "layer0.weight.mif": "a6ad5557a19e429f", "layer10.bias.coe": "f94ebfdab01df294",
         "layer10.bias.mem": "ca27c1b50472aaf4", "layer10.bias.mif": "46ef4721783ba50d", "layer10.weight.coe":
@@ -102,9 +102,9 @@ PINNED = {
     },
     "yolov3-tiny": {
         ".written-by-toolchain.json": "5b7e87f3d99a02a0", "CMakeLists.txt": "5e76031eb18701bb", "Makefile":
-        "49cd3464e8140015", "hls_accelerator.cpp": "b8fa21b9aee23abb", "hls_accelerator.h": "1bc25c6c95fe6d43",
-        "hls_layer_vectors.mem": "7914713963ae430f", "hls_layers.h": "bfa353cceb3020b9", "hls_testbench.cpp":
-        "e2edc29a651265c0", "layer0.bias.coe": "ed8cc9c8a6bb8a07", "layer0.bias.mem": "8fd7d69b74fe56c5",
+        "49cd3464e8140015", "hls_accelerator.cpp": "31c0fd80e707e78b", "hls_accelerator.h": "24f0e350f73662b2",
+        "hls_layer_vectors.mem": "7914713963ae430f", "hls_layers.h": "7d3f5da2a3ca79ea", "hls_testbench.cpp":
+        "ea6235aec3688bf8", "layer0.bias.coe": "ed8cc9c8a6bb8a07", "layer0.bias.mem": "8fd7d69b74fe56c5",
         "layer0.bias.mif": "0bbccc4bb33c4e5d", "layer0.weight.coe": "ba24e0429122af33", "layer0.weight.mem":
         "55afa2fd4c1146d6", "layer0.weight.mif": "77e436169c370556", "layer10.bias.coe": "ec0bb00df773c04e",
         "layer10.bias.mem": "6f403eb0db2333e2", "layer10.bias.mif": "63a3c403a4277225", "layer10.weight.coe":

@@ -99,11 +99,9 @@ class ConvModel:
     def __init__(self, graph, layer, tiles):
         self.layer, self.tiles = layer, tuple(tiles)
         if layer.ops[0].kind == conv_pool.KIND:
-            sub, (conv, act, pool) = parts(graph, layer.ops[0])
-            self.pool = pool
+            sub, (conv, act, self.pool) = parts(graph, layer.ops[0])
         else:
-            sub, (conv, act) = graph, layer.ops
-            self.pool = None
+            sub, (conv, act), self.pool = graph, layer.ops, None
         self.conv, self.act = conv, act
         self.x_fmt = graph.tensors[conv.inputs[0]].format
         self.acc = sub.tensors[conv.output].format
@@ -169,12 +167,21 @@ class ConvModel:
             return y.to(torch.int64).numpy()
         if self.winograd:
             words = self.weight.words          # exact: U' with bounds-sized registers is the direct sum
-        if self.bound >= 2 ** 52:
-            raise ValueError(f"{self.layer.name}: sums up to {self.bound} are past float64's integers")
-        xt = F.pad(torch.as_tensor(np.asarray(x, np.float64)), (left, right, top, bottom))
-        with torch.backends.nnpack.flags(enabled=False):
-            out = F.conv2d(xt, torch.as_tensor(np.asarray(words, np.float64)), None, self.stride)
-        return out.round().to(torch.int64).numpy()
+        if self.bound < 2 ** 52:      # every partial sum an integer float64 holds exactly
+            xt = F.pad(torch.as_tensor(np.asarray(x, np.float64)), (left, right, top, bottom))
+            with torch.backends.nnpack.flags(enabled=False):
+                out = F.conv2d(xt, torch.as_tensor(np.asarray(words, np.float64)), None, self.stride)
+            return out.round().to(torch.int64).numpy()
+        xp = np.pad(np.asarray(x, np.int64), ((0, 0), (0, 0), (top, bottom), (left, right)))
+        hout = (xp.shape[2] - self.kernel) // self.stride + 1
+        wout = (xp.shape[3] - self.kernel) // self.stride + 1
+        out = np.zeros((xp.shape[0], self.cout, hout, wout), np.int64)
+        for ky in range(self.kernel):
+            for kx in range(self.kernel):
+                tap = xp[:, :, ky:ky + self.stride * (hout - 1) + 1:self.stride,
+                         kx:kx + self.stride * (wout - 1) + 1:self.stride]
+                out += np.einsum("nchw,oc->nohw", tap, np.asarray(words, np.int64)[:, :, ky, kx])
+        return out
 
     def unfitted(self, acc: np.ndarray, reading: dict) -> np.ndarray:
         """The activation's words before its overflow rule (where they pass the range, it saturates)."""

@@ -146,18 +146,19 @@ def fmap_offsets(graph: IntegerGraph, rows: list[Layer]) -> tuple[dict[str, int]
 
 
 class _Row:
-    """The fields of one layer_t, each a number or the header's #define that holds it."""
+    """The fields of one layer_t, each a number or the name of the header's #define that holds it
+    (a name the header lacks is refused: the compiler would say so only later)."""
 
     def __init__(self, defines: dict[str, int]):
         self.defines, self.fields = defines, {}
 
-    def put(self, field: str, value, define: str | None = None):
-        if define is not None:
-            if self.defines.get(define) != value:
-                raise ValueError(f"the header's {define} is {self.defines.get(define)}, the table needs {value}")
-            self.fields[field] = define
-        else:
-            self.fields[field] = value
+    def put(self, field: str, value: int | str) -> None:
+        self.fields[field] = value
+
+    def name(self, field: str, define: str) -> None:
+        if define not in self.defines:
+            raise ValueError(f"the header has no {define} for the table's {field}")
+        self.fields[field] = define
 
 
 def _geometry(row: _Row, graph, offsets, layer: Layer):
@@ -170,19 +171,15 @@ def _geometry(row: _Row, graph, offsets, layer: Layer):
         row.put(key, int(value))
     t = identifier(layer.output)
     for key in ("bits", "signed", "rounding", "overflow"):
-        row.put(f"out_{key}", row.defines[f"{t}_{key.upper()}"], f"{t}_{key.upper()}")
+        row.name(f"out_{key}", f"{t}_{key.upper()}")
 
 
 def _conv(row: _Row, graph, layer: Layer, blob: dict):
-    if layer.ops[0].kind == conv_pool.KIND:
-        sub, (conv, act, _) = parts(graph, layer.ops[0])     # its constants are its parts', by their names
-        row.put("pool", 1)
-    else:
-        sub, (conv, act) = graph, layer.ops
-        row.put("pool", 0)
+    sub, (conv, act) = _conv_parts(graph, layer)      # a fused op's constants are its parts', by their names
+    row.put("pool", int(layer.ops[0].kind == conv_pool.KIND))
     prefix, act_prefix = f"OP_{identifier(conv.name)}", f"OP_{identifier(act.name)}"
     for key in ("kernel", "stride", "pad_top", "pad_left", "pad_bottom", "pad_right"):
-        row.put(key, row.defines[f"{prefix}_{key.upper()}"], f"{prefix}_{key.upper()}")
+        row.name(key, f"{prefix}_{key.upper()}")
     _, height, width = sub.tensors[conv.output].shape
     row.put("conv_height", int(height))
     row.put("conv_width", int(width))
@@ -197,21 +194,21 @@ def _conv(row: _Row, graph, layer: Layer, blob: dict):
     row.put("bias_signed", int(bias["signed"]))
     for field, key in (("bias_shift", "BIAS_SHIFT"), ("bias_rounding", "PRELOAD_ROUNDING"),
                        ("acc_bits", "PRELOAD_BITS"), ("acc_overflow", "ACC_OVERFLOW"), ("winograd", "WINOGRAD")):
-        row.put(field, row.defines[f"{prefix}_{key}"], f"{prefix}_{key}")
+        row.name(field, f"{prefix}_{key}")
     for key in ("u_bits", "v_bits", "m_bits"):
         if winograd:
-            row.put(key, row.defines[f"{prefix}_{key.upper()}"], f"{prefix}_{key.upper()}")
+            row.name(key, f"{prefix}_{key.upper()}")
         else:
             row.put(key, 0)
     if act.kind == leaky.KIND:
         row.put("activation", "ACTIVATION_LEAKY")
-        row.put("leaky_multiplier", row.defines[f"{act_prefix}_MULTIPLIER"], f"{act_prefix}_MULTIPLIER")
-        row.put("leaky_shift", row.defines[f"{act_prefix}_SLOPE_SHIFT"], f"{act_prefix}_SLOPE_SHIFT")
+        row.name("leaky_multiplier", f"{act_prefix}_MULTIPLIER")
+        row.name("leaky_shift", f"{act_prefix}_SLOPE_SHIFT")
     else:
         row.put("activation", "ACTIVATION_LINEAR")
         row.put("leaky_multiplier", 0)
         row.put("leaky_shift", 0)
-    row.put("out_shift", row.defines[f"{act_prefix}_SHIFT"], f"{act_prefix}_SHIFT")
+    row.name("out_shift", f"{act_prefix}_SHIFT")
 
 
 def table(graph: IntegerGraph, blob_index: list[dict]) -> tuple[list[Layer], list[dict], dict[str, int], int]:
@@ -232,9 +229,9 @@ def table(graph: IntegerGraph, blob_index: list[dict]) -> tuple[list[Layer], lis
         prefix = f"OP_{identifier(op.name)}"
         if layer.role == "pool":
             for key in ("size", "stride", "pad_top", "pad_left"):
-                row.put(f"pool_{key}", defines[f"{prefix}_{key.upper()}"], f"{prefix}_{key.upper()}")
+                row.name(f"pool_{key}", f"{prefix}_{key.upper()}")
         if layer.role == "upsample":
-            row.put("up_stride", defines[f"{prefix}_STRIDE"], f"{prefix}_STRIDE")
+            row.name("up_stride", f"{prefix}_STRIDE")
         route = {"offset": [0] * ROUTE_INPUTS, "channels": [0] * ROUTE_INPUTS, "align": [0] * ROUTE_INPUTS,
                  "shift": [0] * ROUTE_INPUTS}
         if layer.role == "route":
@@ -245,7 +242,10 @@ def table(graph: IntegerGraph, blob_index: list[dict]) -> tuple[list[Layer], lis
                 route["channels"][k] = int(graph.tensors[source].shape[0])
                 if aligned in aligns:
                     route["align"][k] = 1
-                    route["shift"][k] = f"OP_{identifier(aligns[aligned].name)}_SHIFT"
+                    define = f"OP_{identifier(aligns[aligned].name)}_SHIFT"
+                    if define not in defines:
+                        raise ValueError(f"the header has no {define} for {layer.name}'s alignment")
+                    route["shift"][k] = define
         fields = {**row.fields}
         tables.append({"layer": layer, "fields": fields, "route": route})
     return rows, tables, offsets, total
@@ -281,6 +281,14 @@ def _conv_attrs(layer: Layer) -> tuple[dict, object]:
     return (op.attrs["conv"] if op.kind == conv_pool.KIND else op.attrs), op
 
 
+def _conv_parts(graph: IntegerGraph, layer: Layer) -> tuple[IntegerGraph, tuple]:
+    """A conv layer's graph and (conv2d, activation) ops: a fused op's parts, or the layer's own."""
+    if layer.ops[0].kind == conv_pool.KIND:
+        sub, ops = parts(graph, layer.ops[0])
+        return sub, tuple(ops[:2])
+    return graph, tuple(layer.ops)
+
+
 def sizes(graph: IntegerGraph, rows: list[Layer], tiles, pixel_tiles) -> dict[str, int]:
     """The buffers' bounds: tiles from the recipe, the largest kernel, stride, map and channel count."""
     kernel, stride, winograd, pools = 1, 1, False, []
@@ -301,7 +309,7 @@ def sizes(graph: IntegerGraph, rows: list[Layer], tiles, pixel_tiles) -> dict[st
             "INPUT_COLS": max((tile_cols - 1) * stride + kernel, tile_cols + 2 if winograd else 0),
             "MAX_CHANNELS": max(int(s[0]) for s in shapes), "MAX_HEIGHT": max(int(s[1]) for s in shapes),
             "MAX_WIDTH": max(int(s[2]) for s in shapes), "MAX_POOL": max(pools, default=1),
-            "ROUTE_INPUTS": ROUTE_INPUTS, "FMAP_BITS": 16 if max(t.format.bits for t in stored) <= 16 else 32}
+            "ROUTE_INPUTS": ROUTE_INPUTS, "FMAP_BITS": 16 if max(_word_bits(t.format) for t in stored) <= 16 else 32}
 
 
 # seed 001's board, the XC7Z020, and what its accelerator used (Table 2)
@@ -329,9 +337,9 @@ def estimate(graph: IntegerGraph, tiles, pixel_tiles) -> dict:
         if layer.role != "conv":
             continue
         attrs, op = _conv_attrs(layer)
-        sub, ops = parts(graph, op) if op.kind == conv_pool.KIND else (graph, layer.ops)
+        sub, ops = _conv_parts(graph, layer)
         x = graph.tensors[op.inputs[0]].format
-        x_bits = max(x_bits, x.bits + (0 if x.signed else 1))
+        x_bits = max(x_bits, _word_bits(x))
         stored = graph.params[op.params["transformed" if attrs.get("algorithm") == "winograd" else "weight"]]
         w_bits = max(w_bits, stored.format.bits)
         acc_bits = max(acc_bits, sub.tensors[ops[0].output].format.bits)
@@ -362,14 +370,30 @@ def resource_lines(estimate: dict) -> list[str]:
             f"{paper['bram36']}); WeightBuffer in {estimate['weight_buffer_registers']:,} register bits"]
 
 
-def fmap_problem(graph: IntegerGraph) -> str | None:
-    """Why the accelerator's 32-bit feature-map words cannot hold a stored map, or None (the
-    tensors inside a layer, a conv's accumulator, live in 64-bit registers)."""
+def _word_bits(fmt) -> int:
+    """Bits of a signed word that holds every word of the format."""
+    return fmt.bits + (0 if fmt.signed else 1)
+
+
+def hls_problem(graph: IntegerGraph) -> str | None:
+    """Why the source cannot run the graph exactly, or None: a stored map past the 32-bit
+    feature-map words (an accumulator is a 64-bit register), or a leaky whose x << s or x * m
+    could pass 63 bits; a ValueError where it has no layer for an op."""
     rows = layers(graph)
     for name in [graph.inputs[0]] + [layer.output for layer in rows]:
-        if graph.tensors[name].format.bits > 32:
-            return (f"{name} is a map of {graph.tensors[name].format.bits}-bit words (the HLS source stores maps in "
-                    f"32-bit words)")
+        if _word_bits(graph.tensors[name].format) > 32:
+            return (f"{name} is a map of {graph.tensors[name].format} words (the HLS source stores maps in 32-bit "
+                    f"signed words)")
+    for layer in rows:
+        if layer.role != "conv":
+            continue
+        sub, ops = _conv_parts(graph, layer)
+        act = ops[1]
+        if act.kind == leaky.KIND:
+            acc = sub.tensors[ops[0].output].format
+            widest = acc.bits + max(int(act.attrs["shift"]), int(act.attrs["multiplier"]).bit_length())
+            if widest > 62:
+                return f"{layer.name}: its leaky's products take {widest} bits (the HLS source computes in 64)"
     return None
 
 
@@ -378,12 +402,12 @@ def layers_header(graph: IntegerGraph, header: str, blob_index: list[dict], weig
     """hls_layers.h: the sizes, the maps' offsets, the heads, and the layer table."""
     rows, tables, offsets, total = table(graph, blob_index)
     bounds = sizes(graph, rows, tiles, pixel_tiles)
-    guard = identifier(header.removesuffix(".h")) + "_H"
+    only = identifier(header.removesuffix(".h")) + "_CONSTANTS_ONLY"
     image = graph.tensors[graph.inputs[0]]
     lines = ["/* The layer table of the detector's accelerator (generated, do not edit): one row per layer, its",
              " * arithmetic as the exported header's #defines, its geometry and addresses as numbers. */",
              "#ifndef HLS_LAYERS_H", "#define HLS_LAYERS_H", "",
-             f"#define {guard.removesuffix('_H')}_CONSTANTS_ONLY   /* the header's #defines, not its weight arrays */",
+             f"#define {only}   /* the header's #defines, not its weight arrays */",
              f'#include "{header}"', ""]
     comments = {"TCOUT": "output channels of a weight tile (export.tiles)",
                 "TCIN": "input channels of a weight tile (export.tiles)",
@@ -407,6 +431,8 @@ def layers_header(graph: IntegerGraph, header: str, blob_index: list[dict], weig
                   str(int(graph.tensors[h].shape[0]) * int(graph.tensors[h].shape[1]) * int(graph.tensors[h].shape[2]))
                   for h in heads) + "};",
               "static const int HEAD_BITS[HEAD_COUNT] = {" + ", ".join(f"{identifier(h)}_BITS" for h in heads) + "};",
+              "static const int HEAD_SIGNED[HEAD_COUNT] = {" + ", ".join(f"{identifier(h)}_SIGNED" for h in heads)
+              + "};",
               "static const int HEAD_HEIGHT[HEAD_COUNT] = {" + ", ".join(str(int(graph.tensors[h].shape[1]))
                                                                         for h in heads) + "};",
               "static const int HEAD_WIDTH[HEAD_COUNT] = {" + ", ".join(str(int(graph.tensors[h].shape[2]))

@@ -53,7 +53,6 @@ NEVER = np.iinfo(np.int64).max // 4          # no change of the output word with
 CROP = 32                                    # a case's map is at most this many rows and columns
 SMALL_GAIN = 0.002                           # a weight-chasing case pinning fewer of the words ends the search
 GIVE_UP = 3                                  # positions a target is tried at in a case, cases it is tried in
-SEARCH_BITS = 62
 
 
 def choose(graph: IntegerGraph, images: np.ndarray | None, budget: int, seed: int, tiles=(8, 8)):
@@ -150,8 +149,6 @@ class _Chooser:
                 return None
             if site == "pool_padding" and m.activation(np.array([m.reach()[0]]), self.stated)[0] >= 0:
                 return "no output word is negative, so a zero in the padding never wins"
-            if site == "pool_padding" and not m.pool_reaches_padding():
-                return "no window reaches the padding"
             return None
         if isinstance(m, ConcatModel):
             if site.startswith("align"):
@@ -251,13 +248,17 @@ class _Chooser:
         xp = torch.nn.functional.pad(torch.as_tensor(x), (left, right, top, bottom))
         n, cout, hc, wc = acc.shape
         s, k = m.stride, m.kernel
+        pooled = m.pool is not None
         for ky in range(k):
             for kx in range(k):
                 tap = xp[:, :, ky:ky + s * (hc - 1) + 1:s, kx:kx + s * (wc - 1) + 1:s]     # (N, Cin, Hc, Wc)
+                # a fall at one position of a pool tile shows only where no tile-mate rises with it
+                plus_alone = ~_mates_any(tap > 0) if pooled else True
+                minus_alone = ~_mates_any(tap < 0) if pooled else True
                 tap = tap.unsqueeze(1)                                                  # (N, 1, Cin, Hc, Wc)
                 u, d = up.unsqueeze(2), down.unsqueeze(2)                               # (N, Cout, 1, Hc, Wc)
-                plus = ((tap > 0) & (tap >= u)) | ((tap < 0) & (-tap >= d))
-                minus = ((tap > 0) & (tap >= d)) | ((tap < 0) & (-tap >= u))
+                plus = ((tap > 0) & (tap >= u)) | ((tap < 0) & (-tap >= d) & _unsqueezed(plus_alone))
+                minus = ((tap > 0) & (tap >= d) & _unsqueezed(minus_alone)) | ((tap < 0) & (-tap >= u))
                 self.plus[:, :, ky, kx] |= plus.any(dim=(0, 3, 4)).numpy()
                 self.minus[:, :, ky, kx] |= minus.any(dim=(0, 3, 4)).numpy()
 
@@ -276,24 +277,24 @@ class _Chooser:
         dnp = upp.clone()
         upp[:, :, :hout, :wout], dnp[:, :, :hout, :wout] = up, down
         at = winograd.AT
+        corners = [(a, b) for a in range(2) for b in range(2)]       # a Winograd tile is a pool tile
         for i in range(4):
             for j in range(4):
                 vij = v[..., i, j].unsqueeze(1)                                 # (N, 1, Cin, ty, tx)
-                plus = torch.zeros(up.shape[1], cin, dtype=torch.bool)
-                minus = torch.zeros_like(plus)
-                for a in range(2):
-                    for b in range(2):
-                        c = int(at[a][i] * at[b][j])
-                        if c == 0:
-                            continue
+                for delta, into in ((1, self.plus), (-1, self.minus)):
+                    change = {(a, b): torch.div(delta * int(at[a][i] * at[b][j]) * vij, 4, rounding_mode="floor")
+                              for a, b in corners}
+                    seen = torch.zeros(up.shape[1], cin, dtype=torch.bool)
+                    for a, b in corners:
                         u = upp[:, :, a::2, b::2].unsqueeze(2)                    # (N, Cout, 1, ty, tx)
                         dd = dnp[:, :, a::2, b::2].unsqueeze(2)
-                        for delta, into in ((1, plus), (-1, minus)):
-                            change = torch.div(delta * c * vij, 4, rounding_mode="floor")
-                            seen = ((change > 0) & (change >= u)) | ((change < 0) & (-change >= dd))
-                            into |= seen.any(dim=(0, 3, 4))
-                self.plus[:, :, i, j] |= plus.numpy()
-                self.minus[:, :, i, j] |= minus.numpy()
+                        step = change[(a, b)]
+                        # with a fused pool a fall shows only where no tile-mate rises with it
+                        alone = ~torch.stack([change[q] > 0 for q in corners if q != (a, b)]).any(dim=0) \
+                            if m.pool is not None else True
+                        hit = ((step > 0) & (step >= u)) | ((step < 0) & (-step >= dd) & alone)
+                        seen |= hit.any(dim=(0, 3, 4))
+                    into[:, :, i, j] |= seen.numpy()
 
     # -- synthesis -------------------------------------------------------------------------------
     def synthesise(self, budget: int) -> None:
@@ -671,6 +672,20 @@ def _balance(columns, x, free, preload, sign, low, high, passes: int = 6):
         if not moved:
             break
     return x.reshape(columns.shape[1:])
+
+
+def _mates_any(flags: torch.Tensor) -> torch.Tensor:
+    """Per position of (..., H, W), whether another position of its 2x2 pool tile is flagged."""
+    h, w = flags.shape[-2:]
+    padded = torch.nn.functional.pad(flags.to(torch.int64), (0, w % 2, 0, h % 2))
+    tiles = padded.unfold(-2, 2, 2).unfold(-2, 2, 2)                  # (..., H/2, W/2, 2, 2)
+    count = tiles.sum(dim=(-1, -2), keepdim=True).expand_as(tiles) - tiles
+    back = count.permute(*range(count.dim() - 4), -4, -2, -3, -1).reshape(padded.shape)
+    return back[..., :h, :w] > 0
+
+
+def _unsqueezed(mask):
+    return mask.unsqueeze(1) if isinstance(mask, torch.Tensor) else mask
 
 
 def _pool_others(y: np.ndarray) -> np.ndarray:

@@ -208,13 +208,13 @@ class Deployment:
                                                 for name in graph.outputs])
         hls, hls_report = None, None
         if recipe.export.hls.enabled:
-            problem = hls_source.fmap_problem(graph)
-            if problem:
-                raise UserError(f"export.hls.enabled: {problem}; set export.hls.enabled=false or narrow the layer")
             try:       # a user's cfg may hold what the source has no layer for (a route of 5 sources)
+                problem = hls_source.hls_problem(graph)
                 graph = hls_source.with_contract(graph, recipe.export.tiles, recipe.export.hls.pixel_tiles)
             except ValueError as exc:
-                raise UserError(f"export.hls.enabled: {exc}; set export.hls.enabled=false") from None
+                problem = str(exc)
+            if problem:
+                raise UserError(f"export.hls.enabled: {problem}; set export.hls.enabled=false or narrow the layer")
             cases, hls_report = layer_vectors.choose(graph, None if words is None else words[:1],
                                                      recipe.export.hls.vectors, recipe.seed, recipe.export.tiles)
             hls = {"pixel_tiles": list(recipe.export.hls.pixel_tiles), "cases": cases}

@@ -73,6 +73,9 @@ def _rules(r) -> list[tuple[str, str]]:
         if missing:
             problems.append(("export.hls.enabled", f"the HLS source reads weights.bin and the C header: add "
                              f"{' and '.join(missing)} to export.formats, or set export.hls.enabled=false"))
+        if r.export.test_vectors < 1:
+            problems.append(("export.hls.enabled", "the test bench runs the network on the exported test images: "
+                             "set export.test_vectors to 1 or more, or export.hls.enabled=false"))
         odd = [n for n in r.export.hls.pixel_tiles if n % 2]
         if odd:
             problems.append(("export.hls.pixel_tiles", f"{list(r.export.hls.pixel_tiles)} holds an odd size: a fused "

@@ -6,7 +6,9 @@
  * sum and shift in 64 bits (word64_t), which no exported accumulator passes (the manifest
  * states each sum's bound). Pragmas are written HLS_PIPELINE, HLS_UNROLL, ... so that a C++
  * compiler without the HLS headers reads none of them (no unknown-pragma warning under
- * -Wall -Werror); Vitis HLS defines __SYNTHESIS__ and reads each as its #pragma HLS. */
+ * -Wall -Werror); Vitis HLS defines __SYNTHESIS__ and reads each as its #pragma HLS.
+ * hls_layers.h includes this file after the sizes it uses (FMAP_BITS, ROUTE_INPUTS,
+ * WEIGHT_BYTES, FMAP_WORDS): include hls_layers.h, not this one. */
 #ifndef HLS_ACCELERATOR_H
 #define HLS_ACCELERATOR_H
 

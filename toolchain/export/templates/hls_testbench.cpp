@@ -144,7 +144,7 @@ int network(const std::string &dir, long images, const char *heads_out) {
                 if (at >= expected[h].values.size())
                     continue;          /* no expected words for this image: run only */
                 compared++;
-                const long long want = sign_extend(expected[h].values[at], HEAD_BITS[h], 1);
+                const long long want = sign_extend(expected[h].values[at], HEAD_BITS[h], HEAD_SIGNED[h]);
                 if (got != want) {
                     if (mismatches == 0) {
                         std::printf("image %ld: ", n);
@@ -162,7 +162,8 @@ int network(const std::string &dir, long images, const char *heads_out) {
     return mismatches ? 1 : 0;
 }
 
-/* The words of one input or output map of a layer vector case into / against the memory. */
+/* Each case of the layer vectors: its input maps into the memory, the layer run on the case's
+ * geometry, every word of its output compared. */
 int layers(const std::string &dir) {
     std::vector<uint8_t> blob;
     Words words;
@@ -188,7 +189,8 @@ int layers(const std::string &dir) {
                 return 2;
             dims[d] = sign_extend(dims[d], FMAP_BITS, 1);
         }
-        if (dims[0] > L.in_height || dims[1] > L.in_width || dims[2] > L.out_height || dims[3] > L.out_width) {
+        if (dims[0] < 1 || dims[1] < 1 || dims[0] > L.in_height || dims[1] > L.in_width || dims[2] > L.out_height ||
+            dims[3] > L.out_width || dims[4] > L.conv_height || dims[5] > L.conv_width) {
             std::fprintf(stderr, "%s: case %lld of layer %s is larger than the layer\n", path.c_str(), cases,
                          LAYER_NAMES[l]);
             return 2;
@@ -229,6 +231,11 @@ int layers(const std::string &dir) {
         cases++;
     }
     std::printf("layers: %lld cases, %lld words compared, %lld mismatches\n", cases, compared, mismatches);
+    if (cases != LAYER_VECTOR_CASES) {
+        std::fprintf(stderr, "%s: %lld cases, the layer table says %d (another export's file?)\n", path.c_str(),
+                     cases, LAYER_VECTOR_CASES);
+        return 2;
+    }
     return mismatches ? 1 : 0;
 }
 

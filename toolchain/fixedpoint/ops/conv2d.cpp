@@ -20,13 +20,13 @@ static const int WINOGRAD_AT[2][4] = {{1, 1, 1, 0}, {0, 1, -1, -1}};
 
 /* One word of weights.bin: little-endian, `bytes` wide, sign-extended when the parameter is signed. */
 static word64_t blob_word(const uint8_t *blob, word64_t offset, word64_t index, int bytes, int is_signed) {
-    word64_t pattern = 0;
+    uint64_t pattern = 0;
     for (int i = bytes - 1; i >= 0; i--)
         pattern = pattern * 256 + blob[offset + index * bytes + i];
-    const word64_t span = (word64_t)1 << (8 * bytes - 1);
-    if (is_signed && bytes < 8 && pattern >= span)
-        pattern -= 2 * span;
-    return pattern;
+    const uint64_t half = (uint64_t)1 << (8 * bytes - 1);
+    if (is_signed && pattern >= half)              /* two's complement: the pattern minus 2^(8 bytes) */
+        return -(word64_t)(2 * half - pattern - 1) - 1;
+    return (word64_t)pattern;
 }
 
 static void load_weights(const layer_t &L, const uint8_t *blob, int to, int ti, int taps) {

@@ -7,6 +7,8 @@
 static word64_t shift_round(word64_t x, int shift, int rounding) {
     if (shift <= 0)
         return x * ((word64_t)1 << -shift);
+    if (shift > 62)
+        shift = 62;            /* every word is below 2^61: a longer shift gives the same word */
     const word64_t step = (word64_t)1 << shift;
     word64_t floor = x / step;
     word64_t rest = x % step;
