@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from conftest import error_lines, run_cli, run_fixtures, smoke_recipe
-from toolchain.export import accelerator_mutants, hardware_files, hls_source, layer_vectors
+from toolchain.export import accelerator_mutants, hardware_files, hls_source, layer_vectors, memory_files
 from toolchain.fixedpoint import engine
 from toolchain.fixedpoint.format import ROUNDINGS, Fixed
 from toolchain.fixedpoint.ops import literal
@@ -211,10 +211,10 @@ def test_exactly_one_reading_reproduces_the_vectors(exports, variant):
 def _cases(export: Path, graph) -> list[tuple[int, list, np.ndarray]]:
     """hls_layer_vectors.mem read back: (layer index, input maps, output map)."""
     rows = hls_source.layers(graph)
-    text = (export / "hls_layer_vectors.mem").read_text().splitlines()
+    path = export / "hls_layer_vectors.mem"
     bits = int(re.search(r"#define FMAP_BITS (\d+)", (export / "hls_layers.h").read_text()).group(1))
-    words = np.asarray([int(line, 16) for line in text if line and not line.startswith("//")], np.int64)
-    words = np.where(words >= 1 << (bits - 1), words - (1 << bits), words)
+    depth = int(re.search(r"hls_layer_vectors, (\d+) x", path.read_text().splitlines()[0]).group(1))
+    words = Fixed(bits, 0).from_unsigned(memory_files.read(path, "mem", bits, depth))
     cases, at = [], 0
     while at < words.size:
         index, in_h, in_w, out_h, out_w = (int(v) for v in words[at:at + 5])

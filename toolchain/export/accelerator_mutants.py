@@ -257,15 +257,19 @@ class ConvModel:
         return int(best.min())
 
     # -- the words an activation can see -------------------------------------------------
-    def reach(self) -> tuple[int, int]:
-        """The least and the largest accumulator word any input can give: over the output
-        channels, the preload plus each product at the end of the input's range that makes it
-        least (largest), exact (a tap in the padding is a 0, inside that range); in range."""
+    def channel_reach(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per output channel, the least and the largest accumulator word a window can make: the
+        preload plus each product at the end of the input's range that makes it least (largest),
+        exact (a tap in the padding is a 0, inside that range)."""
         w = self.weight.words.reshape(self.cout, -1)
         low, high = self.x_fmt.min_int, self.x_fmt.max_int
-        least = int((self.preload + np.minimum(w * low, w * high).sum(axis=1)).min())
-        largest = int((self.preload + np.maximum(w * low, w * high).sum(axis=1)).max())
-        return max(self.acc.min_int, least), min(self.acc.max_int, largest)
+        return (self.preload + np.minimum(w * low, w * high).sum(axis=1),
+                self.preload + np.maximum(w * low, w * high).sum(axis=1))
+
+    def reach(self) -> tuple[int, int]:
+        """The least and the largest accumulator word any input can give, over the channels, in range."""
+        least, largest = self.channel_reach()
+        return max(self.acc.min_int, int(least.min())), min(self.acc.max_int, int(largest.max()))
 
 
 def window_reaches_padding(op, shape) -> bool:

@@ -30,6 +30,7 @@ import numpy as np
 from toolchain import artifacts
 from toolchain.export import contract, memory_files, templates
 from toolchain.export.source_headers import file_stem
+from toolchain.fixedpoint.format import Fixed
 from toolchain.fixedpoint.graph import IntegerGraph
 from toolchain.fixedpoint.ops import conv_pool, leaky, spec
 from toolchain.fixedpoint.ops.conv_pool import parts
@@ -488,7 +489,7 @@ def write_vectors(path, cases: list, bits: int) -> None:
         words.append(np.asarray([index, *dims], np.int64))
         words += [np.asarray(x, np.int64).reshape(-1) for x in inputs]
         words.append(np.asarray(output, np.int64).reshape(-1))
-    flat = (np.concatenate(words) if words else np.zeros(0, np.int64)) & ((1 << bits) - 1)
+    flat = Fixed(bits, 0).to_unsigned(np.concatenate(words) if words else np.zeros(0, np.int64))
     memory_files.write(memory_files.Image("hls_layer_vectors", bits, flat.tolist(),
                                           f"{len(cases)} layer vector cases: index, 6 geometry words, inputs, "
                                           "output"), path, "mem")

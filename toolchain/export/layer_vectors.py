@@ -395,10 +395,7 @@ class _Chooser:
 
     def _channels_reaching(self, acc_word: int) -> list[int]:
         """Output channels whose full window can make the accumulator word, the widest margin first."""
-        m = self.model
-        w = m.weight.words.reshape(m.cout, -1)
-        low = m.preload + np.minimum(w * m.x_fmt.min_int, w * m.x_fmt.max_int).sum(axis=1)
-        high = m.preload + np.maximum(w * m.x_fmt.min_int, w * m.x_fmt.max_int).sum(axis=1)
+        low, high = self.model.channel_reach()
         margin = np.minimum(acc_word - low, high - acc_word)
         return [int(c) for c in np.argsort(-margin, kind="stable") if margin[c] >= 0]
 
